@@ -1,0 +1,27 @@
+# One decision of the meta-controller: act reactively or plan with some horizon.
+std_msgs/Header header
+uint32 episode
+uint32 meta_step
+
+uint8 REACTIVE=0
+uint8 SHORT=1
+uint8 MEDIUM=2
+uint8 LONG=3
+
+# One of the constants above.
+uint8 option
+# Planning horizon in steps (0 for REACTIVE).
+uint32 horizon
+
+float64 uncertainty
+float64 distance
+# Reward charged for choosing this option (negative or zero).
+float64 cost
+
+builtin_interfaces/Duration planning_time
+uint32 steps_executed
+uint32 nodes_expanded
+
+# True when the chosen option could not be carried out and a fallback was used.
+bool fallback
+string fallback_reason

@@ -1,0 +1,19 @@
+# Snapshot of the simulated world after a reset or a step.
+std_msgs/Header header
+
+# Environment id (e.g. "doorkey", "fetch_reach").
+string env
+uint32 episode
+uint32 task
+uint32 step
+
+# Compact world-model state vector (what the planner and the world model consume).
+float64[] state
+
+float64 distance_to_goal
+float64 reward
+bool terminated
+bool truncated
+
+# True when the current task belongs to the training distribution.
+bool in_distribution

@@ -1,0 +1,139 @@
+"""Behaviour cloning of the ensemble, and its model file.
+
+Every member is trained on the same (observation, action) pairs with cross-entropy, but from
+its own random initialisation and with its own minibatch order, which is what makes members
+disagree off the training distribution. All members step together: one forward, one loss (the
+sum of the members' mean losses), one optimiser step.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from wtp_reactive.ensemble import EnsembleNet, EnsembleSpec, ReactiveEnsemble
+
+FILE_FORMAT = "wtp-reactive-ensemble/1"
+
+
+class ModelFileError(RuntimeError):
+    """A model file that is missing, unreadable, or not a wtp reactive ensemble."""
+
+
+@dataclass(frozen=True)
+class BCConfig:
+    """Behaviour-cloning hyperparameters (paper: 30 epochs, batch 64, cross-entropy)."""
+
+    epochs: int = 30
+    """Passes over the data set."""
+    batch_size: int = 64
+    """Minibatch size per member."""
+    learning_rate: float = 1e-3
+    """Adam learning rate (the paper gives none for pretraining; 1e-4 for joint training)."""
+
+
+def train_behaviour_cloning(
+    net: EnsembleNet,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    config: BCConfig | None = None,
+    seed: int = 0,
+    optimizer: torch.optim.Optimizer | None = None,
+) -> list[float]:
+    """Fit every member to ``actions`` by cross-entropy, in place.
+
+    Args:
+        net: the ensemble to train.
+        observations: ``(N, *obs_shape)`` float array.
+        actions: ``(N,)`` integer labels in ``[0, d)``.
+        config: epochs, batch size, learning rate.
+        seed: seeds the members' minibatch orders.
+        optimizer: reuse an optimiser across calls (joint training); default a fresh Adam.
+
+    Returns:
+        The mean training loss of each epoch.
+    """
+    config = config or BCConfig()
+    n = len(observations)
+    if n == 0:
+        return []
+    if len(actions) != n:
+        raise ValueError(f"observations and actions differ in length: {n} vs {len(actions)}")
+    obs = torch.as_tensor(np.asarray(observations, dtype=np.float32))
+    labels = torch.as_tensor(np.asarray(actions, dtype=np.int64))
+    if labels.min() < 0 or labels.max() >= net.spec.num_actions:
+        raise ValueError(f"action labels must lie in [0, {net.spec.num_actions - 1}]")
+    m = net.spec.members
+    # The fused CPU kernel makes the optimiser step ~2x cheaper than the default for-each path.
+    optimizer = optimizer or torch.optim.Adam(net.parameters(), lr=config.learning_rate, fused=True)
+    generator = torch.Generator().manual_seed(seed)
+    loss_fn = nn.CrossEntropyLoss()
+    net.train()
+    history = []
+    batches = max(1, n // config.batch_size)
+    for _ in range(config.epochs):
+        orders = torch.stack([torch.randperm(n, generator=generator) for _ in range(m)])  # (M, N)
+        total = 0.0
+        for b in range(batches):
+            idx = orders[:, b * config.batch_size : (b + 1) * config.batch_size]  # (M, B)
+            logits = net(obs[idx])  # per-member minibatches: (M, B, d)
+            loss = loss_fn(logits.reshape(-1, logits.shape[-1]), labels[idx].reshape(-1)) * m
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) / m
+        history.append(total / batches)
+    net.eval()
+    return history
+
+
+def save_ensemble(net: EnsembleNet, path: str | os.PathLike, metadata: dict[str, Any] | None = None) -> None:
+    """Write the ensemble to ``path`` atomically (a crash leaves the old file or none)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FILE_FORMAT,
+        "spec": net.spec.to_dict(),
+        "state_dict": net.state_dict(),
+        "metadata": metadata or {},
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(payload, handle)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_ensemble(path: str | os.PathLike) -> tuple[ReactiveEnsemble, dict[str, Any]]:
+    """Read an ensemble written by :func:`save_ensemble`; returns it and its metadata.
+
+    Raises:
+        ModelFileError: the file is missing, truncated, or not a wtp ensemble.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"reactive ensemble file not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a corrupt archive
+        raise ModelFileError(f"reactive ensemble file {path} is corrupt or unreadable ({type(exc).__name__})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
+        raise ModelFileError(f"{path} is not a wtp reactive ensemble (expected format {FILE_FORMAT!r})")
+    try:
+        spec_fields = dict(payload["spec"])
+        spec_fields["observation_shape"] = tuple(spec_fields["observation_shape"])
+        net = EnsembleNet(EnsembleSpec(**spec_fields))
+        net.load_state_dict(payload["state_dict"])
+    except Exception as exc:
+        raise ModelFileError(f"reactive ensemble file {path} does not match its own spec ({exc})") from exc
+    return ReactiveEnsemble(net), dict(payload.get("metadata", {}))

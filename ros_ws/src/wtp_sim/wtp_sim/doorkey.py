@@ -1,0 +1,322 @@
+"""DoorKey: pick up the key, unlock the door, reach the goal (the real MiniGrid DoorKey-8x8).
+
+Spec
+----
+* World: ``minigrid.envs.DoorKeyEnv(size=8)`` (minigrid 3.2.0), the ``MiniGrid-DoorKey-8x8``
+  layout: an 8 x 8 grid with a wall border and a vertical wall at column ``split`` in [2, 5]
+  holding one locked yellow door; the agent and the yellow key start left of the wall, the
+  goal is the bottom-right interior cell ``(6, 6)``. MiniGrid's own step limit is set out of
+  reach (this class owns the time limit) and its egocentric observation, unused here, is not
+  computed. Coordinates are MiniGrid's ``(x, y)``: x the column
+  (rightwards), y the row (downwards); directions 0 right (+x), 1 down (+y), 2 left, 3 up.
+* Task: one layout, i.e. ``reset(seed=layout_seed)`` of the MiniGrid env (same seed, same
+  layout). The task set holds ``num_tasks`` distinct layout seeds (20 by default), one
+  start/goal variant each.
+* Action space: ``Discrete(6)``, MiniGrid's actions without ``done`` (a no-op):
+  0 turn left, 1 turn right, 2 forward, 3 pickup, 4 drop, 5 toggle.
+* Observation (reactive policy): a flat ``float32`` vector of shape ``(453,)``, values in
+  {0, 1}. Entries ``[0, 448)`` are a ``(7, 8, 8)`` one-hot image, index
+  ``channel * 64 + y * 8 + x``, with channels (wall, key, goal, door_locked, door_closed,
+  door_open, agent); the door channels stay set under the agent and the key channel is empty
+  while the key is carried. Entries ``[448, 452)`` one-hot the agent's direction, entry
+  ``452`` is 1 while the agent carries the key.
+* Reward: -1 per step. Termination: the agent stands on the goal. Truncation: 250 steps.
+* Distance feature: the world model's heuristic of the current state (no search).
+* World model: state ``(agent_x, agent_y, agent_dir, carrying_key, key_pos, door_state)``
+  with ``key_pos`` an ``(x, y)`` cell or None while carried and ``door_state`` 0 open,
+  1 closed, 2 locked (MiniGrid's encoding). Transitions reproduce MiniGrid 3.2.0's rules
+  exactly, no-ops included: forward enters an empty cell, the goal or an open door only;
+  pickup takes the key from the cell in front if nothing is carried; drop puts the key on the
+  cell in front only if that cell is empty (not a wall, the goal or the door, even an open
+  one); toggle unlocks a locked door (it opens) when the key is carried, flips an unlocked
+  door open <-> closed (whether or not the key is carried), and does nothing elsewhere.
+  Heuristic (admissible and consistent for unit costs): in the doorway or right of the wall,
+  the Manhattan distance to the goal; left of the wall, the Manhattan distance to the door
+  plus the door's Manhattan distance to the goal (every path crosses the door cell), plus
+  the non-move actions still needed: locked and key not carried 2 (pickup, toggle), locked
+  and carried 1, closed 1, open 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+from minigrid.core.world_object import Door, Key
+from minigrid.envs import DoorKeyEnv as MiniGridDoorKey
+
+from wtp_sim.base import EnvConfig, TaskEnv
+
+SIZE = 8
+MINIGRID_MAX_STEPS = 2**30  # never reached: TaskEnv truncates at max_steps
+LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE = range(6)
+NUM_ACTIONS = 6
+DOOR_OPEN, DOOR_CLOSED, DOOR_LOCKED = 0, 1, 2  # MiniGrid's door-state encoding
+DIR_DX = (1, 0, -1, 0)  # MiniGrid's DIR_TO_VEC: right, down, left, up
+DIR_DY = (0, 1, 0, -1)
+
+# Observation layout (see the module docstring).
+CHANNELS = ("wall", "key", "goal", "door_locked", "door_closed", "door_open", "agent")
+WALL_CH, KEY_CH, GOAL_CH, DOOR_LOCKED_CH, DOOR_CLOSED_CH, DOOR_OPEN_CH, AGENT_CH = range(len(CHANNELS))
+DOOR_CHANNEL = {DOOR_LOCKED: DOOR_LOCKED_CH, DOOR_CLOSED: DOOR_CLOSED_CH, DOOR_OPEN: DOOR_OPEN_CH}
+GRID_OBS = len(CHANNELS) * SIZE * SIZE
+DIR_OFFSET = GRID_OBS
+CARRYING_OFFSET = GRID_OBS + 4
+OBS_SIZE = GRID_OBS + 5
+
+Cell = tuple[int, int]
+DoorKeyState = tuple[int, int, int, bool, Cell | None, int]
+"""``(agent_x, agent_y, agent_dir, carrying_key, key_pos or None, door_state)``."""
+
+
+@dataclass(frozen=True)
+class DoorKeyTask:
+    """One DoorKey layout: the MiniGrid seed and the static layout it generates."""
+
+    layout_seed: int
+    walls: tuple[tuple[bool, ...], ...]  # walls[y][x]; the door cell is not a wall
+    door: Cell
+    door_color: str
+    key: Cell  # where the key starts
+    goal: Cell
+    agent_start: Cell
+    agent_start_dir: int
+
+    @property
+    def start_state(self) -> DoorKeyState:
+        """The world-model state right after ``reset(seed=layout_seed)``."""
+        return (*self.agent_start, self.agent_start_dir, False, self.key, DOOR_LOCKED)
+
+
+class DoorKeyModel:
+    """Exact world model of one DoorKey layout over :data:`DoorKeyState` (unit step costs)."""
+
+    def __init__(self, task: DoorKeyTask) -> None:
+        self.task = task
+        self.walls = frozenset((x, y) for y, row in enumerate(task.walls) for x, wall in enumerate(row) if wall)
+        self.door = task.door
+        self.goal = task.goal
+        # Cells the key cannot be dropped on: MiniGrid drops only onto an empty cell.
+        self._no_drop = self.walls | {task.door, task.goal}
+        self._door_to_goal = abs(task.door[0] - task.goal[0]) + abs(task.door[1] - task.goal[1])
+
+    def transition(self, state: DoorKeyState, action: int) -> DoorKeyState:
+        """The state after ``action`` (any of the 6, no-ops included), as MiniGrid 3.2.0 steps."""
+        x, y, d, carrying, key, door = state
+        if action == LEFT:
+            return (x, y, (d + 3) % 4, carrying, key, door)
+        if action == RIGHT:
+            return (x, y, (d + 1) % 4, carrying, key, door)
+        front = (x + DIR_DX[d], y + DIR_DY[d])
+        if action == FORWARD:
+            if front in self.walls or front == key or (front == self.door and door != DOOR_OPEN):
+                return state
+            return (front[0], front[1], d, carrying, key, door)
+        if action == PICKUP:
+            if front == key:  # key is None while carried
+                return (x, y, d, True, None, door)
+            return state
+        if action == DROP:
+            if carrying and front not in self._no_drop:
+                return (x, y, d, False, front, door)
+            return state
+        if action == TOGGLE:
+            if front != self.door:
+                return state
+            if door == DOOR_LOCKED:
+                return (x, y, d, carrying, key, DOOR_OPEN) if carrying else state
+            return (x, y, d, carrying, key, DOOR_CLOSED if door == DOOR_OPEN else DOOR_OPEN)
+        raise ValueError(f"doorkey: action must be an integer in [0, {NUM_ACTIONS - 1}], got {action!r}")
+
+    def successors(self, state: DoorKeyState) -> list[tuple[int, DoorKeyState]]:
+        """``(action, next_state)`` for the actions that change the state, in action order."""
+        out = []
+        for action in range(NUM_ACTIONS):
+            child = self.transition(state, action)
+            if child != state:
+                out.append((action, child))
+        return out
+
+    def is_goal(self, state: DoorKeyState) -> bool:
+        return (state[0], state[1]) == self.goal
+
+    def heuristic(self, state: DoorKeyState) -> float:
+        """Staged lower bound on the steps to the goal (module docstring)."""
+        x, y, _, carrying, _, door = state
+        gx, gy = self.goal
+        if x >= self.door[0]:
+            return float(abs(x - gx) + abs(y - gy))
+        # Left of the wall every path passes through the door cell and needs the door open.
+        to_door = (self.door[0] - x) + abs(y - self.door[1])
+        if door == DOOR_LOCKED:
+            stage = 1 if carrying else 2
+        else:
+            stage = 1 if door == DOOR_CLOSED else 0
+        return float(to_door + self._door_to_goal + stage)
+
+
+class DoorKeyEnv(TaskEnv[DoorKeyState]):
+    __doc__ = __doc__
+
+    name: ClassVar[str] = "doorkey"
+    default_max_steps: ClassVar[int] = 250
+    distance_scale: ClassVar[float] = 12.0  # mean distance at the 20 default starts (optimal plan: 17.9)
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
+        super().__init__(config, render_mode)
+        self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
+        self._minigrid = _make_minigrid()
+        self._models: dict[int, DoorKeyModel] = {}
+        self._static_obs: dict[int, np.ndarray] = {}
+        self._key: Key | None = None
+        self._door: Door | None = None
+
+    @classmethod
+    def generate_tasks(cls, rng: np.random.Generator, count: int) -> list[DoorKeyTask]:
+        minigrid = _make_minigrid()
+        seeds: list[int] = []
+        while len(seeds) < count:
+            seed = int(rng.integers(2**31))
+            if seed not in seeds:
+                seeds.append(seed)
+        return [_read_layout(minigrid, seed) for seed in seeds]
+
+    def model_for(self, task: int, variant: int) -> DoorKeyModel:
+        if task not in self._models:
+            self._models[task] = DoorKeyModel(self.tasks[task])
+        return self._models[task]
+
+    def _load(self, task: int, variant: int) -> None:
+        spec = self.tasks[task]
+        self._minigrid.reset(seed=spec.layout_seed)
+        self._key = self._minigrid.grid.get(*spec.key)
+        self._door = self._minigrid.grid.get(*spec.door)
+        assert isinstance(self._key, Key) and isinstance(self._door, Door) and self.state == spec.start_state, (
+            f"doorkey: MiniGrid seed {spec.layout_seed} no longer generates task {task}'s layout; "
+            "the task set was built with minigrid 3.2.0"
+        )
+        if task not in self._static_obs:
+            self._static_obs[task] = _static_observation(spec)
+
+    def _apply(self, action: int) -> None:
+        self._minigrid.step(action)  # MiniGrid's reward and termination are ignored
+
+    @property
+    def state(self) -> DoorKeyState:
+        env = self._minigrid
+        key, door = self._key, self._door
+        assert key is not None and door is not None, "doorkey: call reset() first"
+        carrying = env.carrying is key
+        key_pos = None if carrying else (int(key.cur_pos[0]), int(key.cur_pos[1]))
+        door_state = DOOR_OPEN if door.is_open else (DOOR_LOCKED if door.is_locked else DOOR_CLOSED)
+        return (
+            int(env.agent_pos[0]),
+            int(env.agent_pos[1]),
+            int(env.agent_dir),
+            carrying,
+            key_pos,
+            door_state,
+        )
+
+    def is_success(self) -> bool:
+        cell = self._minigrid.grid.get(*self._minigrid.agent_pos)
+        return cell is not None and cell.type == "goal"
+
+    def distance_to_goal(self) -> float:
+        """The world model's staged heuristic (module docstring) at the current state."""
+        return self.world_model().heuristic(self.state)
+
+    def observation(self) -> np.ndarray:
+        x, y, d, carrying, key, door = self.state
+        obs = self._static_obs[self.task_index].copy()
+        dx, dy = self.tasks[self.task_index].door
+        obs[DOOR_CHANNEL[door] * SIZE * SIZE + dy * SIZE + dx] = 1.0
+        if key is not None:
+            obs[KEY_CH * SIZE * SIZE + key[1] * SIZE + key[0]] = 1.0
+        obs[AGENT_CH * SIZE * SIZE + y * SIZE + x] = 1.0
+        obs[DIR_OFFSET + d] = 1.0
+        obs[CARRYING_OFFSET] = float(carrying)
+        return obs
+
+    state_size: ClassVar[int] = 7
+
+    def encode_state(self, state: DoorKeyState) -> list[int]:
+        x, y, d, carrying, key, door = state
+        kx, ky = key if key is not None else (-1, -1)
+        return [x, y, d, int(carrying), kx, ky, door]
+
+    def decode_state(self, values: list[int]) -> DoorKeyState:
+        x, y, d, carrying, kx, ky, door = values
+        inside = 0 < x < SIZE - 1 and 0 < y < SIZE - 1
+        if not inside or d not in range(4) or carrying not in (0, 1) or door not in (0, 1, 2):
+            raise ValueError(
+                f"doorkey: state [x, y, dir, carrying, key_x, key_y, door] out of range: {values} "
+                f"(x, y in [1, {SIZE - 2}], dir in 0..3, carrying 0/1, door 0 open/1 closed/2 locked)"
+            )
+        if bool(carrying) != ((kx, ky) == (-1, -1)):
+            raise ValueError(f"doorkey: key position must be (-1, -1) exactly when carried, got {values}")
+        return (x, y, d, bool(carrying), None if carrying else (kx, ky), door)
+
+    def render(self) -> np.ndarray:
+        """MiniGrid's own full-grid RGB frame, ``(128, 128, 3)`` uint8 (16 pixels per cell)."""
+        return self._minigrid.get_frame(highlight=False, tile_size=16)
+
+
+class _BlindMiniGridDoorKey(MiniGridDoorKey):
+    """MiniGrid's DoorKey with its egocentric 7 x 7 view switched off; the dynamics are inherited.
+
+    ``step`` and ``reset`` return None as MiniGrid's observation. That view is never read here
+    (the env builds its own full-grid observation) and costs about 0.6 ms of a 0.65 ms step.
+    """
+
+    def gen_obs(self) -> None:  # type: ignore[override]
+        return None
+
+
+def _make_minigrid() -> MiniGridDoorKey:
+    return _BlindMiniGridDoorKey(size=SIZE, max_steps=MINIGRID_MAX_STEPS)
+
+
+def _read_layout(minigrid: MiniGridDoorKey, seed: int) -> DoorKeyTask:
+    minigrid.reset(seed=seed)
+    grid = minigrid.grid
+    walls = tuple(tuple(_cell_type(grid.get(x, y)) == "wall" for x in range(SIZE)) for y in range(SIZE))
+    found: dict[str, tuple[Cell, object]] = {}
+    for y in range(SIZE):
+        for x in range(SIZE):
+            obj = grid.get(x, y)
+            if obj is not None and obj.type in ("door", "key", "goal"):
+                assert obj.type not in found, f"doorkey: seed {seed} has two {obj.type}s"
+                found[obj.type] = ((x, y), obj)
+    assert set(found) == {"door", "key", "goal"}, f"doorkey: seed {seed} lacks one of door/key/goal"
+    door = found["door"][1]
+    key = found["key"][1]
+    assert isinstance(door, Door) and door.is_locked, f"doorkey: seed {seed} door does not start locked"
+    # The model assumes the one key opens the one door.
+    assert isinstance(key, Key) and key.color == door.color, f"doorkey: seed {seed} key does not fit the door"
+    return DoorKeyTask(
+        layout_seed=seed,
+        walls=walls,
+        door=found["door"][0],
+        door_color=door.color,
+        key=found["key"][0],
+        goal=found["goal"][0],
+        agent_start=(int(minigrid.agent_pos[0]), int(minigrid.agent_pos[1])),
+        agent_start_dir=int(minigrid.agent_dir),
+    )
+
+
+def _cell_type(obj: object) -> str | None:
+    return None if obj is None else obj.type  # type: ignore[attr-defined]
+
+
+def _static_observation(task: DoorKeyTask) -> np.ndarray:
+    # The parts of the observation that never change within a task: walls and goal.
+    obs = np.zeros(OBS_SIZE, dtype=np.float32)
+    image = obs[:GRID_OBS].reshape(len(CHANNELS), SIZE, SIZE)
+    image[WALL_CH] = np.array(task.walls, dtype=np.float32)
+    image[GOAL_CH, task.goal[1], task.goal[0]] = 1.0
+    return obs

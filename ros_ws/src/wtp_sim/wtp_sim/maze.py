@@ -1,0 +1,191 @@
+"""Maze: reach a goal cell in a random-obstacle gridworld.
+
+Spec
+----
+* Grid: 11 x 11 cells, the border is wall; interior cells are wall with probability 0.3, and
+  only the largest 4-connected open region is kept open.
+* Task: one layout with 5 start/goal variants; start and goal are open cells whose shortest
+  path length is between 6 and 16 steps. 20 layouts by default.
+* Action space: ``Discrete(4)``: 0 up, 1 right, 2 down, 3 left. Moving into a wall does nothing.
+* Observation (reactive policy): an image of the whole maze, ``float32`` array of shape
+  ``(3, 11, 11)`` with channels (wall, agent, goal), values in {0, 1}.
+* Reward: -1 per step. Termination: the agent is on the goal. Truncation: 100 steps.
+* Distance feature: Manhattan distance from the agent to the goal (no search).
+* World model: state ``(row, col)``; heuristic = Manhattan distance (consistent).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from wtp_sim.base import TaskEnv
+from wtp_sim.render import grid_image
+
+SIZE = 11
+WALL_PROBABILITY = 0.3
+NUM_VARIANTS = 5
+MIN_PATH, MAX_PATH = 6, 16
+MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))  # up, right, down, left
+
+Cell = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class MazeTask:
+    """One maze layout and its start/goal variants."""
+
+    walls: tuple[tuple[bool, ...], ...]
+    variants: tuple[tuple[Cell, Cell], ...]  # (start, goal) pairs
+
+
+class MazeModel:
+    """Exact world model of one maze variant. State: the agent's ``(row, col)``."""
+
+    def __init__(self, walls: tuple[tuple[bool, ...], ...], goal: Cell) -> None:
+        self.walls = walls
+        self.goal = goal
+
+    def successors(self, state: Cell) -> list[tuple[int, Cell]]:
+        r, c = state
+        out = []
+        for action, (dr, dc) in enumerate(MOVES):
+            if not self.walls[r + dr][c + dc]:
+                out.append((action, (r + dr, c + dc)))
+        return out
+
+    def is_goal(self, state: Cell) -> bool:
+        return state == self.goal
+
+    def heuristic(self, state: Cell) -> float:
+        return float(abs(state[0] - self.goal[0]) + abs(state[1] - self.goal[1]))
+
+
+def shortest_distances(walls: np.ndarray, source: Cell) -> dict[Cell, int]:
+    """Breadth-first distances from ``source`` over open cells."""
+    dist = {source: 0}
+    queue = deque([source])
+    while queue:
+        r, c = queue.popleft()
+        for dr, dc in MOVES:
+            nxt = (r + dr, c + dc)
+            if not walls[nxt] and nxt not in dist:
+                dist[nxt] = dist[(r, c)] + 1
+                queue.append(nxt)
+    return dist
+
+
+class MazeEnv(TaskEnv[Cell]):
+    __doc__ = __doc__
+
+    name: ClassVar[str] = "maze"
+    default_max_steps: ClassVar[int] = 100
+    distance_scale: ClassVar[float] = 2.0 * (SIZE - 2)
+
+    def __init__(self, config=None, render_mode=None) -> None:
+        super().__init__(config, render_mode)
+        self.action_space = gym.spaces.Discrete(4)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(3, SIZE, SIZE), dtype=np.float32)
+        self._walls = np.ones((SIZE, SIZE), dtype=bool)
+        self._agent = np.zeros(2, dtype=np.int64)
+        self._goal = np.zeros(2, dtype=np.int64)
+        self._models: dict[tuple[int, int], MazeModel] = {}
+
+    @classmethod
+    def generate_tasks(cls, rng: np.random.Generator, count: int) -> list[MazeTask]:
+        tasks = []
+        while len(tasks) < count:
+            task = _random_layout(rng)
+            if task is not None:
+                tasks.append(task)
+        return tasks
+
+    def num_variants(self, task: int) -> int:
+        return len(self.tasks[task].variants)
+
+    def model_for(self, task: int, variant: int) -> MazeModel:
+        key = (task, variant)
+        if key not in self._models:
+            self._models[key] = MazeModel(self.tasks[task].walls, self.tasks[task].variants[variant][1])
+        return self._models[key]
+
+    def _load(self, task: int, variant: int) -> None:
+        spec = self.tasks[task]
+        self._walls = np.array(spec.walls, dtype=bool)
+        start, goal = spec.variants[variant]
+        self._agent = np.array(start, dtype=np.int64)
+        self._goal = np.array(goal, dtype=np.int64)
+
+    def _apply(self, action: int) -> None:
+        target = self._agent + np.array(MOVES[action])
+        if not self._walls[target[0], target[1]]:
+            self._agent = target
+
+    @property
+    def state(self) -> Cell:
+        return (int(self._agent[0]), int(self._agent[1]))
+
+    def is_success(self) -> bool:
+        return bool(np.array_equal(self._agent, self._goal))
+
+    def distance_to_goal(self) -> float:
+        return float(np.abs(self._agent - self._goal).sum())
+
+    def observation(self) -> np.ndarray:
+        image = np.zeros((3, SIZE, SIZE), dtype=np.float32)
+        image[0] = self._walls
+        image[1, self._agent[0], self._agent[1]] = 1.0
+        image[2, self._goal[0], self._goal[1]] = 1.0
+        return image
+
+    state_size: ClassVar[int] = 2
+
+    def encode_state(self, state: Cell) -> list[int]:
+        return [state[0], state[1]]
+
+    def decode_state(self, values: list[int]) -> Cell:
+        r, c = values
+        if not (0 < r < SIZE - 1 and 0 < c < SIZE - 1):
+            raise ValueError(f"maze: agent cell must lie in [1, {SIZE - 2}] x [1, {SIZE - 2}], got {(r, c)}")
+        return (r, c)
+
+    def render(self) -> np.ndarray:
+        """RGB image, 16 pixels per cell: walls grey, agent blue, goal green."""
+        return grid_image(self._walls, [(self._goal, (40, 170, 60)), (self._agent, (40, 90, 220))])
+
+
+def _random_layout(rng: np.random.Generator) -> MazeTask | None:
+    walls = np.ones((SIZE, SIZE), dtype=bool)
+    walls[1:-1, 1:-1] = rng.random((SIZE - 2, SIZE - 2)) < WALL_PROBABILITY
+    open_cells = [tuple(map(int, rc)) for rc in np.argwhere(~walls)]
+    if not open_cells:
+        return None
+    # Keep the largest connected region so that every open cell is reachable.
+    best: dict[Cell, int] = {}
+    seen: set[Cell] = set()
+    for cell in open_cells:
+        if cell not in seen:
+            region = shortest_distances(walls, cell)
+            seen.update(region)
+            if len(region) > len(best):
+                best = region
+    walls[:] = True
+    for cell in best:
+        walls[cell] = False
+    cells = sorted(best)
+    variants: list[tuple[Cell, Cell]] = []
+    for _ in range(50 * NUM_VARIANTS):
+        start = cells[int(rng.integers(len(cells)))]
+        dist = shortest_distances(walls, start)
+        goals = [c for c in cells if MIN_PATH <= dist[c] <= MAX_PATH]
+        if goals:
+            pair = (start, goals[int(rng.integers(len(goals)))])
+            if pair not in variants:
+                variants.append(pair)
+        if len(variants) == NUM_VARIANTS:
+            return MazeTask(tuple(tuple(bool(v) for v in row) for row in walls), tuple(variants))
+    return None

@@ -1,0 +1,148 @@
+"""Command line: ``python -m training {reproduce,evaluate} ...`` (``--help`` on each).
+
+Every bad input (unknown env, out-of-range setting, missing or corrupt file) ends with a
+one-line ``error: ...`` naming what was wrong and what is valid, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from training.config import ConfigError, ExperimentConfig
+from training.pipeline import ArtefactError, evaluate, load_meta_policy, make_meta_env, set_single_thread
+from training.reproduce import reproduce
+from training.stats import table1, table2
+from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfigError
+from wtp_planner import PlannerInputError
+from wtp_reactive import ModelFileError, load_ensemble
+from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name
+
+USER_ERRORS = (
+    ConfigError,
+    ArtefactError,
+    ModelFileError,
+    MetaConfigError,
+    EnvConfigError,
+    UnknownEnvError,
+    PlannerInputError,
+)
+
+
+def _env_list(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("give at least one env name")
+    for name in names:
+        try:
+            check_env_name(name)
+        except UnknownEnvError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return names
+
+
+def _horizons(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"horizons must be three integers like 5,10,15, got {text!r}") from None
+
+
+def _add_config_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--alpha", type=float, default=0.5, help="planning cost per unit of horizon (>= 0)")
+    parser.add_argument("--noise", type=float, default=0.0, help="action noise epsilon in [0, 1]")
+    parser.add_argument("--id-fraction", type=float, default=0.5, help="fraction of ID tasks in [0, 1]")
+    parser.add_argument("--history", type=int, default=4, help="meta-observations stacked (n)")
+    parser.add_argument("--ablation", default="none", help=f"one of {', '.join(ABLATIONS)}")
+    parser.add_argument("--timesteps", type=int, default=None, help="PPO meta-steps (default: per-env budget)")
+    parser.add_argument("--horizons", type=_horizons, default=None, help="short,medium,long plan horizons")
+    parser.add_argument("--planning-cost", default="alpha", help="alpha or latency")
+    parser.add_argument("--control-period", type=float, default=0.05, help="seconds per world step (latency mode)")
+    parser.add_argument("--episodes", type=int, default=300, help="evaluation episodes per seed and method")
+
+
+def _config(args: argparse.Namespace, env: str) -> ExperimentConfig:
+    return ExperimentConfig(
+        env=env,
+        alpha=args.alpha,
+        noise=args.noise,
+        id_fraction=args.id_fraction,
+        history=args.history,
+        ablation=args.ablation,
+        timesteps=args.timesteps,
+        horizons=args.horizons,
+        planning_cost=args.planning_cost,
+        control_period=args.control_period,
+        episodes=args.episodes,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m training", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    rep = sub.add_parser("reproduce", help="train and evaluate envs x seeds; write summary.json and the tables")
+    rep.add_argument("--envs", type=_env_list, default=["boxpush", "doorkey", "maze"], help="comma-separated env names")
+    rep.add_argument("--seeds", type=int, default=5, help="number of seeds (0 .. N-1)")
+    rep.add_argument("--out", type=Path, default=Path("results"), help="results folder")
+    rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
+    rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_config_args(rep)
+
+    ev = sub.add_parser("evaluate", help="evaluate a saved meta-policy against the fixed baselines")
+    ev.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
+    ev.add_argument("--meta-policy", type=Path, required=True, help="meta_policy.zip")
+    ev.add_argument("--ensemble", type=Path, required=True, help="reactive ensemble .pt")
+    ev.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    _add_config_args(ev)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "reproduce":
+            if args.seeds < 1:
+                raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
+            configs = [_config(args, env) for env in args.envs]
+            summaries = reproduce(configs, list(range(args.seeds)), args.out, args.workers, not args.no_progress)
+            print(table1(summaries))
+            print(table2(summaries))
+            print(f"wrote {args.out / 'table1.md'}, {args.out / 'table2.md'} and <env>/summary.json")
+        elif args.command == "evaluate":
+            set_single_thread()
+            cfg = _config(args, args.env)
+            ensemble, _ = load_ensemble(args.ensemble)
+            model = load_meta_policy(args.meta_policy)
+            env = make_meta_env(cfg, ensemble)
+            if model.observation_space.shape != env.observation_space.shape:
+                raise ArtefactError(
+                    f"{args.meta_policy} expects meta-observations of shape {model.observation_space.shape}, "
+                    f"but --ablation {cfg.ablation} --history {cfg.history} gives {env.observation_space.shape}"
+                )
+            rows = {
+                "meta": evaluate(env, lambda o: int(model.predict(o, deterministic=True)[0]), cfg.episodes, args.seed)
+            }
+            for option, name in enumerate(OPTIONS):
+                rows[name] = evaluate(env, lambda o, k=option: k, cfg.episodes, args.seed)
+            print(
+                json.dumps(
+                    {k: {m: v[m] for m in ("mean_return", "success_rate", "option_pct")} for k, v in rows.items()},
+                    indent=2,
+                )
+            )
+    except USER_ERRORS as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: finished stages are kept; rerun the same command to continue", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

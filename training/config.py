@@ -1,0 +1,156 @@
+"""The experiment configuration: one dataclass, one line of documentation per field.
+
+A config fully determines a run (together with its seed); it is saved as ``config.json``
+beside every model and result, and its :meth:`ExperimentConfig.run_tag` names the folder the
+run lives in, so reruns with the same settings find and reuse finished work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from wtp_meta.meta_env import ABLATIONS, DEFAULT_HORIZONS, PLANNING_COST_MODES, MetaConfig
+from wtp_sim import EnvConfig, check_env_name
+
+DEFAULT_TIMESTEPS: dict[str, int] = {"boxpush": 60_000, "doorkey": 40_000, "maze": 40_000}
+"""Default PPO budget per env (meta-steps), chosen where learning curves flatten (docs/timesteps.md)."""
+
+
+class ConfigError(ValueError):
+    """An experiment setting outside its valid range."""
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything that defines one training/evaluation run of one env (the seed aside)."""
+
+    env: str = "maze"
+    """Environment name (``boxpush``, ``doorkey``, ``maze``, ...)."""
+    alpha: float = 0.5
+    """Planning cost per unit of plan horizon."""
+    noise: float = 0.0
+    """Action noise epsilon of the world env, in [0, 1]."""
+    id_fraction: float = 0.5
+    """Fraction of the 20 tasks that are in-distribution for the reactive policy, in [0, 1]."""
+    history: int = 4
+    """Meta-observations stacked in the meta-state (n)."""
+    ablation: str = "none"
+    """Meta-observation component removed: none, distance, history, previous_action, uncertainty."""
+    timesteps: int | None = None
+    """PPO meta-steps; None uses the env's default budget (DEFAULT_TIMESTEPS)."""
+    horizons: tuple[int, int, int] | None = None
+    """Short/medium/long plan horizons; None uses the paper's table for the env."""
+    planning_cost: str = "alpha"
+    """Planning cost mode: alpha (alpha * k) or latency (measured time / control_period)."""
+    control_period: float = 0.05
+    """Seconds per world step in latency mode."""
+    demo_steps: int = 10_000
+    """Planner-labelled states collected from ID tasks for behaviour cloning."""
+    demo_deviation: float = 0.25
+    """Probability of a random executed action during demonstration rollouts."""
+    bc_epochs: int = 30
+    """Behaviour-cloning epochs."""
+    bc_batch_size: int = 64
+    """Behaviour-cloning minibatch size."""
+    members: int = 4
+    """Ensemble size M."""
+    episodes: int = 300
+    """Evaluation episodes per seed and method."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form settings of later experiments (kept in config.json, not in the run tag)."""
+
+    def __post_init__(self) -> None:
+        try:
+            check_env_name(self.env)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if self.horizons is None:
+            object.__setattr__(self, "horizons", DEFAULT_HORIZONS[self.env])
+        else:
+            object.__setattr__(self, "horizons", tuple(self.horizons))
+        if self.timesteps is None:
+            object.__setattr__(self, "timesteps", DEFAULT_TIMESTEPS.get(self.env, 50_000))
+        if not (isinstance(self.timesteps, int) and self.timesteps > 0):
+            raise ConfigError(f"timesteps must be a positive integer, got {self.timesteps!r}")
+        if not (isinstance(self.episodes, int) and self.episodes > 0):
+            raise ConfigError(f"episodes must be a positive integer, got {self.episodes!r}")
+        if not (isinstance(self.demo_steps, int) and self.demo_steps >= 0):
+            raise ConfigError(f"demo_steps must be a non-negative integer, got {self.demo_steps!r}")
+        if not 0.0 <= self.demo_deviation <= 1.0:
+            raise ConfigError(f"demo_deviation must be in [0, 1], got {self.demo_deviation!r}")
+        if self.ablation not in ABLATIONS:
+            raise ConfigError(f"ablation must be one of {', '.join(ABLATIONS)}; got {self.ablation!r}")
+        if self.planning_cost not in PLANNING_COST_MODES:
+            raise ConfigError(
+                f"planning_cost must be one of {', '.join(PLANNING_COST_MODES)}; got {self.planning_cost!r}"
+            )
+        try:  # the component configs validate their own fields with clear messages
+            self.env_config()
+            self.meta_config()
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
+    def env_config(self, noise: float | None = None) -> EnvConfig:
+        """The world-env settings (``noise`` overrides the action noise, e.g. 0 for demonstrations)."""
+        return EnvConfig(id_fraction=self.id_fraction, noise=self.noise if noise is None else noise)
+
+    def meta_config(self) -> MetaConfig:
+        """The meta-MDP settings."""
+        return MetaConfig(
+            alpha=self.alpha,
+            horizons=self.horizons,  # type: ignore[arg-type]
+            history=self.history,
+            ablation=self.ablation,
+            planning_cost=self.planning_cost,
+            control_period=self.control_period,
+        )
+
+    def demo_tag(self) -> str:
+        """Names the demonstration set (what it depends on)."""
+        return f"id{self.id_fraction:.2f}_n{self.demo_steps}_dev{self.demo_deviation:.2f}"
+
+    def ensemble_tag(self, seed: int) -> str:
+        """Names a pretrained ensemble (demonstrations, BC settings, seed)."""
+        return f"{self.demo_tag()}_e{self.bc_epochs}_b{self.bc_batch_size}_m{self.members}_seed{seed}"
+
+    def run_tag(self) -> str:
+        """Names the meta-policy run folder: every setting that changes training."""
+        parts = [
+            f"alpha{self.alpha:g}",
+            f"noise{self.noise:g}",
+            f"id{self.id_fraction:g}",
+            f"h{self.history}",
+            self.ablation,
+            f"t{self.timesteps}",
+        ]
+        if self.planning_cost != "alpha":
+            parts.append(f"latency{self.control_period:g}")
+        if tuple(self.horizons) != DEFAULT_HORIZONS[self.env]:  # type: ignore[arg-type]
+            parts.append("k" + "-".join(map(str, self.horizons)))  # type: ignore[arg-type]
+        if (self.demo_steps, self.demo_deviation, self.bc_epochs, self.bc_batch_size, self.members) != (
+            10_000,
+            0.25,
+            30,
+            64,
+            4,
+        ):
+            parts.append(self.ensemble_tag(0).rsplit("_seed", 1)[0])
+        return "_".join(parts)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = dataclasses.asdict(self)
+        data["horizons"] = list(self.horizons)  # type: ignore[arg-type]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown config keys {unknown}; valid keys: {', '.join(sorted(known))}")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> ExperimentConfig:
+        return dataclasses.replace(self, **changes)

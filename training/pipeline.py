@@ -1,0 +1,281 @@
+"""The stages of one experiment, each resumable: demonstrations -> ensemble -> meta-policy -> evaluation.
+
+Folder layout under ``out`` (every file written atomically, with its config beside it)::
+
+    <env>/demos/<demo_tag>.npz                  planner demonstrations (shared by seeds)
+    <env>/ensembles/<ensemble_tag>.pt           pretrained reactive ensemble of one seed
+    <env>/ensembles/<ensemble_tag>.json         its uncertainty report and BC losses
+    <env>/runs/<run_tag>/seed_<s>/meta_policy.zip   PPO meta-policy
+    <env>/runs/<run_tag>/seed_<s>/config.json       config and seed of the run
+    <env>/runs/<run_tag>/seed_<s>/train.json        learning curve (episode returns)
+    <env>/runs/<run_tag>/seed_<s>/eval.json         evaluation of the meta-policy and the baselines
+
+A stage whose output exists (and, for runs, whose saved config equals the requested one) is
+skipped, so an interrupted reproduction continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.config import ExperimentConfig
+from wtp_meta.atomic import write_json, write_with
+from wtp_meta.meta_env import OPTIONS, MetaEnv
+from wtp_meta.pretrain import Demonstrations, Expert, collect_demonstrations, pretrain_ensemble, uncertainty_report
+from wtp_reactive import BCConfig, ReactiveEnsemble, load_ensemble, save_ensemble
+from wtp_sim import make_env
+
+log = logging.getLogger(__name__)
+
+HELD_OUT_STEPS = 1_000
+"""Held-out ID and OOD states used to report the ensemble's uncertainty."""
+
+
+class ArtefactError(RuntimeError):
+    """A saved artefact that is unreadable or belongs to a different config."""
+
+
+def set_single_thread() -> None:
+    """One torch thread per process: faster than two here, and seeds run in parallel instead."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+# -- demonstrations ---------------------------------------------------------------------------
+
+
+def demos_path(out: Path, cfg: ExperimentConfig) -> Path:
+    return out / cfg.env / "demos" / f"{cfg.demo_tag()}.npz"
+
+
+def ensure_demonstrations(out: Path, cfg: ExperimentConfig) -> dict[str, Demonstrations]:
+    """Training (ID), held-out ID and held-out OOD demonstrations; collected once per demo tag."""
+    path = demos_path(out, cfg)
+    if path.exists():
+        try:
+            with np.load(path) as data:
+                return {
+                    split: Demonstrations(data[f"{split}_obs"], data[f"{split}_actions"], data[f"{split}_tasks"])
+                    for split in ("train", "held_out_id", "held_out_ood")
+                }
+        except Exception as exc:
+            raise ArtefactError(f"demonstration file {path} is corrupt ({exc}); delete it to re-collect") from exc
+    env = make_env(cfg.env, cfg.env_config(noise=0.0))
+    id_tasks = list(env.in_distribution_tasks)
+    ood_tasks = [t for t in range(len(env.tasks)) if t not in id_tasks]
+    expert = Expert()
+    splits = {
+        "train": collect_demonstrations(env, id_tasks, cfg.demo_steps, 0, cfg.demo_deviation, expert),
+        "held_out_id": collect_demonstrations(env, id_tasks, HELD_OUT_STEPS, 1, cfg.demo_deviation, expert),
+        "held_out_ood": collect_demonstrations(env, ood_tasks, HELD_OUT_STEPS, 2, cfg.demo_deviation, expert),
+    }
+    arrays = {}
+    for split, demos in splits.items():
+        arrays.update(
+            {f"{split}_obs": demos.observations, f"{split}_actions": demos.actions, f"{split}_tasks": demos.tasks}
+        )
+    write_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+    return splits
+
+
+# -- reactive ensemble ------------------------------------------------------------------------
+
+
+def ensemble_path(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
+    return out / cfg.env / "ensembles" / f"{cfg.ensemble_tag(seed)}.pt"
+
+
+def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[ReactiveEnsemble, dict[str, Any]]:
+    """The seed's pretrained ensemble and its report, behaviour-cloning it if missing."""
+    path = ensemble_path(out, cfg, seed)
+    report_path = path.with_suffix(".json")
+    if path.exists() and report_path.exists():
+        ensemble, _ = load_ensemble(path)
+        return ensemble, json.loads(report_path.read_text())
+    demos = ensure_demonstrations(out, cfg)
+    env = make_env(cfg.env, cfg.env_config(noise=0.0))
+    t0 = time.perf_counter()
+    bc = BCConfig(epochs=cfg.bc_epochs, batch_size=cfg.bc_batch_size)
+    net, losses = pretrain_ensemble(env, demos["train"], seed=seed, bc=bc, members=cfg.members)
+    ensemble = ReactiveEnsemble(net)
+    report = uncertainty_report(ensemble, demos["held_out_id"], demos["held_out_ood"])
+    report.update(
+        env=cfg.env,
+        seed=seed,
+        train_states=len(demos["train"]),
+        bc_losses=losses,
+        bc_wall_time_s=time.perf_counter() - t0,
+        ensemble_tag=cfg.ensemble_tag(seed),
+    )
+    save_ensemble(net, path, metadata={"env": cfg.env, "seed": seed, "tag": cfg.ensemble_tag(seed)})
+    write_json(report_path, report)
+    return ensemble, report
+
+
+# -- meta-policy ------------------------------------------------------------------------------
+
+
+def run_dir(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
+    return out / cfg.env / "runs" / cfg.run_tag() / f"seed_{seed}"
+
+
+def make_meta_env(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, **kwargs: Any) -> MetaEnv:
+    """The meta-MDP of ``cfg`` around a fresh world env."""
+    return MetaEnv(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config(), **kwargs)
+
+
+def _check_saved_config(folder: Path, cfg: ExperimentConfig, seed: int) -> bool:
+    config_path = folder / "config.json"
+    if not config_path.exists():
+        return False
+    saved = json.loads(config_path.read_text())
+    if saved.get("config") != cfg.to_dict() or saved.get("seed") != seed:
+        raise ArtefactError(f"{config_path} belongs to a different config; remove {folder} or choose another --out")
+    return True
+
+
+def ensure_meta_policy(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble):
+    """The seed's trained PPO meta-policy, training it (and saving it with its config) if missing."""
+    from stable_baselines3 import PPO
+
+    folder = run_dir(out, cfg, seed)
+    model_path = folder / "meta_policy.zip"
+    if model_path.exists() and _check_saved_config(folder, cfg, seed):
+        return load_meta_policy(model_path)
+    (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
+    env = make_meta_env(cfg, ensemble)
+    env.reset(seed=seed)
+    curve = _EpisodeLog()
+    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=cfg.timesteps, callback=curve.callback())
+    wall = time.perf_counter() - t0
+    write_with(model_path, lambda tmp: model.save(tmp))
+    write_json(
+        folder / "train.json",
+        {
+            "seed": seed,
+            "timesteps": cfg.timesteps,
+            "wall_time_s": wall,
+            "steps_per_s": cfg.timesteps / wall,
+            "plan_cache": {"hits": env.plans.hits, "misses": env.plans.misses},
+            "episodes": curve.records,
+        },
+    )
+    write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
+    return model
+
+
+def load_meta_policy(path: Path):
+    """Load a saved PPO meta-policy, with a clear error for a missing or corrupt file."""
+    from stable_baselines3 import PPO
+
+    if not path.is_file():
+        raise ArtefactError(f"meta-policy file not found: {path}")
+    try:
+        return PPO.load(path, device="cpu")
+    except Exception as exc:
+        raise ArtefactError(f"meta-policy file {path} is corrupt or unreadable ({type(exc).__name__}: {exc})") from exc
+
+
+class _EpisodeLog:
+    """Collects (timestep, episode return, success) of every training episode."""
+
+    def __init__(self) -> None:
+        self.records: list[list[float]] = []
+
+    def callback(self):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        log_ref = self
+
+        class _Callback(BaseCallback):
+            def _on_step(self) -> bool:
+                for info in self.locals["infos"]:
+                    summary = info.get("episode_summary")
+                    if summary is not None:
+                        log_ref.records.append(
+                            [self.num_timesteps, round(summary["return"], 3), int(summary["success"])]
+                        )
+                return True
+
+        return _Callback()
+
+
+# -- evaluation -------------------------------------------------------------------------------
+
+
+METHODS = ("meta", *OPTIONS)
+"""The meta-policy and the four fixed-option baselines (always reactive / short / medium / long)."""
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Evaluation episode seeds: the same episodes for every method of a seed (paired comparison)."""
+    return 1_000_003 * (seed + 1) + episode
+
+
+def evaluate(env: MetaEnv, choose, episodes: int, seed: int) -> dict[str, Any]:
+    """Run ``episodes`` episodes with ``choose(obs) -> option``; per-method statistics."""
+    returns, successes, steps = [], [], []
+    counts = np.zeros(len(OPTIONS), dtype=np.int64)
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=episode_seed(seed, episode))
+        while True:
+            obs, _, terminated, truncated, info = env.step(choose(obs))
+            if terminated or truncated:
+                summary = info["episode_summary"]
+                returns.append(summary["return"])
+                successes.append(summary["success"])
+                steps.append(summary["steps"])
+                counts += np.asarray(summary["option_counts"])
+                break
+    total = max(int(counts.sum()), 1)
+    return {
+        "mean_return": float(np.mean(returns)),
+        "success_rate": float(np.mean(successes)),
+        "mean_steps": float(np.mean(steps)),
+        "option_pct": {name: 100.0 * float(c) / total for name, c in zip(OPTIONS, counts, strict=True)},
+        "returns": [round(r, 4) for r in returns],
+    }
+
+
+def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:
+    """Deterministic evaluation of the meta-policy and the baselines for one seed (cached in eval.json)."""
+    folder = run_dir(out, cfg, seed)
+    path = folder / "eval.json"
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("episodes") == cfg.episodes:
+            return saved
+    env = make_meta_env(cfg, ensemble)
+    t0 = time.perf_counter()
+    methods: dict[str, Any] = {}
+    methods["meta"] = evaluate(env, lambda obs: int(model.predict(obs, deterministic=True)[0]), cfg.episodes, seed)
+    for option, name in enumerate(OPTIONS):
+        methods[name] = evaluate(env, lambda obs, o=option: o, cfg.episodes, seed)
+    result = {"seed": seed, "episodes": cfg.episodes, "wall_time_s": time.perf_counter() - t0, "methods": methods}
+    write_json(path, result)
+    return result
+
+
+def run_seed(out: Path, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
+    """All stages for one seed; returns the evaluation and the ensemble report."""
+    set_single_thread()
+    t0 = time.perf_counter()
+    ensemble, report = ensure_ensemble(out, cfg, seed)
+    model = ensure_meta_policy(out, cfg, seed, ensemble)
+    evaluation = ensure_evaluation(out, cfg, seed, ensemble, model)
+    return {
+        "env": cfg.env,
+        "seed": seed,
+        "evaluation": evaluation,
+        "ensemble": report,
+        "wall_time_s": time.perf_counter() - t0,
+    }

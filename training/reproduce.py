@@ -1,0 +1,152 @@
+"""Reproduce the paper's Table 1 and Table 2 rows: every (env, seed) through every stage, in parallel.
+
+Work is split into jobs of one (env, seed), run in worker processes (one torch thread each,
+``workers`` at a time). Demonstrations, shared by the seeds of an env, are collected first.
+Each stage skips work whose output exists, so a rerun (or a run after Ctrl-C) reuses it.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import platform
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from training.config import ExperimentConfig
+from training.pipeline import ensure_demonstrations, run_dir, run_seed, set_single_thread
+from training.stats import summarise_methods, table1, table2
+from wtp_meta.atomic import write_json, write_text
+
+log = logging.getLogger(__name__)
+
+
+def machine_description() -> str:
+    """One line naming the machine results were produced on."""
+    return (
+        f"{platform.node() or 'host'}: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+
+
+def _demos_job(out: str, cfg: ExperimentConfig) -> str:
+    set_single_thread()
+    ensure_demonstrations(Path(out), cfg)
+    return cfg.env
+
+
+def _seed_job(out: str, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
+    return run_seed(Path(out), cfg, seed)
+
+
+def reproduce(
+    configs: list[ExperimentConfig],
+    seeds: list[int],
+    out: Path,
+    workers: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every config for every seed and write ``summary.json`` per env plus the two tables.
+
+    Args:
+        configs: one experiment config per env.
+        seeds: the seeds (each seed pretrains its own ensemble and trains its own meta-policy).
+        out: results folder.
+        workers: parallel processes (default: the machine's cores; 1 runs in this process).
+        progress: show a progress bar.
+
+    Returns:
+        The summaries, in the order of ``configs``.
+    """
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    workers = max(1, workers or os.cpu_count() or 1)
+    jobs_total = len(configs) * (len(seeds) + 1)
+    bar = tqdm(total=jobs_total, desc="reproduce", unit="job", disable=not progress, dynamic_ncols=True)
+    results: dict[tuple[str, int], dict[str, Any]] = {}
+    if workers == 1:
+        for cfg in configs:
+            bar.set_postfix_str(f"{cfg.env} demos")
+            _demos_job(str(out), cfg)
+            bar.update()
+        for cfg in configs:
+            for seed in seeds:
+                bar.set_postfix_str(f"{cfg.env} seed {seed}")
+                results[(cfg.env, seed)] = _seed_job(str(out), cfg, seed)
+                bar.update()
+    else:
+        context = multiprocessing.get_context("spawn")  # no torch/OpenMP state inherited through fork
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            for future in [pool.submit(_demos_job, str(out), cfg) for cfg in configs]:
+                future.result()
+                bar.update()
+            pending: dict[Future, tuple[str, int]] = {
+                pool.submit(_seed_job, str(out), cfg, seed): (cfg.env, seed) for cfg in configs for seed in seeds
+            }
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    key = pending.pop(future)
+                    results[key] = future.result()
+                    bar.set_postfix_str(f"done {key[0]} seed {key[1]}")
+                    bar.update()
+    bar.close()
+    wall = time.perf_counter() - t0
+    summaries = [_summarise(out, cfg, seeds, [results[(cfg.env, s)] for s in seeds], wall) for cfg in configs]
+    write_text(out / "table1.md", "# Table 1: average episode return\n\n" + table1(summaries))
+    write_text(out / "table2.md", "# Table 2: meta-action percentages\n\n" + table2(summaries))
+    return summaries
+
+
+def _summarise(
+    out: Path, cfg: ExperimentConfig, seeds: list[int], runs: list[dict[str, Any]], wall: float
+) -> dict[str, Any]:
+    id_unc = [r["ensemble"]["in_distribution"]["mean_uncertainty"] for r in runs]
+    ood_unc = [r["ensemble"]["out_of_distribution"]["mean_uncertainty"] for r in runs]
+    summary = {
+        "env": cfg.env,
+        "config": {
+            "alpha": cfg.alpha,
+            "noise": cfg.noise,
+            "id_fraction": cfg.id_fraction,
+            "history": cfg.history,
+            "timesteps": cfg.timesteps,
+            "ablation": cfg.ablation,
+            "planning_cost": cfg.planning_cost,
+            "horizons": list(cfg.horizons),  # type: ignore[arg-type]
+        },
+        "full_config": cfg.to_dict(),
+        "seeds": list(seeds),
+        "episodes_per_seed": cfg.episodes,
+        "methods": summarise_methods([r["evaluation"] for r in runs]),
+        "uncertainty": {
+            "in_distribution": _mean_or_none(id_unc),
+            "out_of_distribution": _mean_or_none(ood_unc),
+            "per_seed": [
+                {"seed": r["seed"], "in_distribution": a, "out_of_distribution": b}
+                for r, a, b in zip(runs, id_unc, ood_unc, strict=True)
+            ],
+            "expert_agreement_in_distribution": _mean_or_none(
+                [r["ensemble"]["in_distribution"]["expert_agreement"] for r in runs]
+            ),
+            "expert_agreement_out_of_distribution": _mean_or_none(
+                [r["ensemble"]["out_of_distribution"]["expert_agreement"] for r in runs]
+            ),
+        },
+        "wall_time_s": wall,
+        "seed_wall_time_s": {str(r["seed"]): r["wall_time_s"] for r in runs},
+        "machine": machine_description(),
+        "run_dir": str(run_dir(out, cfg, seeds[0]).parent),
+    }
+    write_json(out / cfg.env / "summary.json", summary)
+    write_json(run_dir(out, cfg, seeds[0]).parent / "summary.json", summary)
+    return summary
+
+
+def _mean_or_none(values: list[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return sum(present) / len(present) if present else None
