@@ -14,9 +14,12 @@ from pathlib import Path
 
 from training.config import ConfigError, ExperimentConfig
 from training.pipeline import ArtefactError, evaluate, load_meta_policy, make_meta_env, set_single_thread
+from training.pipeline import ensure_recordings
 from training.reproduce import reproduce
 from training.stats import table1, table2
 from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfigError
+from wtp_meta.offline_recording import EpisodeRecorder
+from wtp_meta.recording import RecordingError
 from wtp_planner import PlannerInputError
 from wtp_reactive import ModelFileError, load_ensemble
 from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name
@@ -29,6 +32,7 @@ USER_ERRORS = (
     EnvConfigError,
     UnknownEnvError,
     PlannerInputError,
+    RecordingError,
 )
 
 
@@ -80,9 +84,16 @@ def _config(args: argparse.Namespace, env: str) -> ExperimentConfig:
     )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``error: ...``, exit 2) instead of usage + message."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m training", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="python -m training", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     rep = sub.add_parser("reproduce", help="train and evaluate envs x seeds; write summary.json and the tables")
     rep.add_argument("--envs", type=_env_list, default=["boxpush", "doorkey", "maze"], help="comma-separated env names")
@@ -90,6 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
     rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    rep.add_argument(
+        "--record-episodes",
+        type=int,
+        default=0,
+        metavar="N",
+        help="record the meta-policy's first N evaluation episodes per seed as MCAP bags in <out>/<env>/bags/",
+    )
     _add_config_args(rep)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved meta-policy against the fixed baselines")
@@ -97,6 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--meta-policy", type=Path, required=True, help="meta_policy.zip")
     ev.add_argument("--ensemble", type=Path, required=True, help="reactive ensemble .pt")
     ev.add_argument("--seed", type=int, default=0, help="evaluation seed")
+    ev.add_argument("--record", type=Path, default=None, metavar="DIR", help="record meta-policy episodes as bags in DIR")
+    ev.add_argument("--record-episodes", type=int, default=None, metavar="N", help="with --record: only the first N")
     _add_config_args(ev)
     return parser
 
@@ -108,14 +128,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "reproduce":
             if args.seeds < 1:
                 raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
+            if args.record_episodes < 0:
+                raise ConfigError(f"--record-episodes must be >= 0, got {args.record_episodes}")
             configs = [_config(args, env) for env in args.envs]
             summaries = reproduce(configs, list(range(args.seeds)), args.out, args.workers, not args.no_progress)
             print(table1(summaries))
             print(table2(summaries))
             print(f"wrote {args.out / 'table1.md'}, {args.out / 'table2.md'} and <env>/summary.json")
+            if args.record_episodes:
+                for cfg in configs:
+                    for seed in range(args.seeds):
+                        ensure_recordings(args.out, cfg, seed, args.record_episodes)
+                print(f"recorded {args.record_episodes} episode(s) per seed under {args.out}/<env>/bags/")
         elif args.command == "evaluate":
             set_single_thread()
             cfg = _config(args, args.env)
+            if args.record_episodes is not None and args.record_episodes < 0:
+                raise ConfigError(f"--record-episodes must be >= 0, got {args.record_episodes}")
             ensemble, _ = load_ensemble(args.ensemble)
             model = load_meta_policy(args.meta_policy)
             env = make_meta_env(cfg, ensemble)
@@ -124,9 +153,15 @@ def main(argv: list[str] | None = None) -> int:
                     f"{args.meta_policy} expects meta-observations of shape {model.observation_space.shape}, "
                     f"but --ablation {cfg.ablation} --history {cfg.history} gives {env.observation_space.shape}"
                 )
+            meta_env = env if args.record is None else EpisodeRecorder(env, args.record, episodes=args.record_episodes)
             rows = {
-                "meta": evaluate(env, lambda o: int(model.predict(o, deterministic=True)[0]), cfg.episodes, args.seed)
+                "meta": evaluate(
+                    meta_env, lambda o: int(model.predict(o, deterministic=True)[0]), cfg.episodes, args.seed
+                )
             }
+            if isinstance(meta_env, EpisodeRecorder):
+                meta_env.close()
+                print(f"recorded {len(meta_env.recorded)} episode(s) in {args.record}", file=sys.stderr)
             for option, name in enumerate(OPTIONS):
                 rows[name] = evaluate(env, lambda o, k=option: k, cfg.episodes, args.seed)
             print(

@@ -9,6 +9,7 @@ Folder layout under ``out`` (every file written atomically, with its config besi
     <env>/runs/<run_tag>/seed_<s>/config.json       config and seed of the run
     <env>/runs/<run_tag>/seed_<s>/train.json        learning curve (episode returns)
     <env>/runs/<run_tag>/seed_<s>/eval.json         evaluation of the meta-policy and the baselines
+    <env>/bags/<run_tag>/seed_<s>/<env>_episode_<NNNNN>/  recorded evaluation episodes (rosbag2 MCAP)
 
 A stage whose output exists (and, for runs, whose saved config equals the requested one) is
 skipped, so an interrupted reproduction continues where it stopped.
@@ -19,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,9 @@ from wtp_reactive import BCConfig, ReactiveEnsemble, load_ensemble, save_ensembl
 from wtp_sim import make_env
 
 log = logging.getLogger(__name__)
+
+Progress = Callable[[int], None]
+"""Called with the number of PPO timesteps just completed."""
 
 HELD_OUT_STEPS = 1_000
 """Held-out ID and OOD states used to report the ensemble's uncertainty."""
@@ -141,18 +146,25 @@ def _check_saved_config(folder: Path, cfg: ExperimentConfig, seed: int) -> bool:
     return True
 
 
-def ensure_meta_policy(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble):
-    """The seed's trained PPO meta-policy, training it (and saving it with its config) if missing."""
+def ensure_meta_policy(
+    out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, progress: Progress | None = None
+):
+    """The seed's trained PPO meta-policy, training it (and saving it with its config) if missing.
+
+    ``progress(timesteps)`` is called as training advances (all at once for a reused model).
+    """
     from stable_baselines3 import PPO
 
     folder = run_dir(out, cfg, seed)
     model_path = folder / "meta_policy.zip"
     if model_path.exists() and _check_saved_config(folder, cfg, seed):
+        if progress is not None:
+            progress(cfg.timesteps)
         return load_meta_policy(model_path)
     (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
     env = make_meta_env(cfg, ensemble)
     env.reset(seed=seed)
-    curve = _EpisodeLog()
+    curve = _EpisodeLog(progress)
     model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.timesteps, callback=curve.callback())
@@ -186,10 +198,13 @@ def load_meta_policy(path: Path):
 
 
 class _EpisodeLog:
-    """Collects (timestep, episode return, success) of every training episode."""
+    """Collects (timestep, episode return, success) of every training episode; reports progress."""
 
-    def __init__(self) -> None:
+    REPORT_EVERY = 1024
+
+    def __init__(self, progress: Progress | None = None) -> None:
         self.records: list[list[float]] = []
+        self.progress = progress
 
     def callback(self):
         from stable_baselines3.common.callbacks import BaseCallback
@@ -204,6 +219,8 @@ class _EpisodeLog:
                         log_ref.records.append(
                             [self.num_timesteps, round(summary["return"], 3), int(summary["success"])]
                         )
+                if log_ref.progress is not None and self.num_timesteps % log_ref.REPORT_EVERY == 0:
+                    log_ref.progress(log_ref.REPORT_EVERY)
                 return True
 
         return _Callback()
@@ -265,12 +282,12 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
     return result
 
 
-def run_seed(out: Path, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
+def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | None = None) -> dict[str, Any]:
     """All stages for one seed; returns the evaluation and the ensemble report."""
     set_single_thread()
     t0 = time.perf_counter()
     ensemble, report = ensure_ensemble(out, cfg, seed)
-    model = ensure_meta_policy(out, cfg, seed, ensemble)
+    model = ensure_meta_policy(out, cfg, seed, ensemble, progress)
     evaluation = ensure_evaluation(out, cfg, seed, ensemble, model)
     return {
         "env": cfg.env,
@@ -279,3 +296,31 @@ def run_seed(out: Path, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
         "ensemble": report,
         "wall_time_s": time.perf_counter() - t0,
     }
+
+
+# -- recordings -------------------------------------------------------------------------------
+
+
+def bags_dir(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
+    return out / cfg.env / "bags" / cfg.run_tag() / f"seed_{seed}"
+
+
+def ensure_recordings(out: Path, cfg: ExperimentConfig, seed: int, episodes: int) -> list[Path]:
+    """Bags of the first ``episodes`` evaluation episodes of the seed's meta-policy (recording the missing ones).
+
+    The episodes are those of :func:`evaluate` (same reset seeds, deterministic policy), one
+    bag each (docs/recording.md); existing bags are kept, so an interrupted run resumes.
+    """
+    from wtp_meta.offline_recording import record_episodes
+    from wtp_meta.recording import episode_bag_path
+
+    folder = bags_dir(out, cfg, seed)
+    paths = [episode_bag_path(folder, cfg.env, episode) for episode in range(episodes)]
+    if all(path.exists() for path in paths):
+        return paths
+    ensemble, _ = ensure_ensemble(out, cfg, seed)
+    model = ensure_meta_policy(out, cfg, seed, ensemble)
+    env = make_meta_env(cfg, ensemble)
+    seeds = [episode_seed(seed, episode) for episode in range(episodes)]
+    record_episodes(env, lambda obs: int(model.predict(obs, deterministic=True)[0]), folder, seeds, skip_existing=True)
+    return paths

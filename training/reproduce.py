@@ -39,8 +39,19 @@ def _demos_job(out: str, cfg: ExperimentConfig) -> str:
     return cfg.env
 
 
-def _seed_job(out: str, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
-    return run_seed(Path(out), cfg, seed)
+class _QueueProgress:
+    """Forwards a worker's PPO progress to the parent's progress bar (picklable)."""
+
+    def __init__(self, queue, label: str) -> None:
+        self.queue, self.label = queue, label
+
+    def __call__(self, timesteps: int) -> None:
+        self.queue.put((self.label, timesteps))
+
+
+def _seed_job(out: str, cfg: ExperimentConfig, seed: int, queue=None) -> dict[str, Any]:
+    progress = _QueueProgress(queue, f"{cfg.env} seed {seed}") if queue is not None else None
+    return run_seed(Path(out), cfg, seed, progress)
 
 
 def reproduce(
@@ -57,7 +68,7 @@ def reproduce(
         seeds: the seeds (each seed pretrains its own ensemble and trains its own meta-policy).
         out: results folder.
         workers: parallel processes (default: the machine's cores; 1 runs in this process).
-        progress: show a progress bar.
+        progress: show a progress bar (in PPO timesteps over all jobs).
 
     Returns:
         The summaries, in the order of ``configs``.
@@ -65,35 +76,39 @@ def reproduce(
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     workers = max(1, workers or os.cpu_count() or 1)
-    jobs_total = len(configs) * (len(seeds) + 1)
-    bar = tqdm(total=jobs_total, desc="reproduce", unit="job", disable=not progress, dynamic_ncols=True)
+    total = sum(cfg.timesteps for cfg in configs) * len(seeds)  # type: ignore[misc]
+    bar = tqdm(total=total, desc="reproduce", unit="step", unit_scale=True, disable=not progress, dynamic_ncols=True)
     results: dict[tuple[str, int], dict[str, Any]] = {}
+    jobs = [(cfg, seed) for cfg in configs for seed in seeds]
     if workers == 1:
         for cfg in configs:
-            bar.set_postfix_str(f"{cfg.env} demos")
+            bar.set_postfix_str(f"{cfg.env}: demonstrations")
             _demos_job(str(out), cfg)
-            bar.update()
-        for cfg in configs:
-            for seed in seeds:
-                bar.set_postfix_str(f"{cfg.env} seed {seed}")
-                results[(cfg.env, seed)] = _seed_job(str(out), cfg, seed)
-                bar.update()
+        for cfg, seed in jobs:
+            bar.set_postfix_str(f"{cfg.env} seed {seed}")
+            results[(cfg.env, seed)] = run_seed(out, cfg, seed, bar.update)
     else:
         context = multiprocessing.get_context("spawn")  # no torch/OpenMP state inherited through fork
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        with context.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            bar.set_postfix_str("demonstrations")
             for future in [pool.submit(_demos_job, str(out), cfg) for cfg in configs]:
                 future.result()
-                bar.update()
+            queue = manager.Queue()
             pending: dict[Future, tuple[str, int]] = {
-                pool.submit(_seed_job, str(out), cfg, seed): (cfg.env, seed) for cfg in configs for seed in seeds
+                pool.submit(_seed_job, str(out), cfg, seed, queue): (cfg.env, seed) for cfg, seed in jobs
             }
+            finished = 0
             while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    label, steps = queue.get()
+                    bar.set_postfix_str(f"{finished}/{len(jobs)} seeds done; training {label}")
+                    bar.update(steps)
                 for future in done:
                     key = pending.pop(future)
                     results[key] = future.result()
-                    bar.set_postfix_str(f"done {key[0]} seed {key[1]}")
-                    bar.update()
+                    finished += 1
+                    bar.set_postfix_str(f"{finished}/{len(jobs)} seeds done ({key[0]} seed {key[1]} evaluated)")
     bar.close()
     wall = time.perf_counter() - t0
     summaries = [_summarise(out, cfg, seeds, [results[(cfg.env, s)] for s in seeds], wall) for cfg in configs]

@@ -7,7 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfig, MetaConfigError, MetaEnv, PlanCache
+from wtp_meta.meta_env import (
+    ABLATIONS,
+    OPTIONS,
+    MetaConfig,
+    MetaConfigError,
+    MetaEnv,
+    PlanCache,
+    uncertainty_feature,
+)
 from wtp_planner import Plan, PlanStatus, plan
 from wtp_sim import EnvConfig, make_env
 
@@ -123,7 +131,7 @@ def test_meta_observation_layout_history_and_previous_option():
     env = maze_meta()
     obs, _ = env.reset(seed=0, options={"task": 0, "variant": 0})
     assert obs.shape == (4 * 6,)
-    u = 0.5 / math.log(4)
+    u = 1 + math.log10(0.5 / math.log(4)) / 6
     d = env.world.distance_to_goal() / env.world.distance_scale
     np.testing.assert_allclose(obs[:6], [u, d, 0, 0, 0, 0], rtol=1e-6)
     assert not obs[6:].any()  # zero padding before any history exists
@@ -181,3 +189,11 @@ def test_invalid_option_is_refused():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="option must be in"):
         env.step(len(OPTIONS))
+
+
+def test_uncertainty_feature_is_log_scaled_into_unit_interval():
+    top = math.log(4)
+    assert uncertainty_feature(top, top) == pytest.approx(1.0)
+    assert uncertainty_feature(0.0, top) == pytest.approx(0.0)
+    assert uncertainty_feature(top * 1e-3, top) == pytest.approx(0.5)
+    assert uncertainty_feature(10 * top, top) == pytest.approx(1.0)

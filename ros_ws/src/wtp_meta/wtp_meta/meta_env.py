@@ -13,10 +13,13 @@ At each meta-step the meta-policy picks an option:
 
 Meta-observation (newest first, ``history`` entries, zero-padded at the episode start)::
 
-    [u / log(d_actions), min(distance / distance_scale, 4), one_hot(previous option)]
+    [uncertainty_feature(u), min(distance / distance_scale, 4), one_hot(previous option)]
 
 ``u`` is the ensemble uncertainty (entropy of the mean distribution, nats) at the current
-state, so its normalised value lies in [0, 1]; ``distance`` is the env's search-free distance
+state. Its feature is on a log scale, ``1 + log10(max(u / log(d_actions), 1e-6)) / 6`` in
+[0, 1]: ensemble entropies on familiar states are orders of magnitude below those on novel
+states but both are small against ``log d`` (e.g. 0.003 vs 0.14 nats in DoorKey), and a linear
+scale would hand PPO a difference of a few hundredths. ``distance`` is the env's search-free distance
 feature divided by the env's typical start distance and clipped at 4; the previous option is a
 one-hot over the four options (all zero before the first decision). The ablations drop one
 component: ``distance``, ``previous_action``, ``uncertainty``, or ``history`` (history = 1).
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -133,7 +137,7 @@ class MetaObservationBuilder:
         cfg = self.config
         parts: list[float] = []
         if cfg.ablation != "uncertainty":
-            parts.append(min(uncertainty / self.max_uncertainty, 1.0))
+            parts.append(uncertainty_feature(uncertainty, self.max_uncertainty))
         if cfg.ablation != "distance":
             parts.append(min(distance / self.distance_scale, DISTANCE_CLIP))
         if cfg.ablation != "previous_action":
@@ -148,6 +152,15 @@ class MetaObservationBuilder:
         self._history.appendleft(self.features(uncertainty, distance, previous_option))
         padding = [np.zeros(self.config.features_per_step, np.float32)] * (self._history.maxlen - len(self._history))
         return np.concatenate([*self._history, *padding])
+
+
+UNCERTAINTY_FLOOR = 1e-6
+
+
+def uncertainty_feature(uncertainty: float, max_uncertainty: float) -> float:
+    """The log-scaled uncertainty in [0, 1] (module docstring)."""
+    ratio = min(max(uncertainty / max_uncertainty, UNCERTAINTY_FLOOR), 1.0)
+    return 1.0 + math.log10(ratio) / -math.log10(UNCERTAINTY_FLOOR)
 
 
 def planning_cost(config: MetaConfig, horizon: int, planning_time_s: float) -> float:
@@ -224,6 +237,9 @@ class MetaEnv(gym.Env):
         config: the meta-MDP settings.
         plan_cache: shared planner memo (pass one to share it between envs); None makes one.
         cache_reactive: memoise the reactive policy per state (disable when it keeps learning).
+
+    ``on_world_step``, if set, is called as ``on_world_step(world, action, executed, world_info)``
+    after every world step (recording, visualisation); it must not change the world.
     """
 
     metadata = {"render_modes": []}
@@ -246,6 +262,7 @@ class MetaEnv(gym.Env):
         self._previous_option: int | None = None
         self._reactive_output: tuple[int, float] = (0, 0.0)
         self._episode: dict[str, Any] = {}
+        self.on_world_step: Callable[[TaskEnv, Any, Any, dict[str, Any]], None] | None = None
 
     # -- meta-observation ------------------------------------------------------------------
 
@@ -311,6 +328,8 @@ class MetaEnv(gym.Env):
         for action in actions:
             _, world_reward, terminated, truncated, world_info = self.world.step(action)
             executed.append(world_info["executed_action"])
+            if self.on_world_step is not None:
+                self.on_world_step(self.world, action, world_info["executed_action"], world_info)
             reward += world_reward
             if terminated or truncated:
                 break

@@ -22,7 +22,7 @@ same priority queue as everything else, keyed by ``(f, h, order)`` with ``f = g 
   then first generated); it is shorter than the horizon (status ``PARTIAL``). If that node is
   the start itself, the plan is empty (status ``FAILED``).
 * ``max_expansions`` bounds the work; when it is hit the same rule as ``PARTIAL`` applies
-  (status ``BUDGET``).
+  (status ``BUDGET``; the plan may then be empty, and ``success`` is False).
 
 A heuristic of ``math.inf`` marks a dead end (e.g. a box pushed into a corner): such states
 are pruned and never returned. Ties are broken by generation order, and successors are
@@ -183,7 +183,7 @@ def plan(
     if result_index < 0:
         # Exhausted (or budget): the best node generated, by (h, depth, order).
         result_index = min(range(len(heur)), key=lambda i: (heur[i], depths[i], i))
-        if result_index == 0:
+        if result_index == 0 and status is PlanStatus.PARTIAL:
             status = PlanStatus.FAILED
     path: list[A] = []
     i = result_index

@@ -236,6 +236,14 @@ class TaskEnv(gym.Env, Generic[S]):
 
     def observation(self) -> np.ndarray:
         """The reactive policy's observation of the current state."""
+        return self.observation_for(self.task_index, self.variant_index, self.state)
+
+    def observation_for(self, task: int, variant: int, state: S) -> np.ndarray:
+        """The reactive policy's observation of any model state of any task (no stepping).
+
+        Lets a consumer that only receives state vectors (the ROS reactive node) rebuild the
+        observation with the same code the simulator uses.
+        """
         raise NotImplementedError
 
     state_size: ClassVar[int]

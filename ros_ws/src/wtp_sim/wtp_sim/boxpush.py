@@ -17,7 +17,9 @@ Spec
   next to a misplaced box before pushing it; consistent: one step changes it by at most one,
   except when a box lands on a goal, where it may rise). Dead states are ``math.inf``: a
   misplaced box in a corner, or on a border line (row or column next to the wall) that holds
-  no goal; both truly can never be solved.
+  no goal, or *frozen* (it can move along neither axis because of walls, dead cells or other
+  frozen boxes, e.g. two boxes side by side against a wall). All truly can never be solved;
+  pruning them keeps depth-limited plans from walking into them.
 * Tasks: goals, boxes and agent placed uniformly at random on distinct cells (boxes start in
   no dead position); kept only if the full A* solution is between 12 and 40 steps.
 """
@@ -107,6 +109,21 @@ class BoxPushModel:
     def is_goal(self, state: BoxState) -> bool:
         return all(b in self.goal_set for b in state[1])
 
+    def _blocked(self, box: Cell, axis: Cell, boxes: tuple[Cell, ...], walls_too: frozenset[Cell]) -> bool:
+        """Whether ``box`` can never move along ``axis`` (boxes in ``walls_too`` count as walls)."""
+        before = (box[0] - axis[0], box[1] - axis[1])
+        after = (box[0] + axis[0], box[1] + axis[1])
+        if _is_wall(before) or _is_wall(after) or before in walls_too or after in walls_too:
+            return True
+        if before in self._dead and after in self._dead:
+            return True
+        frozen_neighbours = walls_too | {box}
+        return any(n in boxes and self._frozen(n, boxes, frozen_neighbours) for n in (before, after))
+
+    def _frozen(self, box: Cell, boxes: tuple[Cell, ...], walls_too: frozenset[Cell] = frozenset()) -> bool:
+        """Freeze deadlock test: blocked on both axes, possibly by other frozen boxes."""
+        return self._blocked(box, (1, 0), boxes, walls_too) and self._blocked(box, (0, 1), boxes, walls_too)
+
     def heuristic(self, state: BoxState) -> float:
         agent, boxes = state
         total = 0
@@ -114,7 +131,7 @@ class BoxPushModel:
         for box in boxes:
             if box in self.goal_set:
                 continue
-            if box in self._dead:
+            if box in self._dead or self._frozen(box, boxes):
                 return math.inf
             total += self._box_cost[box]
             nearest = min(nearest, abs(box[0] - agent[0]) + abs(box[1] - agent[1]))
@@ -205,11 +222,14 @@ class BoxPushEnv(TaskEnv[BoxState]):
         to_agent = np.abs(misplaced - self._agent).sum(-1).min()
         return float(to_goal + to_agent - 1)
 
-    def observation(self) -> np.ndarray:
-        inner = (slice(1, -1), slice(1, -1))
-        agent = np.zeros((SIZE, SIZE), dtype=np.float32)
-        agent[tuple(self._agent)] = 1.0
-        planes = np.stack([agent[inner], self._boxes[inner], self._goals[inner]]).astype(np.float32)
+    def observation_for(self, task: int, variant: int, state: BoxState) -> np.ndarray:
+        planes = np.zeros((3, PLAYABLE, PLAYABLE), dtype=np.float32)
+        agent, boxes = state
+        planes[0, agent[0] - 1, agent[1] - 1] = 1.0
+        for r, c in boxes:
+            planes[1, r - 1, c - 1] = 1.0
+        for r, c in self.tasks[task].goals:
+            planes[2, r - 1, c - 1] = 1.0
         return planes.reshape(-1)
 
     state_size: ClassVar[int] = 2 + 2 * NUM_BOXES

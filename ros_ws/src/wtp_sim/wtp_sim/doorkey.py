@@ -198,8 +198,6 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
             f"doorkey: MiniGrid seed {spec.layout_seed} no longer generates task {task}'s layout; "
             "the task set was built with minigrid 3.2.0"
         )
-        if task not in self._static_obs:
-            self._static_obs[task] = _static_observation(spec)
 
     def _apply(self, action: int) -> None:
         self._minigrid.step(action)  # MiniGrid's reward and termination are ignored
@@ -229,10 +227,12 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
         """The world model's staged heuristic (module docstring) at the current state."""
         return self.world_model().heuristic(self.state)
 
-    def observation(self) -> np.ndarray:
-        x, y, d, carrying, key, door = self.state
-        obs = self._static_obs[self.task_index].copy()
-        dx, dy = self.tasks[self.task_index].door
+    def observation_for(self, task: int, variant: int, state: DoorKeyState) -> np.ndarray:
+        x, y, d, carrying, key, door = state
+        if task not in self._static_obs:
+            self._static_obs[task] = _static_observation(self.tasks[task])
+        obs = self._static_obs[task].copy()
+        dx, dy = self.tasks[task].door
         obs[DOOR_CHANNEL[door] * SIZE * SIZE + dy * SIZE + dx] = 1.0
         if key is not None:
             obs[KEY_CH * SIZE * SIZE + key[1] * SIZE + key[0]] = 1.0

@@ -135,11 +135,13 @@ class MazeEnv(TaskEnv[Cell]):
     def distance_to_goal(self) -> float:
         return float(np.abs(self._agent - self._goal).sum())
 
-    def observation(self) -> np.ndarray:
+    def observation_for(self, task: int, variant: int, state: Cell) -> np.ndarray:
+        spec = self.tasks[task]
         image = np.zeros((3, SIZE, SIZE), dtype=np.float32)
-        image[0] = self._walls
-        image[1, self._agent[0], self._agent[1]] = 1.0
-        image[2, self._goal[0], self._goal[1]] = 1.0
+        image[0] = spec.walls
+        image[1, state[0], state[1]] = 1.0
+        goal = spec.variants[variant][1]
+        image[2, goal[0], goal[1]] = 1.0
         return image
 
     state_size: ClassVar[int] = 2

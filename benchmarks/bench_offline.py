@@ -1,0 +1,120 @@
+"""Offline speed figures: meta-env steps/s per fixed option, planner throughput and latency per horizon.
+
+Usage::
+
+    python benchmarks/bench_offline.py [--envs boxpush,doorkey,maze] [--seconds 5]
+    python benchmarks/bench_offline.py --reproduction results   # also report the reproduction wall time
+
+The meta-env figures use an untrained (seeded) ensemble: its outputs do not change the cost of a
+forward pass. Planner figures plan from every task's start state and from states along random
+walks, with a cold cache (the offline bridge memoises plans; see ``PlanCache``), so they are the
+cost of a search, not of a lookup. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from wtp_meta.meta_env import DEFAULT_HORIZONS, OPTIONS, MetaConfig, MetaEnv
+from wtp_meta.pretrain import ensemble_spec_for
+from wtp_planner import plan
+from wtp_reactive import EnsembleNet, ReactiveEnsemble
+from wtp_sim import make_env
+
+
+def meta_steps_per_second(name: str, option: int, seconds: float, cached: bool) -> float:
+    world = make_env(name)
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(ensemble_spec_for(world)))
+    env = MetaEnv(world, ensemble, MetaConfig.for_env(name), cache_reactive=cached)
+    if not cached:
+        env.plans.max_entries = 0  # every call searches
+    steps, episode = 0, 0
+    env.reset(seed=episode)
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        _, _, terminated, truncated, _ = env.step(option)
+        steps += 1
+        if terminated or truncated:
+            episode += 1
+            env.reset(seed=episode)
+    return steps / (time.perf_counter() - t0)
+
+
+def planner_figures(name: str, walks: int = 20, walk_length: int = 10) -> dict[int, dict[str, float]]:
+    env = make_env(name)
+    rng = np.random.default_rng(0)
+    starts = []
+    for task in range(len(env.tasks)):
+        env.reset(seed=task, options={"task": task})
+        starts.append((env.world_model(), env.state))
+    for w in range(walks):
+        env.reset(seed=100 + w)
+        for _ in range(int(rng.integers(1, walk_length))):
+            env.step(int(rng.integers(env.action_space.n)))
+        starts.append((env.world_model(), env.state))
+    out = {}
+    for horizon in DEFAULT_HORIZONS[name]:
+        times, nodes = [], []
+        for model, state in starts:
+            result = plan(model, state, horizon)
+            times.append(result.planning_time_s)
+            nodes.append(result.nodes_expanded)
+        out[horizon] = {
+            "mean_latency_ms": 1e3 * float(np.mean(times)),
+            "p99_latency_ms": 1e3 * float(np.percentile(times, 99)),
+            "nodes_per_s": float(np.sum(nodes) / np.sum(times)),
+            "mean_nodes": float(np.mean(nodes)),
+        }
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", default="boxpush,doorkey,maze")
+    parser.add_argument("--seconds", type=float, default=4.0, help="measuring time per (env, option)")
+    parser.add_argument("--reproduction", type=Path, default=None, help="results folder of a reproduction to report")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    envs = [e for e in args.envs.split(",") if e]
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch threads 1\n")
+    print("## Meta-env steps per second (fixed option; cached = plan and reactive memo on, cold = every call computed)\n")
+    print("| env | " + " | ".join(f"{o} cached | {o} cold" for o in OPTIONS) + " |")
+    print("|---|" + "---|" * (2 * len(OPTIONS)))
+    for name in envs:
+        cells = []
+        for option in range(len(OPTIONS)):
+            cells.append(f"{meta_steps_per_second(name, option, args.seconds, True):.0f}")
+            cells.append(f"{meta_steps_per_second(name, option, args.seconds, False):.0f}")
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print("\n## Planner (cold, from task starts and random-walk states)\n")
+    print("| env | horizon | mean latency ms | p99 latency ms | nodes expanded / s | mean nodes |")
+    print("|---|---|---|---|---|---|")
+    for name in envs:
+        for horizon, f in planner_figures(name).items():
+            print(
+                f"| {name} | {horizon} | {f['mean_latency_ms']:.2f} | {f['p99_latency_ms']:.2f} | "
+                f"{f['nodes_per_s']:.0f} | {f['mean_nodes']:.0f} |"
+            )
+    if args.reproduction is not None:
+        print("\n## Reproduction wall time\n")
+        for name in envs:
+            path = args.reproduction / name / "summary.json"
+            if path.exists():
+                s = json.loads(path.read_text())
+                print(
+                    f"- {name}: seeds {s['seeds']}, {s['episodes_per_seed']} episodes/seed: whole reproduction "
+                    f"{s['wall_time_s'] / 60:.1f} min ({s['machine']})"
+                )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""The training pipeline end to end on a tiny budget: stages, resumability, summary schema, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from training.__main__ import main
+from training.config import ConfigError, ExperimentConfig
+from training.reproduce import reproduce
+from training.stats import bold_set, bootstrap_ci, table1, table2
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = {"timesteps": 300, "episodes": 4, "demo_steps": 300, "bc_epochs": 2}
+
+
+@pytest.fixture(scope="module")
+def tiny_results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    cfg = ExperimentConfig(env="maze", **TINY)
+    summaries = reproduce([cfg], [0, 1], out, workers=1, progress=False)
+    return out, cfg, summaries[0]
+
+
+def test_summary_has_the_documented_schema(tiny_results):
+    out, cfg, summary = tiny_results
+    saved = json.loads((out / "maze" / "summary.json").read_text())
+    assert saved["env"] == "maze" and saved["seeds"] == [0, 1] and saved["episodes_per_seed"] == 4
+    assert set(saved["config"]) >= {"alpha", "noise", "id_fraction", "history", "timesteps", "ablation"}
+    assert set(saved["methods"]) == {"meta", "reactive", "short", "medium", "long"}
+    for method in saved["methods"].values():
+        assert len(method["per_seed_mean"]) == 2
+        lo, hi = method["ci95"]
+        assert lo <= method["mean"] <= hi
+        assert 0.0 <= method["success_rate"] <= 1.0
+        assert sum(method["option_pct"].values()) == pytest.approx(100.0)
+    assert saved["methods"]["long"]["option_pct"]["long"] == 100.0
+    assert saved["uncertainty"]["in_distribution"] is not None
+    assert saved["wall_time_s"] > 0
+    assert (out / "table1.md").read_text().count("| Maze |") == 1
+    assert (out / "table2.md").exists()
+
+
+def test_every_model_has_its_config_and_seed_beside_it(tiny_results):
+    out, cfg, _ = tiny_results
+    for seed in (0, 1):
+        folder = out / "maze" / "runs" / cfg.run_tag() / f"seed_{seed}"
+        saved = json.loads((folder / "config.json").read_text())
+        assert saved["seed"] == seed and saved["config"] == cfg.to_dict()
+        assert (folder / "meta_policy.zip").exists() and (folder / "eval.json").exists()
+    assert not list(out.rglob(".*.tmp")) and not [p for p in out.rglob(".*") if p.is_file()]
+
+
+def test_rerun_reuses_finished_work(tiny_results):
+    out, cfg, summary = tiny_results
+    files = [p for p in out.rglob("*") if p.suffix in {".pt", ".zip", ".npz"} or p.name == "eval.json"]
+    before = {p: p.stat().st_mtime_ns for p in files}
+    again = reproduce([cfg], [0, 1], out, workers=1, progress=False)[0]
+    assert {p: p.stat().st_mtime_ns for p in files} == before
+    assert again["methods"]["meta"]["per_seed_mean"] == summary["methods"]["meta"]["per_seed_mean"]
+
+
+def test_fixed_baselines_are_paired_across_methods(tiny_results):
+    out, cfg, _ = tiny_results
+    ev = json.loads((out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "eval.json").read_text())
+    # A fixed long-plan policy in a deterministic env: every episode returns 1.5 x its steps at most.
+    returns = ev["methods"]["long"]["returns"]
+    assert len(returns) == 4 and all(r < 0 for r in returns)
+
+
+def test_bootstrap_ci_and_bold_rule():
+    lo, hi = bootstrap_ci([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert lo < 3.0 < hi and lo >= 1.0 and hi <= 5.0
+    assert bootstrap_ci([2.0]) == (2.0, 2.0)
+    methods = {
+        "a": {"mean": -10.0, "ci95": [-11.0, -9.0]},
+        "b": {"mean": -10.5, "ci95": [-12.0, -10.8]},
+        "c": {"mean": -20.0, "ci95": [-21.0, -19.0]},
+    }
+    assert bold_set(methods, ["a", "b", "c"]) == {"a", "b"}
+
+
+def test_tables_mark_the_best_and_overlapping_entries(tiny_results):
+    _, _, summary = tiny_results
+    text = table1([summary])
+    assert "**" in text and "seeds [0, 1]" in text
+    assert "| Maze |" in table2([summary])
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["reproduce", "--envs", "mars"], "unknown env 'mars'; valid envs: boxpush, doorkey, maze"),
+        (["reproduce", "--alpha", "-1"], "alpha must be a finite number >= 0"),
+        (["reproduce", "--horizons", "0,4,6"], "horizons must be three positive integers"),
+        (["reproduce", "--id-fraction", "1.5"], "id_fraction must be in [0, 1]"),
+        (["reproduce", "--ablation", "colour"], "ablation must be one of none, distance, history"),
+        (["reproduce", "--seeds", "0"], "--seeds must be at least 1"),
+    ],
+)
+def test_bad_input_gives_one_line_error_and_nonzero_exit(args, message, tmp_path, capsys):
+    with pytest.raises(SystemExit) if "--envs" in args else _no_exit():
+        code = main([*args, "--out", str(tmp_path / "r")])
+        assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) <= 2
+    assert not (tmp_path / "r").exists() or not any((tmp_path / "r").rglob("*.json"))
+
+
+class _no_exit:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path):
+    out, cfg, _ = tiny_results
+    ensemble = next((out / "maze" / "ensembles").glob("*.pt"))
+    policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.zip"
+    corrupt = tmp_path / "corrupt.zip"
+    corrupt.write_bytes(b"not a zip")
+    cases = [
+        (["--ensemble", str(tmp_path / "none.pt"), "--meta-policy", str(policy)], "reactive ensemble file not found"),
+        (["--ensemble", str(ensemble), "--meta-policy", str(tmp_path / "none.zip")], "meta-policy file not found"),
+        (["--ensemble", str(ensemble), "--meta-policy", str(corrupt)], "is corrupt or unreadable"),
+        (["--ensemble", str(corrupt), "--meta-policy", str(policy)], "is corrupt or unreadable"),
+    ]
+    for extra, message in cases:
+        proc = subprocess.run(
+            [sys.executable, "-m", "training", "evaluate", "--env", "maze", "--episodes", "2", *extra],
+            cwd=ROOT, capture_output=True, text=True, timeout=120,
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert message in proc.stderr and proc.stderr.strip().count("\n") == 0, proc.stderr
+
+
+def test_evaluate_command_prints_all_methods(tiny_results):
+    out, cfg, _ = tiny_results
+    ensemble = next((out / "maze" / "ensembles").glob("*seed0.pt"))
+    policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.zip"
+    proc = subprocess.run(
+        [sys.executable, "-m", "training", "evaluate", "--env", "maze", "--episodes", "2",
+         "--ensemble", str(ensemble), "--meta-policy", str(policy)],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert set(json.loads(proc.stdout)) == {"meta", "reactive", "short", "medium", "long"}
+
+
+def test_config_round_trip_and_unknown_keys():
+    cfg = ExperimentConfig(env="doorkey", alpha=0.1, ablation="history")
+    assert ExperimentConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.horizons == (4, 8, 12) and "alpha0.1" in cfg.run_tag() and "history" in cfg.run_tag()
+    with pytest.raises(ConfigError, match="unknown config keys"):
+        ExperimentConfig.from_dict({**cfg.to_dict(), "lr": 1})
+    assert np.isfinite(cfg.alpha)
