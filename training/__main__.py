@@ -13,8 +13,14 @@ import sys
 from pathlib import Path
 
 from training.config import ConfigError, ExperimentConfig
-from training.pipeline import ArtefactError, evaluate, load_meta_policy, make_meta_env, set_single_thread
-from training.pipeline import ensure_recordings
+from training.pipeline import (
+    ArtefactError,
+    ensure_recordings,
+    evaluate,
+    load_meta_policy,
+    make_meta_env,
+    set_single_thread,
+)
 from training.reproduce import reproduce
 from training.stats import table1, table2
 from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfigError
@@ -115,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--meta-policy", type=Path, required=True, help="meta_policy.zip")
     ev.add_argument("--ensemble", type=Path, required=True, help="reactive ensemble .pt")
     ev.add_argument("--seed", type=int, default=0, help="evaluation seed")
-    ev.add_argument("--record", type=Path, default=None, metavar="DIR", help="record meta-policy episodes as bags in DIR")
+    ev.add_argument("--record", type=Path, default=None, metavar="DIR", help="record the meta-policy's episodes in DIR")
     ev.add_argument("--record-episodes", type=int, default=None, metavar="N", help="with --record: only the first N")
     _add_config_args(ev)
     return parser

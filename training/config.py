@@ -14,7 +14,7 @@ from typing import Any
 from wtp_meta.meta_env import ABLATIONS, DEFAULT_HORIZONS, PLANNING_COST_MODES, MetaConfig
 from wtp_sim import EnvConfig, check_env_name
 
-DEFAULT_TIMESTEPS: dict[str, int] = {"boxpush": 60_000, "doorkey": 40_000, "maze": 40_000}
+DEFAULT_TIMESTEPS: dict[str, int] = {"boxpush": 60_000, "doorkey": 60_000, "maze": 60_000}
 """Default PPO budget per env (meta-steps), chosen where learning curves flatten (docs/timesteps.md)."""
 
 

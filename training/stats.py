@@ -85,7 +85,18 @@ def table1(summaries: Sequence[dict[str, Any]]) -> str:
             summaries, "Average episode return (time to plan and act). [lower, upper] are the 95% bootstrap CI margins."
         )
     )
+    lines += ["", "Reactive ensemble uncertainty (mean entropy in nats on held-out states, mean over seeds):"]
+    for s in summaries:
+        u = s["uncertainty"]
+        lines.append(
+            f"- {s['env']}: in-distribution {_fmt(u['in_distribution'])}, "
+            f"out-of-distribution {_fmt(u['out_of_distribution'])}"
+        )
     return "\n".join(lines) + "\n"
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4f}"
 
 
 def table2(summaries: Sequence[dict[str, Any]]) -> str:

@@ -20,7 +20,10 @@ from wtp_reactive import (
     train_behaviour_cloning,
 )
 
-SPECS = [EnsembleSpec("vector", (12,), 4, members=4, hidden=32), EnsembleSpec("image", (3, 9, 9), 4, members=4, hidden=32)]
+SPECS = [
+    EnsembleSpec("vector", (12,), 4, members=4, hidden=32),
+    EnsembleSpec("image", (3, 9, 9), 4, members=4, hidden=32),
+]
 
 
 def member_forward(net: EnsembleNet, i: int, obs: torch.Tensor) -> torch.Tensor:

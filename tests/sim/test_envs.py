@@ -217,3 +217,17 @@ def test_state_vector_round_trip_and_bad_vectors(name):
     ]:
         with pytest.raises(ValueError, match=message):
             env.decode_state_vector(bad)
+
+
+# Fingerprints of the default task sets. The task set must be the same on every machine; if a
+# dependency change (numpy's generator, MiniGrid's layouts) alters it, every stored result is
+# about different tasks: this test says so instead of letting it pass silently.
+TASK_SET_FINGERPRINTS = {"boxpush": "eac0ba1fc91614d7", "doorkey": "cf6739de927866f5", "maze": "fe7cd2cbec51e371"}
+
+
+@pytest.mark.parametrize("name", DISCRETE_ENVS)
+def test_task_set_is_the_same_on_every_machine(name):
+    import hashlib
+
+    digest = hashlib.sha256(repr(make_env(name).tasks).encode()).hexdigest()[:16]
+    assert digest == TASK_SET_FINGERPRINTS[name]

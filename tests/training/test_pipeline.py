@@ -120,7 +120,7 @@ class _no_exit:
         return False
 
 
-def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path):
+def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path, capsys):
     out, cfg, _ = tiny_results
     ensemble = next((out / "maze" / "ensembles").glob("*.pt"))
     policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.zip"
@@ -133,25 +133,27 @@ def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path):
         (["--ensemble", str(corrupt), "--meta-policy", str(policy)], "is corrupt or unreadable"),
     ]
     for extra, message in cases:
-        proc = subprocess.run(
-            [sys.executable, "-m", "training", "evaluate", "--env", "maze", "--episodes", "2", *extra],
-            cwd=ROOT, capture_output=True, text=True, timeout=120,
-        )
-        assert proc.returncode == 2, proc.stderr
-        assert message in proc.stderr and proc.stderr.strip().count("\n") == 0, proc.stderr
+        assert main(["evaluate", "--env", "maze", "--episodes", "2", *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and "\n" not in err, err
+    # The real command line too: exit status and a single line on stderr.
+    proc = subprocess.run(
+        [sys.executable, "-m", "training", "evaluate", "--env", "maze", *cases[0][0]],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 2 and cases[0][1] in proc.stderr and proc.stderr.strip().count("\n") == 0, proc.stderr
 
 
-def test_evaluate_command_prints_all_methods(tiny_results):
+def test_evaluate_command_prints_all_methods(tiny_results, capsys):
     out, cfg, _ = tiny_results
     ensemble = next((out / "maze" / "ensembles").glob("*seed0.pt"))
     policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.zip"
-    proc = subprocess.run(
-        [sys.executable, "-m", "training", "evaluate", "--env", "maze", "--episodes", "2",
-         "--ensemble", str(ensemble), "--meta-policy", str(policy)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert set(json.loads(proc.stdout)) == {"meta", "reactive", "short", "medium", "long"}
+    args = ["evaluate", "--env", "maze", "--episodes", "2", "--ensemble", str(ensemble), "--meta-policy", str(policy)]
+    assert main(args) == 0
+    assert set(json.loads(capsys.readouterr().out)) == {"meta", "reactive", "short", "medium", "long"}
 
 
 def test_config_round_trip_and_unknown_keys():

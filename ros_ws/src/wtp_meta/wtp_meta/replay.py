@@ -1,0 +1,405 @@
+"""Replay recorded episodes: ``python -m wtp_meta.replay BAG_OR_FOLDER [--render out.png] [--json]``.
+
+For every finished bag (one directory, or every bag below a folder; unfinished ones in hidden
+``.partial`` folders are skipped):
+
+(a) the episode is recomputed from its ``MetaDecision`` messages (return = sum of ``cost``,
+    world steps, meta-steps, options used, fallbacks, planning-time mean / p50 / max) and
+    checked against the recorded ``EpisodeSummary``. A disagreement, a missing summary or a
+    non-fallback planning decision without a positive ``planning_time`` ends with exit status 1.
+(b) ``--render out.png`` draws the trajectory over the env's ``render()`` at the start state:
+    each world step is a line between agent cells coloured by the option that took it
+    (reactive orange, short / medium / long light to dark blue), start outlined, end filled.
+    Positions come from ``WorldState.state`` through the env's ``decode_state_vector``. With a
+    folder, ``out.png`` names a directory that gets one ``<bag>.png`` per bag.
+(c) ``--republish`` publishes the bags' messages again (raw CDR, original relative timing scaled
+    by ``--rate``) through :mod:`wtp_meta.replay_node`; this one needs the ROS 2 environment.
+
+Exit status: 0 all checks pass, 1 a check failed, 2 bad input (missing path, not a bag, an
+unfinished bag, a corrupt file), 130 interrupted. Only ``--republish`` imports rclpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import struct
+import sys
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wtp_meta.atomic import atomic_path
+from wtp_meta.meta_env import OPTIONS
+from wtp_meta.recording import find_bags, find_partial_bags, is_partial
+
+log = logging.getLogger(__name__)
+
+RETURN_TOLERANCE = 1e-6
+"""Largest accepted |sum of costs - episode_return|: both are sums of the same rewards."""
+CELL_PX = 16
+"""Pixels per grid cell of the envs' ``render()`` (``wtp_sim.render.grid_image``, MiniGrid tile size)."""
+OPTION_RGB = ((235, 130, 20), (120, 170, 230), (40, 100, 210), (20, 40, 140))
+"""Path colour per option: reactive, short, medium, long."""
+
+
+class BagError(ValueError):
+    """A path that is not a finished, readable bag (exit status 2)."""
+
+
+# -- reading ------------------------------------------------------------------------------------
+
+
+@dataclass
+class RecordedEpisode:
+    """What replay needs of one bag. Messages are rosbags message objects, in bag time order."""
+
+    path: Path
+    topic_counts: dict[str, int]
+    custom_data: dict[str, str]
+    world_states: list[Any] = field(default_factory=list)
+    decisions: list[Any] = field(default_factory=list)
+    summary: Any | None = None
+    duration_ns: int = 0
+
+
+def read_episode(path: Path) -> RecordedEpisode:
+    """Read one bag directory (only the topics replay uses are decoded).
+
+    Raises:
+        BagError: the path is missing, unfinished, not a rosbag2 bag, or cannot be decoded.
+    """
+    from rosbags.highlevel import AnyReader
+
+    path = Path(path)
+    if path.is_file() and path.suffix == ".mcap":
+        path = path.parent
+    if is_partial(path):
+        raise BagError(f"{path} is an unfinished recording (its writer never closed it); it is ignored")
+    if not path.exists():
+        raise BagError(f"no such bag or folder: {path}")
+    if not (path / "metadata.yaml").is_file():
+        raise BagError(f"{path} is not a rosbag2 bag (no metadata.yaml)")
+    wanted = {"/wtp/sim/state", "/wtp/meta/decision", "/wtp/episode"}
+    try:
+        with AnyReader([path]) as reader:
+            episode = RecordedEpisode(
+                path=path,
+                topic_counts={topic: info.msgcount for topic, info in sorted(reader.topics.items())},
+                custom_data=_custom_data(path),
+                duration_ns=reader.duration,
+            )
+            connections = [c for c in reader.connections if c.topic in wanted]
+            for connection, _, raw in reader.messages(connections=connections):
+                message = reader.deserialize(raw, connection.msgtype)
+                if connection.topic == "/wtp/sim/state":
+                    episode.world_states.append(message)
+                elif connection.topic == "/wtp/meta/decision":
+                    episode.decisions.append(message)
+                else:
+                    episode.summary = message
+    except BagError:
+        raise
+    except Exception as exc:  # rosbags raises several unrelated types for damaged files
+        raise BagError(f"{path} is corrupt or unreadable ({type(exc).__name__}: {exc})") from None
+    return episode
+
+
+def _custom_data(bag: Path) -> dict[str, str]:
+    from ruamel.yaml import YAML  # rosbags' own YAML library
+
+    info = YAML(typ="safe").load((bag / "metadata.yaml").read_text()).get("rosbag2_bagfile_information", {})
+    return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
+
+
+def bags_from(path: Path) -> list[Path]:
+    """The finished bags named by a command-line path (a bag, its .mcap file, or a folder of bags)."""
+    path = Path(path)
+    if is_partial(path):
+        raise BagError(f"{path} is an unfinished recording (its writer never closed it); it is ignored")
+    if not path.exists():
+        raise BagError(f"no such bag or folder: {path}")
+    if path.is_file():
+        if path.suffix == ".mcap" and (path.parent / "metadata.yaml").is_file():
+            return [path.parent]
+        raise BagError(f"{path} is not a rosbag2 bag directory")
+    bags = find_bags(path)
+    if not bags:
+        partial = find_partial_bags(path)
+        hint = f" ({len(partial)} unfinished recording(s) in .partial folders are ignored)" if partial else ""
+        raise BagError(f"{path} is not a rosbag2 bag and holds no finished bags{hint}")
+    return bags
+
+
+# -- recomputation ------------------------------------------------------------------------------
+
+
+def duration_s(duration: Any) -> float:
+    """A ``builtin_interfaces/Duration`` in seconds."""
+    return duration.sec + duration.nanosec * 1e-9
+
+
+def recompute(episode: RecordedEpisode) -> dict[str, Any]:
+    """The episode's statistics recomputed from its MetaDecision messages."""
+    decisions = episode.decisions
+    episode_return = 0.0
+    for decision in decisions:  # the bridge's order of summation
+        episode_return += decision.cost
+    counts = [0] * len(OPTIONS)
+    for decision in decisions:
+        counts[decision.option] += 1
+    plans = [d for d in decisions if d.option != 0]
+    times_ms = np.array([duration_s(d.planning_time) * 1e3 for d in plans], dtype=np.float64)
+    return {
+        "episode_return": episode_return,
+        "steps": int(sum(d.steps_executed for d in decisions)),
+        "meta_steps": len(decisions),
+        "option_counts": counts,
+        "fallbacks": int(sum(bool(d.fallback) for d in decisions)),
+        "planning_time_ms": {
+            "plans": len(plans),
+            "mean": float(times_ms.mean()) if len(plans) else None,
+            "p50": float(np.median(times_ms)) if len(plans) else None,
+            "max": float(times_ms.max()) if len(plans) else None,
+        },
+    }
+
+
+def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
+    """Disagreements between the recomputed statistics and the recording (empty: consistent)."""
+    summary = episode.summary
+    if summary is None:
+        return ["no EpisodeSummary in the bag (the episode did not finish)"]
+    problems = []
+    if not math.isclose(stats["episode_return"], summary.episode_return, rel_tol=0.0, abs_tol=RETURN_TOLERANCE):
+        problems.append(
+            f"sum of MetaDecision.cost is {stats['episode_return']:.6f} but "
+            f"EpisodeSummary.episode_return is {summary.episode_return:.6f}"
+        )
+    for name in ("steps", "meta_steps", "fallbacks"):
+        if stats[name] != int(getattr(summary, name)):
+            problems.append(f"{name}: decisions give {stats[name]}, EpisodeSummary says {int(getattr(summary, name))}")
+    recorded_counts = [int(c) for c in summary.option_counts]
+    if stats["option_counts"] != recorded_counts:
+        problems.append(
+            f"option_counts: decisions give {stats['option_counts']}, EpisodeSummary says {recorded_counts}"
+        )
+    meta_steps = [int(d.meta_step) for d in episode.decisions]
+    if meta_steps != list(range(len(meta_steps))):
+        problems.append(f"MetaDecision.meta_step is not 0, 1, 2, ...: {meta_steps[:10]}")
+    # A fallback for an unreachable planner has no measured search; every other plan has one.
+    unmeasured = [
+        int(d.meta_step)
+        for d in episode.decisions
+        if d.option != 0 and not d.fallback and duration_s(d.planning_time) <= 0.0
+    ]
+    if unmeasured:
+        problems.append(f"planning decisions without a positive planning_time at meta-steps {unmeasured[:10]}")
+    if episode.world_states and int(episode.world_states[-1].step) != int(summary.steps):
+        problems.append(
+            f"the last WorldState is step {int(episode.world_states[-1].step)}, EpisodeSummary says {int(summary.steps)}"
+        )
+    return problems
+
+
+# -- rendering ----------------------------------------------------------------------------------
+
+
+def _agent_cell(env_name: str, state: Any) -> tuple[int, int] | None:
+    """``(row, col)`` of the agent in a decoded model state, or None for envs without a grid."""
+    if env_name == "maze":
+        return int(state[0]), int(state[1])
+    if env_name == "boxpush":
+        return int(state[0][0]), int(state[0][1])
+    if env_name == "doorkey":  # MiniGrid (x, y): x is the column
+        return int(state[1]), int(state[0])
+    return None
+
+
+def render_episode(episode: RecordedEpisode) -> np.ndarray:
+    """The trajectory drawn over the env's frame at the start state, ``(H, W, 3)`` uint8."""
+    from wtp_sim import make_env
+
+    if not episode.world_states:
+        raise BagError(f"{episode.path} holds no WorldState messages: nothing to render")
+    states = {int(ws.step): ws for ws in episode.world_states}  # one per step (the last one wins)
+    env_name = episode.world_states[0].env
+    env = make_env(env_name)
+    task, variant, _ = env.decode_state_vector(states[min(states)].state)
+    env.reset(seed=0, options={"task": task, "variant": variant})
+    image = np.array(env.render(), dtype=np.uint8)
+    cells = []
+    for step in sorted(states):
+        cell = _agent_cell(env_name, env.decode_state_vector(states[step].state)[2])
+        if cell is None:
+            log.warning("no trajectory overlay for env %s: rendering the start frame only", env_name)
+            return image
+        cells.append(cell)
+    step_options = [int(d.option) for d in episode.decisions for _ in range(int(d.steps_executed))]
+    for i, cell in enumerate(cells):
+        colour = OPTION_RGB[step_options[i - 1]] if 0 < i <= len(step_options) else OPTION_RGB[0]
+        _tint_cell(image, cell, colour, 0.25)
+    for i in range(1, len(cells)):
+        colour = OPTION_RGB[step_options[i - 1]] if i <= len(step_options) else (0, 0, 0)
+        _line(image, _centre(cells[i - 1]), _centre(cells[i]), colour)
+    _square(image, _centre(cells[0]), 5, (0, 0, 0), filled=False)
+    _square(image, _centre(cells[-1]), 3, (0, 0, 0), filled=True)
+    return image
+
+
+def _centre(cell: tuple[int, int]) -> tuple[int, int]:
+    return cell[0] * CELL_PX + CELL_PX // 2, cell[1] * CELL_PX + CELL_PX // 2
+
+
+def _tint_cell(image: np.ndarray, cell: tuple[int, int], colour: tuple[int, int, int], weight: float) -> None:
+    r, c = cell[0] * CELL_PX, cell[1] * CELL_PX
+    patch = image[r : r + CELL_PX, c : c + CELL_PX].astype(np.float64)
+    image[r : r + CELL_PX, c : c + CELL_PX] = ((1 - weight) * patch + weight * np.array(colour)).astype(np.uint8)
+
+
+def _line(image: np.ndarray, a: tuple[int, int], b: tuple[int, int], colour: tuple[int, int, int]) -> None:
+    length = max(abs(b[0] - a[0]), abs(b[1] - a[1]), 1)
+    for t in np.linspace(0.0, 1.0, length + 1):
+        _square(image, (round(a[0] + t * (b[0] - a[0])), round(a[1] + t * (b[1] - a[1]))), 1, colour, filled=True)
+
+
+def _square(image: np.ndarray, centre: tuple[int, int], half: int, colour, filled: bool) -> None:
+    h, w = image.shape[:2]
+    r0, r1 = max(centre[0] - half, 0), min(centre[0] + half + 1, h)
+    c0, c1 = max(centre[1] - half, 0), min(centre[1] + half + 1, w)
+    if filled:
+        image[r0:r1, c0:c1] = colour
+    else:
+        image[r0:r1, c0] = image[r0:r1, c1 - 1] = colour
+        image[r0, c0:c1] = image[r1 - 1, c0:c1] = colour
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """An RGB ``(H, W, 3)`` uint8 image encoded as PNG (8-bit truecolour, no filtering)."""
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) image, got shape {rgb.shape}")
+    height, width = rgb.shape[:2]
+    rows = np.concatenate([np.zeros((height, 1), np.uint8), rgb.reshape(height, 3 * width)], axis=1)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(rows.tobytes(), 9))
+        + chunk(b"IEND", b"")
+    )
+
+
+def write_png(path: Path, rgb: np.ndarray) -> None:
+    """Write ``rgb`` as a PNG file, atomically."""
+    data = png_bytes(rgb)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+# -- command line -------------------------------------------------------------------------------
+
+
+def _format(episode: RecordedEpisode, stats: dict[str, Any], problems: list[str]) -> str:
+    summary = episode.summary
+    head = f"{episode.path}"
+    if summary is not None:
+        head += f": {summary.env} episode {summary.episode} task {summary.task}"
+        head += f", {'success' if summary.success else 'no success'}"
+    if "wtp.clock" in episode.custom_data:
+        head += f" [clock {episode.custom_data['wtp.clock']}]"
+    topics = ", ".join(f"{topic} {count}" for topic, count in episode.topic_counts.items())
+    options = ", ".join(f"{name} {n}" for name, n in zip(OPTIONS, stats["option_counts"], strict=True))
+    pt = stats["planning_time_ms"]
+    planning = (
+        f"planning time over {pt['plans']} plans: mean {pt['mean']:.3f} ms, p50 {pt['p50']:.3f} ms, max {pt['max']:.3f} ms"
+        if pt["plans"]
+        else "no planning decisions"
+    )
+    verdict = "summary check: OK" if not problems else "summary check: MISMATCH\n    " + "\n    ".join(problems)
+    return (
+        f"{head}\n"
+        f"  topics: {topics}\n"
+        f"  recomputed: return {stats['episode_return']:.4f}, {stats['steps']} world steps, "
+        f"{stats['meta_steps']} meta-steps, {stats['fallbacks']} fallbacks\n"
+        f"  options: {options}\n"
+        f"  {planning}\n"
+        f"  {verdict}"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="replay", description="Recompute, check, render or republish recorded episodes (rosbag2 MCAP bags)."
+    )
+    parser.add_argument("bag", type=Path, help="a bag directory, its .mcap file, or a folder of bags")
+    parser.add_argument("--render", type=Path, metavar="PNG", help="draw the trajectory (a folder: PNG is a directory)")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.add_argument("--republish", action="store_true", help="publish the bags' topics again (needs ROS 2)")
+    parser.add_argument("--rate", type=float, default=1.0, help="--republish speed factor (> 0; 2 = twice as fast)")
+    parser.add_argument(
+        "--wait-subscribers",
+        type=float,
+        default=0.0,
+        metavar="SEC",
+        help="--republish: wait up to SEC seconds for a subscriber on every topic first",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        if not (args.rate > 0 and math.isfinite(args.rate)):
+            raise BagError(f"--rate must be a positive number, got {args.rate}")
+        bags = bags_from(args.bag)
+        results, failed = [], False
+        for bag in bags:
+            episode = read_episode(bag)
+            stats = recompute(episode)
+            problems = check(episode, stats)
+            failed |= bool(problems)
+            result = {"bag": str(bag), "topics": episode.topic_counts, "recomputed": stats, "problems": problems}
+            if args.render is not None:
+                target = args.render if len(bags) == 1 else args.render / f"{bag.name}.png"
+                write_png(target, render_episode(episode))
+                result["render"] = str(target)
+            results.append(result)
+            if not args.json:
+                print(_format(episode, stats, problems))
+                if "render" in result:
+                    print(f"  wrote {result['render']}")
+        if args.json:
+            print(json.dumps(results[0] if len(results) == 1 else results, indent=2))
+        elif len(bags) > 1:
+            print(f"{len(bags)} bags, {sum(bool(r['problems']) for r in results)} with mismatches")
+        if args.republish:
+            try:
+                from wtp_meta.replay_node import republish_main
+            except ImportError as exc:
+                raise BagError(f"--republish needs ROS 2 (rclpy): run it via scripts/ros_env.sh ({exc})") from None
+            republish_main(bags, args.rate, args.wait_subscribers)
+        if failed:
+            print("error: recorded EpisodeSummary disagrees with the decisions (see MISMATCH above)", file=sys.stderr)
+            return 1
+    except (BagError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
