@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import os
+import platform
 import time
 from pathlib import Path
 
@@ -85,8 +85,12 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     envs = [e for e in args.envs.split(",") if e]
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch threads 1\n")
-    print("## Meta-env steps per second (fixed option; cached = plan and reactive memo on, cold = every call computed)\n")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, torch threads 1\n"
+    )
+    print(
+        "## Meta-env steps per second (fixed option; cached = plan and reactive memo on, cold = every call computed)\n"
+    )
     print("| env | " + " | ".join(f"{o} cached | {o} cold" for o in OPTIONS) + " |")
     print("|---|" + "---|" * (2 * len(OPTIONS)))
     for name in envs:

@@ -22,13 +22,21 @@ stamp="$venv/.wtp_requirements.sha256"
 want="$(cat "$root/requirements.txt" "$root/requirements-ros.txt" "$root"/ros_ws/src/*/setup.py | sha256sum | cut -d' ' -f1)"
 if [[ ! -f "$stamp" || "$(cat "$stamp")" != "$want" ]]; then
   echo "setup.sh: installing pinned requirements into $venv (first time: a few minutes)"
-  pip=("$venv/bin/python" -m pip install --quiet --disable-pip-version-check)
-  "${pip[@]}" torch==2.13.0             # first and alone: keeps the CPU wheel (see requirements.txt)
-  "${pip[@]}" -r "$root/requirements.txt"
-  "${pip[@]}" -r "$root/requirements-ros.txt"
+  log="$venv/setup.log"
+  : > "$log"
+  pip() {
+    if ! "$venv/bin/python" -m pip install --disable-pip-version-check "$@" >>"$log" 2>&1; then
+      echo "setup.sh: 'pip install $*' failed; last lines of $log:" >&2
+      tail -n 30 "$log" >&2
+      exit 1
+    fi
+  }
+  pip torch==2.13.0             # first and alone: keeps the CPU wheel (see requirements.txt)
+  pip -r "$root/requirements.txt"
+  pip -r "$root/requirements-ros.txt"
   editable=()
   for pkg in "$root"/ros_ws/src/wtp_*/setup.py; do editable+=(-e "$(dirname "$pkg")"); done
-  "${pip[@]}" --no-deps "${editable[@]}"
+  pip --no-deps "${editable[@]}"
   echo "$want" > "$stamp"
 fi
 

@@ -23,6 +23,7 @@ from training.pipeline import (
 )
 from training.reproduce import reproduce
 from training.stats import table1, table2
+from wtp_meta.arbiter import MetaPolicyFileError
 from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfigError
 from wtp_meta.offline_recording import EpisodeRecorder
 from wtp_meta.recording import RecordingError
@@ -31,6 +32,7 @@ from wtp_reactive import ModelFileError, load_ensemble
 from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name
 
 USER_ERRORS = (
+    MetaPolicyFileError,
     ConfigError,
     ArtefactError,
     ModelFileError,

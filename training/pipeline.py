@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from training.config import ExperimentConfig
+from wtp_meta.arbiter import episode_seed, load_meta_policy
 from wtp_meta.atomic import write_json, write_with
 from wtp_meta.meta_env import OPTIONS, MetaEnv
 from wtp_meta.pretrain import Demonstrations, Expert, collect_demonstrations, pretrain_ensemble, uncertainty_report
@@ -185,18 +186,6 @@ def ensure_meta_policy(
     return model
 
 
-def load_meta_policy(path: Path):
-    """Load a saved PPO meta-policy, with a clear error for a missing or corrupt file."""
-    from stable_baselines3 import PPO
-
-    if not path.is_file():
-        raise ArtefactError(f"meta-policy file not found: {path}")
-    try:
-        return PPO.load(path, device="cpu")
-    except Exception as exc:
-        raise ArtefactError(f"meta-policy file {path} is corrupt or unreadable ({type(exc).__name__}: {exc})") from exc
-
-
 class _EpisodeLog:
     """Collects (timestep, episode return, success) of every training episode; reports progress."""
 
@@ -231,11 +220,6 @@ class _EpisodeLog:
 
 METHODS = ("meta", *OPTIONS)
 """The meta-policy and the four fixed-option baselines (always reactive / short / medium / long)."""
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """Evaluation episode seeds: the same episodes for every method of a seed (paired comparison)."""
-    return 1_000_003 * (seed + 1) + episode
 
 
 def evaluate(env: MetaEnv, choose, episodes: int, seed: int) -> dict[str, Any]:

@@ -104,7 +104,7 @@ def test_tables_mark_the_best_and_overlapping_entries(tiny_results):
     ],
 )
 def test_bad_input_gives_one_line_error_and_nonzero_exit(args, message, tmp_path, capsys):
-    with pytest.raises(SystemExit) if "--envs" in args else _no_exit():
+    with pytest.raises(SystemExit) if "--envs" in args else _NoExit():
         code = main([*args, "--out", str(tmp_path / "r")])
         assert code == 2
     err = capsys.readouterr().err.strip()
@@ -112,7 +112,7 @@ def test_bad_input_gives_one_line_error_and_nonzero_exit(args, message, tmp_path
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").rglob("*.json"))
 
 
-class _no_exit:
+class _NoExit:
     def __enter__(self):
         return self
 

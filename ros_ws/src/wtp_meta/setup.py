@@ -18,5 +18,11 @@ setup(
     maintainer_email="wtp-dev@example.com",
     description="Meta-MDP gym bridge, the meta-arbiter, and episode recording and replay.",
     license="MIT",
-    entry_points={"console_scripts": []},
+    entry_points={
+        "console_scripts": [
+            "arbiter_node = wtp_meta.arbiter_node:main",
+            "bringup = wtp_meta.bringup:main",
+            "replay = wtp_meta.replay:main",
+        ]
+    },
 )

@@ -18,5 +18,5 @@ setup(
     maintainer_email="wtp-dev@example.com",
     description="Depth-limited A* over a generic search-problem protocol, with the plan horizon as the depth limit.",
     license="MIT",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["planner_node = wtp_planner.planner_node:main"]},
 )

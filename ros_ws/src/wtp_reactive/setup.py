@@ -18,5 +18,5 @@ setup(
     maintainer_email="wtp-dev@example.com",
     description="Ensemble of behaviour-cloned networks whose disagreement is the reactive uncertainty score.",
     license="MIT",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["reactive_node = wtp_reactive.reactive_node:main"]},
 )

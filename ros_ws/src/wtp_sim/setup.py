@@ -18,5 +18,5 @@ setup(
     maintainer_email="wtp-dev@example.com",
     description="Environments (Box Push, DoorKey, Maze, ...), seeded task sets and exact world models for the planner.",
     license="MIT",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["sim_node = wtp_sim.sim_node:main"]},
 )

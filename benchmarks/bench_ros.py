@@ -1,0 +1,203 @@
+"""ROS 2 graph figures: overhead per meta-step against the gym bridge, plan round trips, episodes/min.
+
+Usage (the ROS environment is needed)::
+
+    scripts/ros_env.sh .venv/bin/python benchmarks/bench_ros.py [--envs maze,boxpush,doorkey]
+        [--episodes 10] [--artefacts results] [--no-processes]
+
+For every env, one run plays the same episodes (seeds ``seed + i``, tasks drawn from them, no
+noise) four ways and checks that their returns agree. The first episode warms up (first calls,
+caches, DDS matching) and is left out of the timings; the next ``--episodes`` are timed:
+
+* offline, the gym bridge as training uses it (plan and reactive caches on);
+* offline, without caches (every meta-step searches and runs the ensemble, as the graph does);
+* through the composed graph (all nodes in this process, one executor);
+* through the multi-process graph (bringup's processes mode; skipped with ``--no-processes``).
+
+It prints, per env: mean wall time per meta-step of each way and the graph/offline ratios;
+per plan horizon, p50 and p99 of the plan round trip seen by the arbiter and of the planner's
+own server-side planning time; and episodes per minute through each graph. Episode times are
+the arbiter's own (reset request to last answer), so node start-up is not counted. The nodes
+log to stderr; the tables go to stdout.
+
+Without ``--artefacts`` the models are untrained but fixed (``bringup.untrained_artefacts``):
+their outputs do not change what a forward pass or a search costs, but their episodes are
+longer than a trained policy's (more time-outs at the step limit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from wtp_meta import bringup
+from wtp_meta.arbiter import load_meta_policy
+from wtp_meta.meta_env import OPTIONS, MetaConfig, MetaEnv, PlanCache
+from wtp_planner import plan
+from wtp_reactive import load_ensemble
+from wtp_sim import make_env
+
+WARM_UP = 1
+"""Episodes played first and left out of the timings (identical in every way; returns still compared)."""
+
+
+class NoPlanCache(PlanCache):
+    """The bridge's plan memo with every lookup a miss: each plan decision searches."""
+
+    def plan(self, env, horizon):
+        self.misses += 1
+        return plan(env.world_model(), env.state, horizon, max_expansions=self.max_expansions)
+
+
+def offline(env_name: str, ensemble, policy, config: MetaConfig, episodes: int, seed: int, cached: bool) -> list[dict]:
+    """Per-episode records of the gym bridge (the same keys as ``EpisodeRecord.to_dict``)."""
+    meta = MetaEnv(make_env(env_name), ensemble, config, cache_reactive=cached)
+    if not cached:
+        meta.plans = NoPlanCache(config.max_expansions)
+    records = []
+    for episode in range(episodes):
+        t0 = time.perf_counter()
+        obs, _ = meta.reset(seed=seed + episode)
+        meta_steps = 0
+        while True:
+            obs, _, terminated, truncated, info = meta.step(int(policy.predict(obs, deterministic=True)[0]))
+            meta_steps += 1
+            if terminated or truncated:
+                summary = info["episode_summary"]
+                break
+        records.append(
+            {
+                "episode_return": summary["return"],
+                "meta_steps": meta_steps,
+                "steps": summary["steps"],
+                "wall_time_s": time.perf_counter() - t0,
+            }
+        )
+    return records
+
+
+def graph_parameters(env_name: str, files: bringup.Artefacts, config: MetaConfig, episodes: int, seed: int) -> dict:
+    args = argparse.Namespace(
+        episodes=episodes, task=None, seed=seed, plan_timeout=5.0, startup_timeout=120.0, record_dir=None, noise=0.0
+    )
+    return bringup.node_parameters(env_name, files, config, args)
+
+
+def figures(records: list[dict], warm_up: int) -> dict:
+    """Totals over the episodes after the first ``warm_up`` (first calls, caches, DDS matching)."""
+    timed = records[warm_up:]
+    return {
+        "wall_s": sum(e["wall_time_s"] for e in timed),
+        "meta_steps": sum(e["meta_steps"] for e in timed),
+        "steps": sum(e["steps"] for e in timed),
+        "episodes": len(timed),
+        "returns": [e["episode_return"] for e in records],
+    }
+
+
+def percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", default="maze,boxpush,doorkey", help="comma-separated env names")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per env and way")
+    parser.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
+    parser.add_argument("--artefacts", type=Path, default=None, help="results folder of 'training reproduce'")
+    parser.add_argument("--no-processes", action="store_true", help="skip the multi-process graph")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    domain = 1 + os.getpid() % 100
+    os.environ.update(bringup.graph_environment(domain))
+    from wtp_meta.composed_node import run_composed
+
+    tmp = Path(tempfile.mkdtemp(prefix="wtp_bench_ros_"))
+    print(f"# ROS 2 graph benchmark ({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()})")
+    print(f"command: {' '.join(['benchmarks/bench_ros.py', *(argv if argv is not None else sys.argv[1:])])}")
+    print(f"models: {'trained, from ' + str(args.artefacts) if args.artefacts else 'untrained (fixed seeds)'}\n")
+    overhead_rows, latency_rows, rate_rows = [], [], []
+    for env_name in [e.strip() for e in args.envs.split(",") if e.strip()]:
+        if args.artefacts:
+            files = bringup.find_default_run(args.artefacts, env_name)
+            if files is None:
+                print(f"error: no default-config run of {env_name} in {args.artefacts}", file=sys.stderr)
+                return 2
+        else:
+            files = bringup.untrained_artefacts(tmp, env_name, seed=3)
+        config = bringup.meta_config(
+            env_name, files, argparse.Namespace(alpha=None, planning_cost=None, control_period=None)
+        )
+        ensemble, _ = load_ensemble(files.ensemble)
+        policy = load_meta_policy(files.meta_policy)
+        total = args.episodes + WARM_UP
+        ways = {
+            "offline (cached)": figures(offline(env_name, ensemble, policy, config, total, args.seed, True), WARM_UP),
+            "offline (no caches)": figures(
+                offline(env_name, ensemble, policy, config, total, args.seed, False), WARM_UP
+            ),
+        }
+        params = graph_parameters(env_name, files, config, total, args.seed)
+        run = run_composed(params, domain_id=domain)
+        ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
+        decisions = [
+            {"horizon": d.horizon, "planning_time_s": d.planning_time_s, "round_trip_s": d.round_trip_s}
+            for d in run.decisions
+            if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
+        ]
+        if not args.no_processes:
+            processes = bringup.run_processes(params, timeout_s=1800, log_level="warn")
+            ways["graph (processes)"] = figures(processes, WARM_UP)
+        reference = ways["offline (cached)"]["returns"]
+        agree = all(w["returns"] == reference for w in ways.values())
+        base = ways["offline (cached)"]["wall_s"] / ways["offline (cached)"]["meta_steps"]
+        uncached = ways["offline (no caches)"]["wall_s"] / ways["offline (no caches)"]["meta_steps"]
+        for name, w in ways.items():
+            per_step = w["wall_s"] / w["meta_steps"]
+            rate = 60.0 * w["episodes"] / w["wall_s"]
+            overhead_rows.append(
+                f"| {env_name} | {name} | {w['meta_steps']} | {w['steps']} | {1e3 * per_step:.3f} | "
+                f"{1e3 * w['wall_s'] / w['steps']:.3f} | {1e3 * (per_step - uncached):+.3f} | {per_step / base:.1f}x | "
+                f"{per_step / uncached:.1f}x | {'yes' if w['returns'] == reference else 'NO'} |"
+            )
+            if name.startswith("graph"):
+                rate_rows.append(f"| {env_name} | {name} | {rate:.1f} | {statistics.mean(w['returns']):.2f} |")
+        for option, horizon in zip(OPTIONS[1:], config.horizons, strict=True):
+            rows = [d for d in decisions if d["horizon"] == horizon]
+            rt = [1e3 * d["round_trip_s"] for d in rows]
+            server = [1e3 * d["planning_time_s"] for d in rows]
+            latency_rows.append(
+                f"| {env_name} | {option} (k={horizon}) | {len(rows)} | {percentile(rt, 50):.3f} | {percentile(rt, 99):.3f}"
+                f" | {percentile(server, 50):.3f} | {percentile(server, 99):.3f} |"
+            )
+        if not agree:
+            print(f"warning: {env_name}: the ways disagree on the episode returns", file=sys.stderr)
+    print("## Wall time per meta-step (same episodes each way)\n")
+    print(
+        "| env | way | meta-steps | world steps | ms per meta-step | ms per world step | overhead ms per meta-step "
+        "(vs no caches) | vs offline cached | vs offline no caches | same returns |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(overhead_rows))
+    print("\n## Plan round trip (arbiter) vs server-side planning time, composed graph\n")
+    print("| env | option | plans | round trip p50 ms | round trip p99 ms | server p50 ms | server p99 ms |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(latency_rows))
+    print("\n## Episodes per minute through the graph (start-up excluded)\n")
+    print("| env | graph | episodes/min | mean return |")
+    print("|---|---|---|---|")
+    print("\n".join(rate_rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

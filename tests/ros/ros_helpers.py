@@ -1,0 +1,51 @@
+"""Helpers of the ROS 2 tests: the offline reference episode, bounded spinning and service calls.
+
+Nothing here imports ROS: the executors and clients come from the callers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from wtp_meta.arbiter import episode_seed
+from wtp_meta.meta_env import MetaConfig, MetaEnv
+from wtp_sim import make_env
+
+
+def offline_episode(
+    env_name: str, ensemble, policy, task: int | None, seed: int, config: MetaConfig
+) -> tuple[list[int], dict[str, Any], list[int]]:
+    """Episode 0 of a run with seed ``seed`` through the gym bridge (deterministic options).
+
+    Returns the world actions, the episode summary and the options. The env seed is
+    ``episode_seed(seed, 0)``, the one the arbiter uses for its first episode.
+    """
+    meta = MetaEnv(make_env(env_name), ensemble, config)
+    obs, _ = meta.reset(seed=episode_seed(seed, 0), options=None if task is None else {"task": task})
+    actions, options = [], []
+    while True:
+        option = int(policy.predict(obs, deterministic=True)[0])
+        obs, _, terminated, truncated, info = meta.step(option)
+        options.append(option)
+        actions += list(info["decision"]["actions"])
+        if terminated or truncated:
+            return actions, info["episode_summary"], options
+
+
+def spin_until(executor, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    """Spin ``executor`` until ``condition()`` holds or ``timeout_s`` passes; returns ``condition()``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return condition()
+
+
+def call(executor, client, request, timeout_s: float = 10.0):
+    """One service call, spun on ``executor`` (test code, never inside a callback)."""
+    assert spin_until(executor, client.service_is_ready, timeout_s), f"service {client.srv_name} not available"
+    future = client.call_async(request)
+    executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+    assert future.done(), f"no answer from {client.srv_name} within {timeout_s} s"
+    return future.result()

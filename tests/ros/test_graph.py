@@ -1,0 +1,239 @@
+"""The composed graph in-process: same episodes as the gym bridge, messages that add up, fallbacks.
+
+Each test runs the four nodes (or three, without the planner) on one executor in a fresh
+context with :func:`wtp_meta.composed_node.run_composed`, plus a listener node for the
+published MetaDecision and EpisodeSummary messages.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from conftest import GRAPH_TIMEOUT_S
+
+pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready")]
+
+pytest.importorskip("rclpy", reason="rclpy is not importable: run via scripts/ros_env.sh")
+pytest.importorskip("wtp_msgs.msg", reason="wtp_msgs is not built/sourced: run via scripts/ros_env.sh")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from ros_helpers import offline_episode, spin_until  # noqa: E402
+
+from wtp_meta.arbiter import load_meta_policy  # noqa: E402
+from wtp_meta.arbiter_node import (  # noqa: E402
+    DECISION_QOS,
+    DECISION_TOPIC,
+    EPISODE_QOS,
+    EPISODE_TOPIC,
+    parameters_from,
+)
+from wtp_meta.composed_node import run_composed  # noqa: E402
+from wtp_meta.meta_env import MetaConfig  # noqa: E402
+from wtp_msgs.msg import EpisodeSummary, MetaDecision  # noqa: E402
+from wtp_planner.planner_node import PlannerNode  # noqa: E402
+from wtp_reactive import load_ensemble  # noqa: E402
+
+CANDIDATES = [(1, 5), (0, 5), (2, 5), (3, 5), (1, 6)]
+"""(task, seed) pairs tried, in order, for an episode that uses more than one option."""
+
+
+class Listener(Node):
+    """Collects what the arbiter publishes."""
+
+    def __init__(self, context) -> None:
+        super().__init__("test_listener", context=context)
+        self.decisions: list[MetaDecision] = []
+        self.summaries: list[EpisodeSummary] = []
+        self.create_subscription(MetaDecision, DECISION_TOPIC, self.decisions.append, DECISION_QOS)
+        self.create_subscription(EpisodeSummary, EPISODE_TOPIC, self.summaries.append, EPISODE_QOS)
+
+
+def seconds(duration) -> float:
+    return duration.sec + duration.nanosec * 1e-9
+
+
+def graph_parameters(env: str, files, task: int, seed: int, planner: bool = True, **arbiter) -> dict:
+    params = {
+        "sim": {"env": env},
+        "reactive": {"env": env, "ensemble": str(files.ensemble)},
+        "arbiter": {"env": env, "meta_policy": str(files.meta_policy), "task": task, "seed": seed, **arbiter},
+    }
+    if planner:
+        params["planner"] = {"env": env}
+    return params
+
+
+def run_graph(context, params, extra_nodes=()):
+    """Run the composed graph; returns the arbiter's run and the listener (all messages received)."""
+    listener = Listener(context)
+    try:
+        run = run_composed(params, context=context, extra_nodes=[listener, *extra_nodes], timeout_s=GRAPH_TIMEOUT_S)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(listener)
+        assert spin_until(
+            executor,
+            lambda: len(listener.summaries) == len(run.episodes) and len(listener.decisions) == len(run.decisions),
+        ), f"listener got {len(listener.decisions)}/{len(run.decisions)} decisions"
+        executor.shutdown()
+    finally:
+        listener.destroy_node()
+    return run, listener
+
+
+def check_messages_add_up(listener: Listener) -> None:
+    """sum(cost) == episode_return per episode; every planning decision has planning_time > 0."""
+    for summary in listener.summaries:
+        decisions = [d for d in listener.decisions if d.episode == summary.episode]
+        assert sum(d.cost for d in decisions) == summary.episode_return
+        assert summary.meta_steps == len(decisions) and summary.steps == sum(d.steps_executed for d in decisions)
+        assert list(summary.option_counts) == [sum(d.option == o for d in decisions) for o in range(4)]
+        for d in decisions:
+            if d.option != MetaDecision.REACTIVE:
+                assert seconds(d.planning_time) > 0, d
+                assert d.horizon > 0
+            else:
+                assert seconds(d.planning_time) == 0 and not d.fallback
+
+
+def pick_episode(env: str, files):
+    """A (task, seed) whose offline episode uses more than one option, with that episode."""
+    ensemble, _ = load_ensemble(files.ensemble)
+    policy = load_meta_policy(files.meta_policy)
+    config = MetaConfig.for_env(env)
+    first = None
+    for task, seed in CANDIDATES:
+        actions, summary, options = offline_episode(env, ensemble, policy, task, seed, config)
+        first = first or (task, seed, actions, summary, options)
+        if len(set(options)) > 1:
+            return task, seed, actions, summary, options
+    return first
+
+
+@pytest.mark.parametrize("env", ["maze", "boxpush", "doorkey"])
+def test_graph_episode_equals_the_gym_bridge(env, artefacts, ros_context, tmp_path):
+    files = artefacts(env)
+    task, seed, actions, offline, options = pick_episode(env, files)
+    record = env == "maze"  # the image env: every recorded topic appears
+    extra = {"record_dir": str(tmp_path / "bags")} if record else {}
+    run, listener = run_graph(ros_context, graph_parameters(env, files, task, seed, **extra))
+
+    (episode,) = run.episodes
+    assert [a for d in run.decisions for a in d.actions] == actions
+    assert episode.episode_return == offline["return"]  # exactly, not approximately
+    assert (episode.steps, episode.success, list(episode.option_counts)) == (
+        offline["steps"],
+        offline["success"],
+        offline["option_counts"],
+    )
+    assert episode.fallbacks == offline["fallbacks"]
+    assert [d.option for d in run.decisions] == options
+    (summary,) = listener.summaries
+    assert summary.episode_return == offline["return"] and summary.task == task
+    check_messages_add_up(listener)
+    if record:
+        check_bag(tmp_path / "bags", env, episode, run.decisions)
+
+
+def check_bag(folder, env, episode, decisions) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from wtp_meta.recording import episode_bag_path
+
+    path = episode_bag_path(folder, env, episode.episode)
+    with AnyReader([path]) as reader:
+        messages = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()]
+    counts = {t: sum(1 for topic, _ in messages if topic == t) for t, _ in messages}
+    plans = sum(d.option != 0 for d in decisions)
+    assert counts == {
+        "/wtp/sim/state": episode.steps + 1,
+        "/wtp/sim/image": episode.steps + 1,
+        "/wtp/reactive/action": episode.steps + 1,
+        "/wtp/meta/decision": episode.meta_steps,
+        "/wtp/plan/request": plans,
+        "/wtp/plan/response": plans,
+        "/wtp/episode": 1,
+    }
+    costs = sum(m.cost for t, m in messages if t == "/wtp/meta/decision")
+    (summary,) = [m for t, m in messages if t == "/wtp/episode"]
+    assert costs == summary.episode_return == episode.episode_return
+
+
+def test_without_a_planner_the_arbiter_falls_back_and_finishes(artefacts, ros_context):
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    params = graph_parameters("maze", files, task, seed, planner=False, planner_wait=0.2)
+    run, listener = run_graph(ros_context, params)
+    plans = [d for d in listener.decisions if d.option != MetaDecision.REACTIVE]
+    assert plans, "the test policy should choose to plan at least once"
+    assert all(d.fallback and d.fallback_reason.startswith("planner unavailable") for d in plans)
+    assert all(d.steps_executed == 1 for d in plans)
+    alpha, horizons = 0.5, (2, 4, 6)
+    assert all(d.cost == -alpha * horizons[d.option - 1] - 1.0 for d in plans)
+    (summary,) = listener.summaries
+    assert summary.fallbacks == len(plans) and summary.steps > 0
+    check_messages_add_up(listener)
+
+
+class SlowFirstPlanner(PlannerNode):
+    """A planner that answers its first request only after ``delay_s``."""
+
+    delay_s = 1.0
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.calls = 0
+
+    def _plan(self, request, response):
+        self.calls += 1
+        if self.calls == 1:
+            time.sleep(self.delay_s)
+        return super()._plan(request, response)
+
+
+def test_a_planner_timeout_falls_back_then_planning_resumes(artefacts, ros_context):
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    planner = SlowFirstPlanner(context=ros_context, parameter_overrides=parameters_from({"env": "maze"}))
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(planner)
+    stop = threading.Event()
+
+    def spin() -> None:  # the slow planner has its own thread, so the arbiter's timer can fire
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin)
+    thread.start()
+    try:
+        params = graph_parameters("maze", files, task, seed, planner=False, plan_timeout=0.2)
+        run, listener = run_graph(ros_context, params)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        executor.shutdown()
+        planner.destroy_node()
+    assert not thread.is_alive()
+    plans = [d for d in run.decisions if d.option != 0]
+    assert plans[0].fallback and plans[0].fallback_reason == "planner timed out after 0.2 s"
+    assert plans[0].planning_time_s >= 0.2
+    assert any(not d.fallback for d in plans[1:]), "planning should resume after the timeout"
+    check_messages_add_up(listener)
+
+
+def test_latency_mode_charges_server_planning_time(artefacts, ros_context):
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    params = graph_parameters("maze", files, task, seed, planning_cost="latency", control_period=0.001)
+    run, listener = run_graph(ros_context, params)
+    plans = [d for d in run.decisions if d.option != 0]
+    assert plans and not any(d.fallback for d in plans)
+    for d in plans:
+        assert d.planning_time_s > 0
+        assert d.cost == pytest.approx(-d.planning_time_s / 0.001 - d.steps_executed, rel=1e-12)
+        assert d.round_trip_s >= d.planning_time_s  # the round trip contains the server's search
+    for record, msg in zip(run.decisions, listener.decisions, strict=True):
+        assert abs(seconds(msg.planning_time) - record.planning_time_s) < 1e-9 and msg.cost == record.cost
+    check_messages_add_up(listener)
