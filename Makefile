@@ -6,15 +6,21 @@ EPISODES ?= 300
 ENVS ?= boxpush,doorkey,maze
 OUT ?= results
 
-.PHONY: setup demo test reproduce bench lint
+.PHONY: setup demo test reproduce bench bringup lint
 
 setup:
 	@scripts/setup.sh
 
 # Main job, small but real: pretrain the Maze ensemble, train 2 PPO seeds briefly, evaluate them
-# against the four fixed baselines, print Table 1/2 rows (results/demo/).
+# against the four fixed baselines and print Table 1/2 rows (results/demo/); then run 3 episodes
+# of the trained artefacts through the ROS 2 graph (one process per node), record each episode
+# as an MCAP bag and replay the bags, checking every recorded return against its decisions.
+STAMP := $(shell date +%Y%m%d-%H%M%S)
+DEMO_BAGS := $(OUT)/demo/bags/$(STAMP)
 demo: setup
 	$(PY) -m training reproduce --envs maze --seeds 2 --episodes 100 --timesteps 20000 --out $(OUT)/demo
+	scripts/ros_env.sh $(PY) -m wtp_meta.bringup --env maze --episodes 3 --artefacts $(OUT)/demo --record-dir $(DEMO_BAGS)
+	$(PY) -m wtp_meta.replay $(DEMO_BAGS)
 
 # The default test run (what .ci/run calls).
 test: setup
@@ -26,6 +32,11 @@ reproduce: setup
 
 bench: setup
 	$(PY) benchmarks/bench_offline.py --reproduction $(OUT)
+	scripts/ros_env.sh $(PY) benchmarks/bench_ros.py
+
+# Run the trained artefacts of `make reproduce` through the ROS 2 graph (ENV=maze N=5 episodes).
+bringup: setup
+	scripts/ros_env.sh $(PY) -m wtp_meta.bringup --env $(or $(ENV),maze) --episodes $(or $(N),5) --artefacts $(OUT) --record-dir $(OUT)/bags/$(STAMP)
 
 lint: setup
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .

@@ -21,7 +21,7 @@ from training.pipeline import (
     make_meta_env,
     set_single_thread,
 )
-from training.reproduce import reproduce
+from training.reproduce import reproduce, write_tables
 from training.stats import table1, table2
 from wtp_meta.arbiter import MetaPolicyFileError
 from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfigError
@@ -118,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_args(rep)
 
+    tab = sub.add_parser("tables", help="rebuild table1.md and table2.md from the <env>/summary.json files")
+    tab.add_argument("--out", type=Path, default=Path("results"), help="results folder")
+    tab.add_argument("--envs", type=_env_list, default=None, help="comma-separated env names (default: all found)")
+
     ev = sub.add_parser("evaluate", help="evaluate a saved meta-policy against the fixed baselines")
     ev.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
     ev.add_argument("--meta-policy", type=Path, required=True, help="meta_policy.zip")
@@ -148,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                     for seed in range(args.seeds):
                         ensure_recordings(args.out, cfg, seed, args.record_episodes)
                 print(f"recorded {args.record_episodes} episode(s) per seed under {args.out}/<env>/bags/")
+        elif args.command == "tables":
+            print(write_tables(args.out, args.envs))
         elif args.command == "evaluate":
             set_single_thread()
             cfg = _config(args, args.env)

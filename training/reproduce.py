@@ -7,6 +7,7 @@ Each stage skips work whose output exists, so a rerun (or a run after Ctrl-C) re
 
 from __future__ import annotations
 
+import json
 import logging
 import multiprocessing
 import os
@@ -19,7 +20,7 @@ from typing import Any
 from tqdm import tqdm
 
 from training.config import ExperimentConfig
-from training.pipeline import ensure_demonstrations, run_dir, run_seed, set_single_thread
+from training.pipeline import ArtefactError, ensure_demonstrations, run_dir, run_seed, set_single_thread
 from training.stats import summarise_methods, table1, table2
 from wtp_meta.atomic import write_json, write_text
 
@@ -112,9 +113,26 @@ def reproduce(
     bar.close()
     wall = time.perf_counter() - t0
     summaries = [_summarise(out, cfg, seeds, [results[(cfg.env, s)] for s in seeds], wall) for cfg in configs]
-    write_text(out / "table1.md", "# Table 1: average episode return\n\n" + table1(summaries))
-    write_text(out / "table2.md", "# Table 2: meta-action percentages\n\n" + table2(summaries))
+    _write_tables(out, summaries)
     return summaries
+
+
+def _write_tables(out: Path, summaries: list[dict[str, Any]]) -> str:
+    first = "# Table 1: average episode return\n\n" + table1(summaries)
+    second = "# Table 2: meta-action percentages\n\n" + table2(summaries)
+    write_text(out / "table1.md", first)
+    write_text(out / "table2.md", second)
+    return first + "\n" + second
+
+
+def write_tables(out: Path, envs: list[str] | None = None) -> str:
+    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out``."""
+    names = envs or sorted(p.parent.name for p in out.glob("*/summary.json"))
+    paths = [out / name / "summary.json" for name in names]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing or not paths:
+        raise ArtefactError(f"no summary.json for {', '.join(missing) or 'any env'} in {out}: run 'reproduce' first")
+    return _write_tables(out, [json.loads(p.read_text()) for p in paths])
 
 
 def _summarise(
@@ -154,12 +172,27 @@ def _summarise(
         },
         "wall_time_s": wall,
         "seed_wall_time_s": {str(r["seed"]): r["wall_time_s"] for r in runs},
+        "stage_time_s": _stage_times(out, cfg, runs),
         "machine": machine_description(),
         "run_dir": str(run_dir(out, cfg, seeds[0]).parent),
     }
     write_json(out / cfg.env / "summary.json", summary)
     write_json(run_dir(out, cfg, seeds[0]).parent / "summary.json", summary)
     return summary
+
+
+def _stage_times(out: Path, cfg: ExperimentConfig, runs: list[dict[str, Any]]) -> dict[str, list[float]]:
+    """Compute time of each stage per seed, as recorded when the stage ran (a rerun that reuses
+    finished work has a short ``wall_time_s`` but keeps these)."""
+    train = []
+    for r in runs:
+        path = run_dir(out, cfg, r["seed"]) / "train.json"
+        train.append(json.loads(path.read_text())["wall_time_s"] if path.exists() else None)
+    return {
+        "behaviour_cloning": [r["ensemble"].get("bc_wall_time_s") for r in runs],
+        "ppo": train,
+        "evaluation": [r["evaluation"].get("wall_time_s") for r in runs],
+    }
 
 
 def _mean_or_none(values: list[float | None]) -> float | None:
