@@ -406,7 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--alpha", type=float, default=None, help="planning cost per horizon step (alpha mode)")
     parser.add_argument("--noise", type=float, default=None, help="action noise (default: the run's)")
     parser.add_argument("--task", type=int, default=None, help="task of every episode (default: drawn per seed)")
-    parser.add_argument("--seed", type=int, default=0, help="run seed: episode i is episode i of the offline evaluation of this seed (default 0)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="run seed: episode i is episode i of the offline evaluation of this seed (default 0)",
+    )
     parser.add_argument("--plan-timeout", type=float, default=2.0, help="seconds before a plan falls back")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the nodes")
     parser.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
