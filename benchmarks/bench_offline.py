@@ -114,9 +114,14 @@ def main() -> None:
             path = args.reproduction / name / "summary.json"
             if path.exists():
                 s = json.loads(path.read_text())
+                stages = s.get("stage_time_s", {})
+                compute = (
+                    sum(t for times in stages.values() for t in times if t is not None) if stages else float("nan")
+                )
                 print(
-                    f"- {name}: seeds {s['seeds']}, {s['episodes_per_seed']} episodes/seed: whole reproduction "
-                    f"{s['wall_time_s'] / 60:.1f} min ({s['machine']})"
+                    f"- {name}: seeds {s['seeds']}, {s['episodes_per_seed']} episodes/seed: wall time of the last "
+                    f"reproduce invocation {s['wall_time_s'] / 60:.1f} min (short if it reused finished work); "
+                    f"compute recorded by its stages {compute / 60:.1f} core-min ({s['machine']})"
                 )
 
 

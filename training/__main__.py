@@ -74,6 +74,7 @@ def _add_config_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planning-cost", default="alpha", help="alpha or latency")
     parser.add_argument("--control-period", type=float, default=0.05, help="seconds per world step (latency mode)")
     parser.add_argument("--episodes", type=int, default=300, help="evaluation episodes per seed and method")
+    parser.add_argument("--ent-coef", type=float, default=0.0, help="PPO entropy bonus (SB3 default 0.0)")
 
 
 def _config(args: argparse.Namespace, env: str) -> ExperimentConfig:
@@ -89,6 +90,7 @@ def _config(args: argparse.Namespace, env: str) -> ExperimentConfig:
         planning_cost=args.planning_cost,
         control_period=args.control_period,
         episodes=args.episodes,
+        ent_coef=args.ent_coef,
     )
 
 

@@ -58,6 +58,8 @@ class ExperimentConfig:
     """Ensemble size M."""
     episodes: int = 300
     """Evaluation episodes per seed and method."""
+    ent_coef: float = 0.0
+    """PPO entropy bonus; 0.0 is SB3's default (the paper uses SB3 defaults)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form settings of later experiments (kept in config.json, not in the run tag)."""
 
@@ -74,6 +76,8 @@ class ExperimentConfig:
             object.__setattr__(self, "timesteps", DEFAULT_TIMESTEPS.get(self.env, 50_000))
         if not (isinstance(self.timesteps, int) and self.timesteps > 0):
             raise ConfigError(f"timesteps must be a positive integer, got {self.timesteps!r}")
+        if not (isinstance(self.ent_coef, (int, float)) and self.ent_coef >= 0.0):
+            raise ConfigError(f"ent_coef must be a number >= 0, got {self.ent_coef!r}")
         if not (isinstance(self.episodes, int) and self.episodes > 0):
             raise ConfigError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not (isinstance(self.demo_steps, int) and self.demo_steps >= 0):
@@ -127,6 +131,8 @@ class ExperimentConfig:
         ]
         if self.planning_cost != "alpha":
             parts.append(f"latency{self.control_period:g}")
+        if self.ent_coef != 0.0:
+            parts.append(f"ent{self.ent_coef:g}")
         if tuple(self.horizons) != DEFAULT_HORIZONS[self.env]:  # type: ignore[arg-type]
             parts.append("k" + "-".join(map(str, self.horizons)))  # type: ignore[arg-type]
         if (self.demo_steps, self.demo_deviation, self.bc_epochs, self.bc_batch_size, self.members) != (

@@ -142,7 +142,11 @@ def _check_saved_config(folder: Path, cfg: ExperimentConfig, seed: int) -> bool:
     if not config_path.exists():
         return False
     saved = json.loads(config_path.read_text())
-    if saved.get("config") != cfg.to_dict() or saved.get("seed") != seed:
+    try:  # fields added after a run was saved take their defaults, so older runs stay reusable
+        same = ExperimentConfig.from_dict(saved["config"]) == cfg
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArtefactError(f"{config_path} is not a readable run config ({exc}); remove {folder}") from exc
+    if not same or saved.get("seed") != seed:
         raise ArtefactError(f"{config_path} belongs to a different config; remove {folder} or choose another --out")
     return True
 
@@ -166,7 +170,7 @@ def ensure_meta_policy(
     env = make_meta_env(cfg, ensemble)
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
-    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0)
+    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, ent_coef=cfg.ent_coef)
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.timesteps, callback=curve.callback())
     wall = time.perf_counter() - t0
