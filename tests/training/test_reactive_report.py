@@ -1,0 +1,24 @@
+"""The per-task reactive report runs the ensemble alone on every task and reports its uncertainty."""
+
+from __future__ import annotations
+
+import torch
+
+from training.reactive_report import main, report
+from wtp_meta.pretrain import ensemble_spec_for
+from wtp_reactive import EnsembleNet, save_ensemble
+from wtp_sim import make_env
+
+
+def test_report_covers_every_task_and_fails_cleanly_on_a_missing_file(tmp_path, capsys):
+    torch.manual_seed(0)
+    path = tmp_path / "ens.pt"
+    save_ensemble(EnsembleNet(ensemble_spec_for(make_env("doorkey"))), path)
+    rows = report("doorkey", path)
+    assert [r["task"] for r in rows] == list(range(20))
+    assert [r["split"] for r in rows] == ["ID"] * 10 + ["OOD"] * 10
+    for r in rows:
+        assert 0.0 <= r["u_start"] <= r["u_max"] and r["u_mean"] <= r["u_max"]
+        assert r["success"] or r["steps"] == 250  # an untrained ensemble mostly runs out of time
+    assert main(["--env", "doorkey", "--ensemble", str(tmp_path / "none.pt")]) == 2
+    assert "reactive ensemble file not found" in capsys.readouterr().err
