@@ -5,7 +5,7 @@ Usage (the ROS environment is needed)::
     scripts/ros_env.sh .venv/bin/python benchmarks/bench_ros.py [--envs maze,boxpush,doorkey]
         [--episodes 10] [--artefacts results] [--no-processes]
 
-For every env, one run plays the same episodes (seeds ``seed + i``, tasks drawn from them, no
+For every env, one run plays the same episodes (env seeds ``episode_seed(seed, i)``, tasks drawn from them, no
 noise) four ways and checks that their returns agree. The first episode warms up (first calls,
 caches, DDS matching) and is left out of the timings; the next ``--episodes`` are timed:
 
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from wtp_meta import bringup
-from wtp_meta.arbiter import load_meta_policy
+from wtp_meta.arbiter import episode_seed, load_meta_policy
 from wtp_meta.meta_env import OPTIONS, MetaConfig, MetaEnv, PlanCache
 from wtp_planner import plan
 from wtp_reactive import load_ensemble
@@ -66,7 +66,7 @@ def offline(env_name: str, ensemble, policy, config: MetaConfig, episodes: int, 
     records = []
     for episode in range(episodes):
         t0 = time.perf_counter()
-        obs, _ = meta.reset(seed=seed + episode)
+        obs, _ = meta.reset(seed=episode_seed(seed, episode))
         meta_steps = 0
         while True:
             obs, _, terminated, truncated, info = meta.step(int(policy.predict(obs, deterministic=True)[0]))
@@ -112,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", default="maze,boxpush,doorkey", help="comma-separated env names")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per env and way")
-    parser.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="run seed: episode i uses env seed episode_seed(SEED, i), as bringup does"
+    )
     parser.add_argument("--artefacts", type=Path, default=None, help="results folder of 'training reproduce'")
     parser.add_argument("--no-processes", action="store_true", help="skip the multi-process graph")
     args = parser.parse_args(argv)
