@@ -261,6 +261,7 @@ class MetaEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(len(OPTIONS))
         self._previous_option: int | None = None
         self._reactive_output: tuple[int, float] = (0, 0.0)
+        self._distance = 0.0  # distance feature of the current state, computed once per meta-step
         self._episode: dict[str, Any] = {}
         self.on_world_step: Callable[[TaskEnv, Any, Any, dict[str, Any]], None] | None = None
 
@@ -268,7 +269,8 @@ class MetaEnv(gym.Env):
 
     def _observation(self) -> np.ndarray:
         self._reactive_output = self.reactive.act_in(self.world)
-        return self.builder.push(self._reactive_output[1], self.world.distance_to_goal(), self._previous_option)
+        self._distance = self.world.distance_to_goal()
+        return self.builder.push(self._reactive_output[1], self._distance, self._previous_option)
 
     @property
     def reactive_uncertainty(self) -> float:
@@ -355,7 +357,7 @@ class MetaEnv(gym.Env):
             "variant": self.world.variant_index,
             "in_distribution": self.world.in_distribution,
             "uncertainty": self._reactive_output[1],
-            "distance": self.world.distance_to_goal(),
+            "distance": self._distance,
         }
 
 

@@ -120,7 +120,7 @@ class TaskEnv(gym.Env, Generic[S]):
             )
         self.task_index, self.variant_index, self.steps = int(task), int(variant), 0
         self._load(self.task_index, self.variant_index)
-        return self.observation(), self._info(None)
+        return self.observation(), self._info(None, self.is_success())
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         action = self.validate_action(action)
@@ -131,16 +131,17 @@ class TaskEnv(gym.Env, Generic[S]):
         self.steps += 1
         terminated = self.is_success()
         truncated = (not terminated) and self.steps >= self.max_steps
-        return self.observation(), -1.0, terminated, truncated, self._info(executed)
+        return self.observation(), -1.0, terminated, truncated, self._info(executed, terminated)
 
-    def _info(self, executed: Any) -> dict[str, Any]:
+    def _info(self, executed: Any, success: bool) -> dict[str, Any]:
+        # Kept cheap: it is built on every world step. The distance feature is not in here
+        # (nothing per step needs it); call distance_to_goal() where it is wanted.
         return {
             "task": self.task_index,
             "variant": self.variant_index,
             "in_distribution": self.task_index in self.in_distribution_tasks,
             "executed_action": executed,
-            "success": self.is_success(),
-            "distance": self.distance_to_goal(),
+            "success": success,
         }
 
     def validate_action(self, action: Any) -> Any:
