@@ -6,7 +6,7 @@ EPISODES ?= 300
 ENVS ?= boxpush,doorkey,maze
 OUT ?= results
 
-.PHONY: setup demo test reproduce bench bringup lint
+.PHONY: setup demo test reproduce bench bringup lint typecheck
 
 setup:
 	@scripts/setup.sh
@@ -19,11 +19,12 @@ STAMP := $(shell date +%Y%m%d-%H%M%S)
 DEMO_BAGS := $(OUT)/demo/bags/$(STAMP)
 demo: setup
 	$(PY) -m training reproduce --envs maze --seeds 2 --episodes 100 --timesteps 20000 --out $(OUT)/demo
-	scripts/ros_env.sh $(PY) -m wtp_meta.bringup --env maze --episodes 3 --artefacts $(OUT)/demo --record-dir $(DEMO_BAGS)
+	scripts/ros_env.sh $(PY) -m wtp_meta.bringup --env maze --episodes 3 --artefacts $(OUT)/demo --timesteps 20000 --record-dir $(DEMO_BAGS)
 	$(PY) -m wtp_meta.replay $(DEMO_BAGS)
 
-# The default test run (what .ci/run calls).
+# The default test run (what .ci/run calls): the static type checker, then the test suite.
 test: setup
+	scripts/ros_env.sh $(PY) -m mypy
 	scripts/ros_env.sh $(PY) -m pytest
 
 # The paper's Table 1 and Table 2 rows for the discrete envs (resumable; ~see README for timing).
@@ -34,9 +35,14 @@ bench: setup
 	$(PY) benchmarks/bench_offline.py --reproduction $(OUT)
 	scripts/ros_env.sh $(PY) benchmarks/bench_ros.py
 
-# Run the trained artefacts of `make reproduce` through the ROS 2 graph (ENV=maze N=5 episodes).
+# Run the trained artefacts of `make reproduce` through the ROS 2 graph (ENV=maze N=5 episodes);
+# `training train` first makes seed 0's default-config artefacts if they are missing (resumable).
 bringup: setup
+	$(PY) -m training train --env $(or $(ENV),maze) --seed 0 --out $(OUT)
 	scripts/ros_env.sh $(PY) -m wtp_meta.bringup --env $(or $(ENV),maze) --episodes $(or $(N),5) --artefacts $(OUT) --record-dir $(OUT)/bags/$(STAMP)
 
 lint: setup
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
+
+typecheck: setup
+	scripts/ros_env.sh $(PY) -m mypy

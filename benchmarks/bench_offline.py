@@ -23,20 +23,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from wtp_meta.meta_env import DEFAULT_HORIZONS, OPTIONS, MetaConfig, MetaEnv
-from wtp_meta.pretrain import ensemble_spec_for
-from wtp_planner import plan
-from wtp_reactive import EnsembleNet, ReactiveEnsemble
-from wtp_sim import make_env
+from wtp_meta.mdp import MetaConfig, MetaEnv, NoPlanCache
+from wtp_planner import plan_from
+from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+from wtp_sim import env_class, env_names, make_env
+from wtp_sim.records import OPTIONS
 
 
 def meta_steps_per_second(name: str, option: int, seconds: float, cached: bool) -> float:
     world = make_env(name)
     torch.manual_seed(0)
-    ensemble = ReactiveEnsemble(EnsembleNet(ensemble_spec_for(world)))
-    env = MetaEnv(world, ensemble, MetaConfig.for_env(name), cache_reactive=cached)
-    if not cached:
-        env.plans.max_entries = 0  # every call searches
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
+    plans = None if cached else NoPlanCache()  # cold: every plan decision searches, every state is forwarded
+    env = MetaEnv(world, ensemble, MetaConfig.for_env(name), plan_cache=plans, cache_reactive=cached)
     steps, episode = 0, 0
     env.reset(seed=episode)
     t0 = time.perf_counter()
@@ -55,21 +54,23 @@ def planner_figures(name: str, walks: int = 20, walk_length: int = 10) -> dict[i
     starts = []
     for task in range(len(env.tasks)):
         env.reset(seed=task, options={"task": task})
-        starts.append((env.world_model(), env.state))
+        starts.append((env.task_index, env.variant_index, env.state))
     for w in range(walks):
         env.reset(seed=100 + w)
         for _ in range(int(rng.integers(1, walk_length))):
-            env.step(int(rng.integers(env.action_space.n)))
-        starts.append((env.world_model(), env.state))
+            env.step(env.random_action())
+        starts.append((env.task_index, env.variant_index, env.state))
     out = {}
-    for horizon in DEFAULT_HORIZONS[name]:
+    for horizon in env_class(name).plan_horizons:
         times, nodes = [], []
-        for model, state in starts:
-            result = plan(model, state, horizon)
+        for task, variant, state in starts:
+            result = plan_from(env, task, variant, state, horizon)
             times.append(result.planning_time_s)
             nodes.append(result.nodes_expanded)
         out[horizon] = {
             "mean_latency_ms": 1e3 * float(np.mean(times)),
+            "p50_latency_ms": 1e3 * float(np.percentile(times, 50)),
+            "p95_latency_ms": 1e3 * float(np.percentile(times, 95)),
             "p99_latency_ms": 1e3 * float(np.percentile(times, 99)),
             "nodes_per_s": float(np.sum(nodes) / np.sum(times)),
             "mean_nodes": float(np.mean(nodes)),
@@ -79,7 +80,7 @@ def planner_figures(name: str, walks: int = 20, walk_length: int = 10) -> dict[i
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", default="boxpush,doorkey,maze")
+    parser.add_argument("--envs", default=",".join(env_names()), help="comma-separated env names (default: all)")
     parser.add_argument("--seconds", type=float, default=4.0, help="measuring time per (env, option)")
     parser.add_argument("--reproduction", type=Path, default=None, help="results folder of a reproduction to report")
     args = parser.parse_args()
@@ -100,13 +101,13 @@ def main() -> None:
             cells.append(f"{meta_steps_per_second(name, option, args.seconds, False):.0f}")
         print(f"| {name} | " + " | ".join(cells) + " |")
     print("\n## Planner (cold, from task starts and random-walk states)\n")
-    print("| env | horizon | mean latency ms | p99 latency ms | nodes expanded / s | mean nodes |")
-    print("|---|---|---|---|---|---|")
+    print("| env | horizon | mean latency ms | p50 ms | p95 ms | p99 ms | nodes expanded / s | mean nodes |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in envs:
         for horizon, f in planner_figures(name).items():
             print(
-                f"| {name} | {horizon} | {f['mean_latency_ms']:.2f} | {f['p99_latency_ms']:.2f} | "
-                f"{f['nodes_per_s']:.0f} | {f['mean_nodes']:.0f} |"
+                f"| {name} | {horizon} | {f['mean_latency_ms']:.2f} | {f['p50_latency_ms']:.2f} | "
+                f"{f['p95_latency_ms']:.2f} | {f['p99_latency_ms']:.2f} | {f['nodes_per_s']:.0f} | {f['mean_nodes']:.0f} |"
             )
     if args.reproduction is not None:
         print("\n## Reproduction wall time\n")

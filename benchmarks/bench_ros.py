@@ -39,57 +39,42 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from wtp_meta import bringup
 from wtp_meta.arbiter import episode_seed, load_meta_policy
-from wtp_meta.meta_env import OPTIONS, MetaConfig, MetaEnv, PlanCache
-from wtp_planner import plan
+from wtp_meta.bringup import command as bringup
+from wtp_meta.bringup.artefacts import Artefacts, choose_run, untrained_artefacts
+from wtp_meta.bringup.processes import run_processes
+from wtp_meta.mdp import MetaConfig, MetaEnv, NoPlanCache
 from wtp_reactive import load_ensemble
-from wtp_sim import make_env
+from wtp_sim import EnvConfig, env_names, make_env
+from wtp_sim.records import OPTIONS
 
 WARM_UP = 1
 """Episodes played first and left out of the timings (identical in every way; returns still compared)."""
 
 
-class NoPlanCache(PlanCache):
-    """The bridge's plan memo with every lookup a miss: each plan decision searches."""
-
-    def plan(self, env, horizon):
-        self.misses += 1
-        return plan(env.world_model(), env.state, horizon, max_expansions=self.max_expansions)
-
-
 def offline(env_name: str, ensemble, policy, config: MetaConfig, episodes: int, seed: int, cached: bool) -> list[dict]:
     """Per-episode records of the gym bridge (the same keys as ``EpisodeRecord.to_dict``)."""
-    meta = MetaEnv(make_env(env_name), ensemble, config, cache_reactive=cached)
-    if not cached:
-        meta.plans = NoPlanCache(config.max_expansions)
+    plans = None if cached else NoPlanCache()
+    meta = MetaEnv(make_env(env_name), ensemble, config, plan_cache=plans, cache_reactive=cached)
     records = []
     for episode in range(episodes):
         t0 = time.perf_counter()
-        obs, _ = meta.reset(seed=episode_seed(seed, episode))
-        meta_steps = 0
+        obs, _ = meta.reset(seed=episode_seed(seed, episode), options={"episode": episode})
         while True:
             obs, _, terminated, truncated, info = meta.step(int(policy.predict(obs, deterministic=True)[0]))
-            meta_steps += 1
             if terminated or truncated:
                 summary = info["episode_summary"]
                 break
-        records.append(
-            {
-                "episode_return": summary["return"],
-                "meta_steps": meta_steps,
-                "steps": summary["steps"],
-                "wall_time_s": time.perf_counter() - t0,
-            }
-        )
+        records.append({**summary.to_dict(), "wall_time_s": time.perf_counter() - t0})
     return records
 
 
-def graph_parameters(env_name: str, files: bringup.Artefacts, config: MetaConfig, episodes: int, seed: int) -> dict:
-    args = argparse.Namespace(
-        episodes=episodes, task=None, seed=seed, plan_timeout=5.0, startup_timeout=120.0, record_dir=None, noise=0.0
-    )
-    return bringup.node_parameters(env_name, files, config, args)
+def graph_parameters(env_name: str, files: Artefacts, episodes: int, seed: int) -> dict:
+    bring = bringup.BringupConfig(env=env_name, episodes=episodes, seed=seed)
+    timeouts = {"plan_timeout": 5.0, "startup_timeout": 120.0}
+    params = bringup.node_parameters(bring, files, files.meta_config, timeouts, token="bench")
+    params["arbiter"]["keep_decisions"] = True
+    return params
 
 
 def figures(records: list[dict], warm_up: int) -> dict:
@@ -110,7 +95,7 @@ def percentile(values: list[float], q: float) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", default="maze,boxpush,doorkey", help="comma-separated env names")
+    parser.add_argument("--envs", default=",".join(env_names()), help="comma-separated env names (default: all)")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per env and way")
     parser.add_argument(
         "--seed", type=int, default=0, help="run seed: episode i uses env seed episode_seed(SEED, i), as bringup does"
@@ -121,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     domain = 1 + os.getpid() % 100
     os.environ.update(bringup.graph_environment(domain))
-    from wtp_meta.composed_node import run_composed
+    from wtp_meta.bringup.composed_node import run_composed
 
     tmp = Path(tempfile.mkdtemp(prefix="wtp_bench_ros_"))
     print(f"# ROS 2 graph benchmark ({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()})")
@@ -130,15 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     overhead_rows, latency_rows, rate_rows = [], [], []
     for env_name in [e.strip() for e in args.envs.split(",") if e.strip()]:
         if args.artefacts:
-            files = bringup.find_default_run(args.artefacts, env_name)
-            if files is None:
-                print(f"error: no default-config run of {env_name} in {args.artefacts}", file=sys.stderr)
-                return 2
+            files = choose_run(args.artefacts, env_name, 0, MetaConfig(), EnvConfig())
         else:
-            files = bringup.untrained_artefacts(tmp, env_name, seed=3)
-        config = bringup.meta_config(
-            env_name, files, argparse.Namespace(alpha=None, planning_cost=None, control_period=None)
-        )
+            files = untrained_artefacts(tmp, env_name, seed=3)
+        config = files.meta_config.resolved(env_name)
         ensemble, _ = load_ensemble(files.ensemble)
         policy = load_meta_policy(files.meta_policy)
         total = args.episodes + WARM_UP
@@ -148,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                 offline(env_name, ensemble, policy, config, total, args.seed, False), WARM_UP
             ),
         }
-        params = graph_parameters(env_name, files, config, total, args.seed)
+        params = graph_parameters(env_name, files, total, args.seed)
         run = run_composed(params, domain_id=domain)
         ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
         decisions = [
@@ -157,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
             if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
         ]
         if not args.no_processes:
-            processes = bringup.run_processes(params, timeout_s=1800, log_level="warn")
+            processes = run_processes(params, timeout_s=1800, log_level="warn")
             ways["graph (processes)"] = figures(processes, WARM_UP)
         reference = ways["offline (cached)"]["returns"]
         agree = all(w["returns"] == reference for w in ways.values())

@@ -1,4 +1,4 @@
-"""Command line: ``python -m training {reproduce,evaluate} ...`` (``--help`` on each).
+"""Command line: ``python -m training {reproduce,train,evaluate,tables} ...`` (``--help`` on each).
 
 Every bad input (unknown env, out-of-range setting, missing or corrupt file) ends with a
 one-line ``error: ...`` naming what was wrong and what is valid, and exit status 2.
@@ -15,21 +15,25 @@ from pathlib import Path
 from training.config import ConfigError, ExperimentConfig
 from training.pipeline import (
     ArtefactError,
+    ensure_ensemble,
+    ensure_meta_policy,
     ensure_recordings,
     evaluate,
-    load_meta_policy,
+    fixed_option,
+    greedy,
     make_meta_env,
+    run_dir,
     set_single_thread,
 )
 from training.reproduce import reproduce, write_tables
 from training.stats import table1, table2
-from wtp_meta.arbiter import MetaPolicyFileError
-from wtp_meta.meta_env import ABLATIONS, OPTIONS, MetaConfigError
-from wtp_meta.offline_recording import EpisodeRecorder
-from wtp_meta.recording import RecordingError
+from wtp_meta.arbiter import MetaPolicyFileError, load_meta_policy
+from wtp_meta.mdp import MetaConfigError
+from wtp_meta.recording import EpisodeRecorder, RecordingError
 from wtp_planner import PlannerInputError
 from wtp_reactive import ModelFileError, load_ensemble
-from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name
+from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name, env_names, options
+from wtp_sim.records import OPTIONS
 
 USER_ERRORS = (
     MetaPolicyFileError,
@@ -56,57 +60,21 @@ def _env_list(text: str) -> list[str]:
     return names
 
 
-def _horizons(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"horizons must be three integers like 5,10,15, got {text!r}") from None
-
-
 def _add_config_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--alpha", type=float, default=0.5, help="planning cost per unit of horizon (>= 0)")
-    parser.add_argument("--noise", type=float, default=0.0, help="action noise epsilon in [0, 1]")
-    parser.add_argument("--id-fraction", type=float, default=0.5, help="fraction of ID tasks in [0, 1]")
-    parser.add_argument("--history", type=int, default=4, help="meta-observations stacked (n)")
-    parser.add_argument("--ablation", default="none", help=f"one of {', '.join(ABLATIONS)}")
-    parser.add_argument("--timesteps", type=int, default=None, help="PPO meta-steps (default: per-env budget)")
-    parser.add_argument("--horizons", type=_horizons, default=None, help="short,medium,long plan horizons")
-    parser.add_argument("--planning-cost", default="alpha", help="alpha or latency")
-    parser.add_argument("--control-period", type=float, default=0.05, help="seconds per world step (latency mode)")
-    parser.add_argument("--episodes", type=int, default=300, help="evaluation episodes per seed and method")
-    parser.add_argument("--ent-coef", type=float, default=0.0, help="PPO entropy bonus (SB3 default 0.0)")
+    """Every field of ExperimentConfig as an option (defaults and help from the dataclass)."""
+    options.add_arguments(parser, ExperimentConfig, exclude=("env", "extra"))
 
 
 def _config(args: argparse.Namespace, env: str) -> ExperimentConfig:
-    return ExperimentConfig(
-        env=env,
-        alpha=args.alpha,
-        noise=args.noise,
-        id_fraction=args.id_fraction,
-        history=args.history,
-        ablation=args.ablation,
-        timesteps=args.timesteps,
-        horizons=args.horizons,
-        planning_cost=args.planning_cost,
-        control_period=args.control_period,
-        episodes=args.episodes,
-        ent_coef=args.ent_coef,
-    )
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``error: ...``, exit 2) instead of usage + message."""
-
-    def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+    return options.from_arguments(ExperimentConfig, args, env=env)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m training", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = options.Parser(prog="python -m training", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=options.Parser)
 
     rep = sub.add_parser("reproduce", help="train and evaluate envs x seeds; write summary.json and the tables")
-    rep.add_argument("--envs", type=_env_list, default=["boxpush", "doorkey", "maze"], help="comma-separated env names")
+    rep.add_argument("--envs", type=_env_list, default=env_names(), help="comma-separated env names (default: all)")
     rep.add_argument("--seeds", type=int, default=5, help="number of seeds (0 .. N-1)")
     rep.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
@@ -120,17 +88,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_args(rep)
 
+    tr = sub.add_parser(
+        "train", help="make one seed's artefacts (demonstrations, ensemble, meta-policy; no evaluation)"
+    )
+    tr.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the run")
+    tr.add_argument("--out", type=Path, default=Path("results"), help="results folder")
+    _add_config_args(tr)
+
     tab = sub.add_parser("tables", help="rebuild table1.md and table2.md from the <env>/summary.json files")
     tab.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     tab.add_argument("--envs", type=_env_list, default=None, help="comma-separated env names (default: all found)")
 
     ev = sub.add_parser("evaluate", help="evaluate a saved meta-policy against the fixed baselines")
     ev.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
-    ev.add_argument("--meta-policy", type=Path, required=True, help="meta_policy.zip")
+    ev.add_argument("--meta-policy", type=Path, required=True, help="meta_policy.pt (or a legacy meta_policy.zip)")
     ev.add_argument("--ensemble", type=Path, required=True, help="reactive ensemble .pt")
     ev.add_argument("--seed", type=int, default=0, help="evaluation seed")
     ev.add_argument("--record", type=Path, default=None, metavar="DIR", help="record the meta-policy's episodes in DIR")
     ev.add_argument("--record-episodes", type=int, default=None, metavar="N", help="with --record: only the first N")
+    ev.add_argument("--returns", action="store_true", help="also print every episode's return")
     _add_config_args(ev)
     return parser
 
@@ -154,6 +131,12 @@ def main(argv: list[str] | None = None) -> int:
                     for seed in range(args.seeds):
                         ensure_recordings(args.out, cfg, seed, args.record_episodes)
                 print(f"recorded {args.record_episodes} episode(s) per seed under {args.out}/<env>/bags/")
+        elif args.command == "train":
+            set_single_thread()
+            cfg = _config(args, args.env)
+            ensemble, _ = ensure_ensemble(args.out, cfg, args.seed)
+            ensure_meta_policy(args.out, cfg, args.seed, ensemble)
+            print(f"artefacts of {cfg.env} seed {args.seed}: {run_dir(args.out, cfg, args.seed)}")
         elif args.command == "tables":
             print(write_tables(args.out, args.envs))
         elif args.command == "evaluate":
@@ -164,28 +147,20 @@ def main(argv: list[str] | None = None) -> int:
             ensemble, _ = load_ensemble(args.ensemble)
             model = load_meta_policy(args.meta_policy)
             env = make_meta_env(cfg, ensemble)
-            if model.observation_space.shape != env.observation_space.shape:
+            if tuple(model.observation_space.shape) != env.observation_space.shape:
                 raise ArtefactError(
                     f"{args.meta_policy} expects meta-observations of shape {model.observation_space.shape}, "
                     f"but --ablation {cfg.ablation} --history {cfg.history} gives {env.observation_space.shape}"
                 )
             meta_env = env if args.record is None else EpisodeRecorder(env, args.record, episodes=args.record_episodes)
-            rows = {
-                "meta": evaluate(
-                    meta_env, lambda o: int(model.predict(o, deterministic=True)[0]), cfg.episodes, args.seed
-                )
-            }
+            rows = {"meta": evaluate(meta_env, greedy(model), cfg.episodes, args.seed)}
             if isinstance(meta_env, EpisodeRecorder):
                 meta_env.close()
                 print(f"recorded {len(meta_env.recorded)} episode(s) in {args.record}", file=sys.stderr)
             for option, name in enumerate(OPTIONS):
-                rows[name] = evaluate(env, lambda o, k=option: k, cfg.episodes, args.seed)
-            print(
-                json.dumps(
-                    {k: {m: v[m] for m in ("mean_return", "success_rate", "option_pct")} for k, v in rows.items()},
-                    indent=2,
-                )
-            )
+                rows[name] = evaluate(env, fixed_option(option), cfg.episodes, args.seed)
+            keys = ("mean_return", "success_rate", "option_pct", *(("returns",) if args.returns else ()))
+            print(json.dumps({k: {m: v[m] for m in keys} for k, v in rows.items()}, indent=2))
     except USER_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -2,7 +2,9 @@
 
 A config fully determines a run (together with its seed); it is saved as ``config.json``
 beside every model and result, and its :meth:`ExperimentConfig.run_tag` names the folder the
-run lives in, so reruns with the same settings find and reuse finished work.
+run lives in, so reruns with the same settings find and reuse finished work. Fields left at None
+take the environment's own value (``TaskEnv.plan_horizons``, ``default_timesteps``,
+``demo_steps``), so each fact lives on its env.
 """
 
 from __future__ import annotations
@@ -11,11 +13,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from wtp_meta.meta_env import ABLATIONS, DEFAULT_HORIZONS, PLANNING_COST_MODES, MetaConfig
-from wtp_sim import EnvConfig, check_env_name
-
-DEFAULT_TIMESTEPS: dict[str, int] = {"boxpush": 60_000, "doorkey": 60_000, "maze": 60_000}
-"""Default PPO budget per env (meta-steps), chosen where learning curves flatten (docs/timesteps.md)."""
+from wtp_meta.mdp import ABLATIONS, PLANNING_COST_MODES, MetaConfig
+from wtp_sim import EnvConfig, check_env_name, env_class
 
 
 class ConfigError(ValueError):
@@ -27,27 +26,27 @@ class ExperimentConfig:
     """Everything that defines one training/evaluation run of one env (the seed aside)."""
 
     env: str = "maze"
-    """Environment name (``boxpush``, ``doorkey``, ``maze``, ...)."""
-    alpha: float = 0.5
+    """Environment name (python -m training reproduce --help lists them)."""
+    alpha: float = MetaConfig.alpha
     """Planning cost per unit of plan horizon."""
-    noise: float = 0.0
+    noise: float = EnvConfig.noise
     """Action noise epsilon of the world env, in [0, 1]."""
-    id_fraction: float = 0.5
+    id_fraction: float = EnvConfig.id_fraction
     """Fraction of the 20 tasks that are in-distribution for the reactive policy, in [0, 1]."""
-    history: int = 4
+    history: int = MetaConfig.history
     """Meta-observations stacked in the meta-state (n)."""
-    ablation: str = "none"
+    ablation: str = MetaConfig.ablation
     """Meta-observation component removed: none, distance, history, previous_action, uncertainty."""
     timesteps: int | None = None
-    """PPO meta-steps; None uses the env's default budget (DEFAULT_TIMESTEPS)."""
-    horizons: tuple[int, int, int] | None = None
-    """Short/medium/long plan horizons; None uses the paper's table for the env."""
-    planning_cost: str = "alpha"
+    """PPO meta-steps; none: the env's default_timesteps."""
+    horizons: tuple[int, ...] | None = None
+    """Short,medium,long plan horizons; none: the env's plan_horizons (the paper's table)."""
+    planning_cost: str = MetaConfig.planning_cost
     """Planning cost mode: alpha (alpha * k) or latency (measured time / control_period)."""
-    control_period: float = 0.05
+    control_period: float = MetaConfig.control_period
     """Seconds per world step in latency mode."""
-    demo_steps: int = 10_000
-    """Planner-labelled states collected from ID tasks for behaviour cloning."""
+    demo_steps: int | None = None
+    """Planner-labelled states collected from ID tasks for behaviour cloning; none: the env's demo_steps."""
     demo_deviation: float = 0.25
     """Probability of a random executed action during demonstration rollouts."""
     bc_epochs: int = 30
@@ -68,12 +67,12 @@ class ExperimentConfig:
             check_env_name(self.env)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if self.horizons is None:
-            object.__setattr__(self, "horizons", DEFAULT_HORIZONS[self.env])
-        else:
-            object.__setattr__(self, "horizons", tuple(self.horizons))
+        cls = env_class(self.env)
+        object.__setattr__(self, "horizons", tuple(self.horizons or cls.plan_horizons))
         if self.timesteps is None:
-            object.__setattr__(self, "timesteps", DEFAULT_TIMESTEPS.get(self.env, 50_000))
+            object.__setattr__(self, "timesteps", cls.default_timesteps)
+        if self.demo_steps is None:
+            object.__setattr__(self, "demo_steps", cls.demo_steps)
         if not (isinstance(self.timesteps, int) and self.timesteps > 0):
             raise ConfigError(f"timesteps must be a positive integer, got {self.timesteps!r}")
         if not (isinstance(self.ent_coef, (int, float)) and self.ent_coef >= 0.0):
@@ -84,6 +83,10 @@ class ExperimentConfig:
             raise ConfigError(f"demo_steps must be a non-negative integer, got {self.demo_steps!r}")
         if not 0.0 <= self.demo_deviation <= 1.0:
             raise ConfigError(f"demo_deviation must be in [0, 1], got {self.demo_deviation!r}")
+        for name in ("bc_epochs", "bc_batch_size", "members"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
         if self.ablation not in ABLATIONS:
             raise ConfigError(f"ablation must be one of {', '.join(ABLATIONS)}; got {self.ablation!r}")
         if self.planning_cost not in PLANNING_COST_MODES:
@@ -104,7 +107,7 @@ class ExperimentConfig:
         """The meta-MDP settings."""
         return MetaConfig(
             alpha=self.alpha,
-            horizons=self.horizons,  # type: ignore[arg-type]
+            horizons=self.horizons,
             history=self.history,
             ablation=self.ablation,
             planning_cost=self.planning_cost,
@@ -133,21 +136,20 @@ class ExperimentConfig:
             parts.append(f"latency{self.control_period:g}")
         if self.ent_coef != 0.0:
             parts.append(f"ent{self.ent_coef:g}")
-        if tuple(self.horizons) != DEFAULT_HORIZONS[self.env]:  # type: ignore[arg-type]
-            parts.append("k" + "-".join(map(str, self.horizons)))  # type: ignore[arg-type]
-        if (self.demo_steps, self.demo_deviation, self.bc_epochs, self.bc_batch_size, self.members) != (
-            10_000,
-            0.25,
-            30,
-            64,
-            4,
-        ):
+        if self.horizons != env_class(self.env).plan_horizons:
+            parts.append("k" + "-".join(map(str, self.horizons or ())))
+        default = ExperimentConfig(env=self.env)
+        if self.ensemble_tag(0) != default.ensemble_tag(0):
             parts.append(self.ensemble_tag(0).rsplit("_seed", 1)[0])
         return "_".join(parts)
 
+    def is_default(self) -> bool:
+        """Whether this is the env's default configuration (the one Table 1 and Table 2 report)."""
+        return self.run_tag() == ExperimentConfig(env=self.env, episodes=self.episodes).run_tag()
+
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
-        data["horizons"] = list(self.horizons)  # type: ignore[arg-type]
+        data["horizons"] = list(self.horizons or ())
         return data
 
     @classmethod

@@ -5,8 +5,9 @@ Folder layout under ``out`` (every file written atomically, with its config besi
     <env>/demos/<demo_tag>.npz                  planner demonstrations (shared by seeds)
     <env>/ensembles/<ensemble_tag>.pt           pretrained reactive ensemble of one seed
     <env>/ensembles/<ensemble_tag>.json         its uncertainty report and BC losses
-    <env>/runs/<run_tag>/seed_<s>/meta_policy.zip   PPO meta-policy
+    <env>/runs/<run_tag>/seed_<s>/meta_policy.pt    PPO meta-policy (wtp_meta.arbiter.policy_file)
     <env>/runs/<run_tag>/seed_<s>/config.json       config and seed of the run
+    <env>/runs/<run_tag>/seed_<s>/artefacts.json    manifest for bringup: model files and settings
     <env>/runs/<run_tag>/seed_<s>/train.json        learning curve (episode returns)
     <env>/runs/<run_tag>/seed_<s>/eval.json         evaluation of the meta-policy and the baselines
     <env>/bags/<run_tag>/seed_<s>/<env>_episode_<NNNNN>/  recorded evaluation episodes (rosbag2 MCAP)
@@ -17,22 +18,33 @@ skipped, so an interrupted reproduction continues where it stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from training.config import ExperimentConfig
-from wtp_meta.arbiter import episode_seed, load_meta_policy
+from training.demonstrations import (
+    Demonstrations,
+    Expert,
+    collect_demonstrations,
+    pretrain_ensemble,
+    uncertainty_report,
+)
+from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, save_meta_policy
 from wtp_meta.atomic import write_json, write_with
-from wtp_meta.meta_env import OPTIONS, MetaEnv
-from wtp_meta.pretrain import Demonstrations, Expert, collect_demonstrations, pretrain_ensemble, uncertainty_report
+from wtp_meta.bringup.artefacts import MANIFEST, Manifest
+from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, ReactiveEnsemble, load_ensemble, save_ensemble
 from wtp_sim import make_env
+from wtp_sim.records import OPTIONS
 
 log = logging.getLogger(__name__)
 
@@ -64,18 +76,15 @@ def demos_path(out: Path, cfg: ExperimentConfig) -> Path:
 def ensure_demonstrations(out: Path, cfg: ExperimentConfig) -> dict[str, Demonstrations]:
     """Training (ID), held-out ID and held-out OOD demonstrations; collected once per demo tag."""
     path = demos_path(out, cfg)
+    env = make_env(cfg.env, cfg.env_config(noise=0.0))
     if path.exists():
         try:
-            with np.load(path) as data:
-                return {
-                    split: Demonstrations(data[f"{split}_obs"], data[f"{split}_actions"], data[f"{split}_tasks"])
-                    for split in ("train", "held_out_id", "held_out_ood")
-                }
+            return _read_demonstrations(path, env)
         except Exception as exc:
             raise ArtefactError(f"demonstration file {path} is corrupt ({exc}); delete it to re-collect") from exc
-    env = make_env(cfg.env, cfg.env_config(noise=0.0))
     id_tasks = list(env.in_distribution_tasks)
     ood_tasks = [t for t in range(len(env.tasks)) if t not in id_tasks]
+    assert cfg.demo_steps is not None  # resolved by ExperimentConfig
     expert = Expert()
     splits = {
         "train": collect_demonstrations(env, id_tasks, cfg.demo_steps, 0, cfg.demo_deviation, expert),
@@ -84,11 +93,31 @@ def ensure_demonstrations(out: Path, cfg: ExperimentConfig) -> dict[str, Demonst
     }
     arrays = {}
     for split, demos in splits.items():
-        arrays.update(
-            {f"{split}_obs": demos.observations, f"{split}_actions": demos.actions, f"{split}_tasks": demos.tasks}
-        )
-    write_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+        arrays.update({f"{split}_obs.{part}": values for part, values in demos.observations.items()})
+        arrays.update({f"{split}_actions": demos.actions, f"{split}_tasks": demos.tasks})
+    write_with(path, lambda tmp: _savez(tmp, arrays))
     return splits
+
+
+SPLITS = ("train", "held_out_id", "held_out_ood")
+
+
+def _savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    with open(path, "wb") as handle:
+        np.savez_compressed(handle, allow_pickle=False, **arrays)
+
+
+def _read_demonstrations(path: Path, env) -> dict[str, Demonstrations]:
+    with np.load(path) as data:
+        out = {}
+        for split in SPLITS:
+            prefix = f"{split}_obs."
+            parts = {key[len(prefix) :]: data[key] for key in data.files if key.startswith(prefix)}
+            if not parts:  # files written before observations had named parts: one unnamed part
+                (name,) = env.observation_shapes()
+                parts = {name: data[f"{split}_obs"]}
+            out[split] = Demonstrations(parts, data[f"{split}_actions"], data[f"{split}_tasks"])
+        return out
 
 
 # -- reactive ensemble ------------------------------------------------------------------------
@@ -111,7 +140,7 @@ def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[Reacti
     bc = BCConfig(epochs=cfg.bc_epochs, batch_size=cfg.bc_batch_size)
     net, losses = pretrain_ensemble(env, demos["train"], seed=seed, bc=bc, members=cfg.members)
     ensemble = ReactiveEnsemble(net)
-    report = uncertainty_report(ensemble, demos["held_out_id"], demos["held_out_ood"])
+    report = uncertainty_report(ensemble, demos["train"], demos["held_out_id"], demos["held_out_ood"])
     report.update(
         env=cfg.env,
         seed=seed,
@@ -151,9 +180,21 @@ def _check_saved_config(folder: Path, cfg: ExperimentConfig, seed: int) -> bool:
     return True
 
 
+POLICY_FILE = "meta_policy.pt"
+LEGACY_POLICY_FILE = "meta_policy.zip"
+"""What runs trained before the safe policy format saved (``PPO.save``); read weights-only."""
+
+
+def policy_path(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
+    """The seed's meta-policy file (a legacy zip if that is what the run holds)."""
+    folder = run_dir(out, cfg, seed)
+    legacy = folder / LEGACY_POLICY_FILE
+    return legacy if legacy.exists() and not (folder / POLICY_FILE).exists() else folder / POLICY_FILE
+
+
 def ensure_meta_policy(
     out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, progress: Progress | None = None
-):
+) -> MetaPolicyModel:
     """The seed's trained PPO meta-policy, training it (and saving it with its config) if missing.
 
     ``progress(timesteps)`` is called as training advances (all at once for a reused model).
@@ -161,12 +202,14 @@ def ensure_meta_policy(
     from stable_baselines3 import PPO
 
     folder = run_dir(out, cfg, seed)
-    model_path = folder / "meta_policy.zip"
+    model_path = policy_path(out, cfg, seed)
     if model_path.exists() and _check_saved_config(folder, cfg, seed):
         if progress is not None:
-            progress(cfg.timesteps)
+            progress(cfg.timesteps or 0)
+        _write_manifest(out, cfg, seed, model_path)
         return load_meta_policy(model_path)
     (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
+    assert cfg.timesteps is not None  # resolved by ExperimentConfig
     env = make_meta_env(cfg, ensemble)
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
@@ -174,7 +217,8 @@ def ensure_meta_policy(
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.timesteps, callback=curve.callback())
     wall = time.perf_counter() - t0
-    write_with(model_path, lambda tmp: model.save(tmp))
+    model_path = folder / POLICY_FILE
+    save_meta_policy(model.policy, model_path, {"env": cfg.env, "seed": seed, "timesteps": cfg.timesteps})
     write_json(
         folder / "train.json",
         {
@@ -187,7 +231,27 @@ def ensure_meta_policy(
         },
     )
     write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
-    return model
+    _write_manifest(out, cfg, seed, model_path)
+    return load_meta_policy(model_path)
+
+
+def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Path) -> None:
+    """The run's ``artefacts.json``: what bringup needs, with paths relative to the run folder."""
+    folder = run_dir(out, cfg, seed)
+    manifest = Manifest(
+        env=cfg.env,
+        seed=seed,
+        ensemble=os.path.relpath(ensemble_path(out, cfg, seed), folder),
+        meta_policy=os.path.relpath(model_path, folder),
+        meta_config=dataclasses.asdict(cfg.meta_config()),
+        env_config={"noise": cfg.noise, "id_fraction": cfg.id_fraction},
+        training={"timesteps": cfg.timesteps, "ent_coef": cfg.ent_coef, "run_tag": cfg.run_tag()},
+        default=cfg.is_default(),
+    )
+    path = folder / MANIFEST
+    wanted = json.loads(json.dumps(manifest.to_dict()))  # as it reads back (tuples become lists)
+    if not path.exists() or json.loads(path.read_text()) != wanted:
+        write_json(path, wanted)
 
 
 class _EpisodeLog:
@@ -210,7 +274,7 @@ class _EpisodeLog:
                     summary = info.get("episode_summary")
                     if summary is not None:
                         log_ref.records.append(
-                            [self.num_timesteps, round(summary["return"], 3), int(summary["success"])]
+                            [self.num_timesteps, round(summary.episode_return, 3), int(summary.success)]
                         )
                 if log_ref.progress is not None and self.num_timesteps % log_ref.REPORT_EVERY == 0:
                     log_ref.progress(log_ref.REPORT_EVERY)
@@ -226,20 +290,25 @@ METHODS = ("meta", *OPTIONS)
 """The meta-policy and the four fixed-option baselines (always reactive / short / medium / long)."""
 
 
-def evaluate(env: MetaEnv, choose, episodes: int, seed: int) -> dict[str, Any]:
-    """Run ``episodes`` episodes with ``choose(obs) -> option``; per-method statistics."""
-    returns, successes, steps = [], [], []
+def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, seed: int) -> dict[str, Any]:
+    """Run ``episodes`` episodes with ``choose(obs) -> option``; per-method statistics.
+
+    Episode ``i`` is reset with ``episode_seed(seed, i)`` for every method (a paired comparison);
+    ``tasks`` lists each episode's ``[task, variant]``.
+    """
+    returns, successes, steps, tasks = [], [], [], []
     counts = np.zeros(len(OPTIONS), dtype=np.int64)
     for episode in range(episodes):
-        obs, _ = env.reset(seed=episode_seed(seed, episode))
+        obs, info = env.reset(seed=episode_seed(seed, episode), options={"episode": episode})
+        tasks.append([info["task"], info["variant"]])
         while True:
             obs, _, terminated, truncated, info = env.step(choose(obs))
             if terminated or truncated:
                 summary = info["episode_summary"]
-                returns.append(summary["return"])
-                successes.append(summary["success"])
-                steps.append(summary["steps"])
-                counts += np.asarray(summary["option_counts"])
+                returns.append(summary.episode_return)
+                successes.append(summary.success)
+                steps.append(summary.steps)
+                counts += np.asarray(summary.option_counts)
                 break
     total = max(int(counts.sum()), 1)
     return {
@@ -248,7 +317,18 @@ def evaluate(env: MetaEnv, choose, episodes: int, seed: int) -> dict[str, Any]:
         "mean_steps": float(np.mean(steps)),
         "option_pct": {name: 100.0 * float(c) / total for name, c in zip(OPTIONS, counts, strict=True)},
         "returns": [round(r, 4) for r in returns],
+        "tasks": tasks,
     }
+
+
+def fixed_option(option: int) -> Callable[[np.ndarray], int]:
+    """The fixed-option baseline: always ``option``."""
+    return lambda _observation: option
+
+
+def greedy(model: MetaPolicyModel) -> Callable[[np.ndarray], int]:
+    """The meta-policy's deterministic choice."""
+    return lambda observation: int(model.predict(observation, deterministic=True)[0])
 
 
 def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:
@@ -262,9 +342,9 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
     env = make_meta_env(cfg, ensemble)
     t0 = time.perf_counter()
     methods: dict[str, Any] = {}
-    methods["meta"] = evaluate(env, lambda obs: int(model.predict(obs, deterministic=True)[0]), cfg.episodes, seed)
+    methods["meta"] = evaluate(env, greedy(model), cfg.episodes, seed)
     for option, name in enumerate(OPTIONS):
-        methods[name] = evaluate(env, lambda obs, o=option: o, cfg.episodes, seed)
+        methods[name] = evaluate(env, fixed_option(option), cfg.episodes, seed)
     result = {"seed": seed, "episodes": cfg.episodes, "wall_time_s": time.perf_counter() - t0, "methods": methods}
     write_json(path, result)
     return result
@@ -299,8 +379,7 @@ def ensure_recordings(out: Path, cfg: ExperimentConfig, seed: int, episodes: int
     The episodes are those of :func:`evaluate` (same reset seeds, deterministic policy), one
     bag each (docs/recording.md); existing bags are kept, so an interrupted run resumes.
     """
-    from wtp_meta.offline_recording import record_episodes
-    from wtp_meta.recording import episode_bag_path
+    from wtp_meta.recording import episode_bag_path, record_episodes
 
     folder = bags_dir(out, cfg, seed)
     paths = [episode_bag_path(folder, cfg.env, episode) for episode in range(episodes)]
@@ -310,5 +389,5 @@ def ensure_recordings(out: Path, cfg: ExperimentConfig, seed: int, episodes: int
     model = ensure_meta_policy(out, cfg, seed, ensemble)
     env = make_meta_env(cfg, ensemble)
     seeds = [episode_seed(seed, episode) for episode in range(episodes)]
-    record_episodes(env, lambda obs: int(model.predict(obs, deterministic=True)[0]), folder, seeds, skip_existing=True)
+    record_episodes(env, greedy(model), folder, seeds, skip_existing=True)
     return paths

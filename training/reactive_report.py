@@ -29,9 +29,9 @@ def report(env_name: str, ensemble_path: Path) -> list[dict]:
             env.reset(options={"task": task, "variant": variant})
             uncertainties, done, success = [], False, False
             while not done:
-                action, u = ensemble.act(env.observation())
-                uncertainties.append(u)
-                _, _, success, truncated, _ = env.step(action)
+                output = ensemble.act(env.observation())
+                uncertainties.append(output.uncertainty)
+                _, _, success, truncated, _ = env.step(output.action)
                 done = success or truncated
             rows.append(
                 {

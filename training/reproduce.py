@@ -77,7 +77,7 @@ def reproduce(
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     workers = max(1, workers or os.cpu_count() or 1)
-    total = sum(cfg.timesteps for cfg in configs) * len(seeds)  # type: ignore[misc]
+    total = sum(cfg.timesteps or 0 for cfg in configs) * len(seeds)
     bar = tqdm(total=total, desc="reproduce", unit="step", unit_scale=True, disable=not progress, dynamic_ncols=True)
     results: dict[tuple[str, int], dict[str, Any]] = {}
     jobs = [(cfg, seed) for cfg in configs for seed in seeds]
@@ -92,8 +92,8 @@ def reproduce(
         context = multiprocessing.get_context("spawn")  # no torch/OpenMP state inherited through fork
         with context.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             bar.set_postfix_str("demonstrations")
-            for future in [pool.submit(_demos_job, str(out), cfg) for cfg in configs]:
-                future.result()
+            for demos in [pool.submit(_demos_job, str(out), cfg) for cfg in configs]:
+                demos.result()
             queue = manager.Queue()
             pending: dict[Future, tuple[str, int]] = {
                 pool.submit(_seed_job, str(out), cfg, seed, queue): (cfg.env, seed) for cfg, seed in jobs
@@ -138,8 +138,11 @@ def write_tables(out: Path, envs: list[str] | None = None) -> str:
 def _summarise(
     out: Path, cfg: ExperimentConfig, seeds: list[int], runs: list[dict[str, Any]], wall: float
 ) -> dict[str, Any]:
-    id_unc = [r["ensemble"]["in_distribution"]["mean_uncertainty"] for r in runs]
-    ood_unc = [r["ensemble"]["out_of_distribution"]["mean_uncertainty"] for r in runs]
+    splits = ("in_distribution", "in_distribution_seen", "in_distribution_unseen", "out_of_distribution")
+
+    def per_split(key: str) -> dict[str, float | None]:
+        return {split: _mean_or_none([r["ensemble"].get(split, {}).get(key) for r in runs]) for split in splits}
+
     summary = {
         "env": cfg.env,
         "config": {
@@ -150,25 +153,20 @@ def _summarise(
             "timesteps": cfg.timesteps,
             "ablation": cfg.ablation,
             "planning_cost": cfg.planning_cost,
-            "horizons": list(cfg.horizons),  # type: ignore[arg-type]
+            "horizons": list(cfg.horizons or ()),
         },
         "full_config": cfg.to_dict(),
         "seeds": list(seeds),
         "episodes_per_seed": cfg.episodes,
         "methods": summarise_methods([r["evaluation"] for r in runs]),
         "uncertainty": {
-            "in_distribution": _mean_or_none(id_unc),
-            "out_of_distribution": _mean_or_none(ood_unc),
+            **per_split("mean_uncertainty"),
+            "states": per_split("states"),
+            "expert_agreement": per_split("expert_agreement"),
             "per_seed": [
-                {"seed": r["seed"], "in_distribution": a, "out_of_distribution": b}
-                for r, a, b in zip(runs, id_unc, ood_unc, strict=True)
+                {"seed": r["seed"], **{split: r["ensemble"].get(split, {}).get("mean_uncertainty") for split in splits}}
+                for r in runs
             ],
-            "expert_agreement_in_distribution": _mean_or_none(
-                [r["ensemble"]["in_distribution"]["expert_agreement"] for r in runs]
-            ),
-            "expert_agreement_out_of_distribution": _mean_or_none(
-                [r["ensemble"]["out_of_distribution"]["expert_agreement"] for r in runs]
-            ),
         },
         "wall_time_s": wall,
         "seed_wall_time_s": {str(r["seed"]): r["wall_time_s"] for r in runs},

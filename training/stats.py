@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 from scipy import stats as sps
 
-from wtp_meta.meta_env import OPTIONS
+from wtp_sim import env_class
+from wtp_sim.records import OPTIONS
 
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0
@@ -67,7 +68,9 @@ def _cell(mean: float, ci: Sequence[float], bold: bool) -> str:
     return f"{text} [{mean - ci[0]:.1f}, {ci[1] - mean:.1f}]"
 
 
-ENV_TITLES = {"boxpush": "Box Push", "doorkey": "DoorKey", "fetch": "Fetch", "maze": "Maze", "navigation": "Navigation"}
+def title(env: str) -> str:
+    """The env's name in tables and figures (``TaskEnv.title``)."""
+    return env_class(env).title
 
 
 def table1(summaries: Sequence[dict[str, Any]]) -> str:
@@ -78,19 +81,23 @@ def table1(summaries: Sequence[dict[str, Any]]) -> str:
     for s in summaries:
         bold = bold_set(s["methods"], names)
         cells = [_cell(s["methods"][n]["mean"], s["methods"][n]["ci95"], n in bold) for n in names]
-        lines.append(f"| {ENV_TITLES.get(s['env'], s['env'])} | " + " | ".join(cells) + " |")
+        lines.append(f"| {title(s['env'])} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
         _footer(
             summaries, "Average episode return (time to plan and act). [lower, upper] are the 95% bootstrap CI margins."
         )
     )
-    lines += ["", "Reactive ensemble uncertainty (mean entropy in nats on held-out states, mean over seeds):"]
+    lines += [
+        "",
+        "Reactive ensemble uncertainty on held-out states, mean over seeds (ID seen = also in the training set;"
+        " ID unseen = never trained on; the ID/OOD claim rests on ID unseen vs OOD):",
+    ]
     for s in summaries:
         u = s["uncertainty"]
         lines.append(
-            f"- {s['env']}: in-distribution {_fmt(u['in_distribution'])}, "
-            f"out-of-distribution {_fmt(u['out_of_distribution'])}"
+            f"- {s['env']}: ID seen {_fmt(u.get('in_distribution_seen'))}, ID unseen "
+            f"{_fmt(u.get('in_distribution_unseen'))}, OOD {_fmt(u['out_of_distribution'])}"
         )
     return "\n".join(lines) + "\n"
 
@@ -105,7 +112,7 @@ def table2(summaries: Sequence[dict[str, Any]]) -> str:
     for s in summaries:
         meta = s["methods"]["meta"]
         cells = [_cell(meta["option_pct"][o], meta["option_pct_ci95"][o], False) for o in OPTIONS]
-        lines.append(f"| {ENV_TITLES.get(s['env'], s['env'])} | " + " | ".join(cells) + " |")
+        lines.append(f"| {title(s['env'])} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(_footer(summaries, "Meta-action percentages of the trained meta-policy (share of meta-decisions)."))
     return "\n".join(lines) + "\n"

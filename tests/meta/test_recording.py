@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import os
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 import time
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -31,23 +30,26 @@ from training.pipeline import (
     make_meta_env,
     run_dir,
 )
-from wtp_meta import replay
+from wtp_meta.arbiter import save_meta_policy
 from wtp_meta.atomic import write_json
-from wtp_meta.meta_env import MetaConfig, MetaEnv
-from wtp_meta.offline_recording import EpisodeRecorder, record_episodes
+from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_meta.recording import (
-    STAGING_DIR,
-    TOPIC_TYPES,
     EpisodeBag,
+    EpisodeRecorder,
     RecordingError,
     episode_bag_path,
     find_bags,
     find_partial_bags,
     interface_files,
+    record_episodes,
+    rosbags_message,
     typestore,
 )
-from wtp_reactive import EnsembleNet, EnsembleSpec, ReactiveEnsemble, save_ensemble
-from wtp_sim import EnvConfig, make_env
+from wtp_meta.recording.bag import STAGING_DIR
+from wtp_meta.replay import check as replay
+from wtp_reactive import EnsembleNet, ReactiveEnsemble, save_ensemble, spec_for
+from wtp_sim import EnvConfig, make_env, messages, topics
+from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 
 ROOT = Path(__file__).resolve().parents[2]
 T = typestore().types
@@ -56,9 +58,8 @@ OPTION_CYCLE = (0, 1, 0, 2, 3)
 
 def tiny_net(world, seed: int = 0) -> EnsembleNet:
     torch.manual_seed(seed)
-    shape = tuple(world.observation_space.shape)
-    spec = EnsembleSpec("image" if len(shape) == 3 else "vector", shape, int(world.action_space.n), 2, 16)
-    return EnsembleNet(spec)
+    spec = spec_for(world.observation_shapes(), world.action_space, members=2)
+    return EnsembleNet(dataclasses.replace(spec, hidden=16))
 
 
 def tiny_meta_env(name: str, max_steps: int = 40) -> MetaEnv:
@@ -80,44 +81,28 @@ def read_all(bag: Path) -> dict[str, list[tuple[int, object]]]:
     return out
 
 
-def header(stamp_ns: int):
-    sec, nanosec = divmod(stamp_ns, 10**9)
-    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id="")
-
-
-def duration(ns: int):
-    return T["builtin_interfaces/msg/Duration"](sec=ns // 10**9, nanosec=ns % 10**9)
-
-
 def sample_messages(stamp: int) -> dict[str, object]:
-    """One message per recorded topic, with non-default values."""
-    return {
-        "/wtp/sim/state": T["wtp_msgs/msg/WorldState"](
-            header=header(stamp), env="maze", episode=3, task=7, step=2, state=np.array([7.0, 0.0, 3.0, 4.0]),
-            distance_to_goal=5.5, reward=-1.0, terminated=False, truncated=True, in_distribution=True,
-        ),
-        "/wtp/sim/image": T["sensor_msgs/msg/Image"](
-            header=header(stamp), height=2, width=1, encoding="rgb8", is_bigendian=0, step=3,
-            data=np.arange(6, dtype=np.uint8),
-        ),
-        "/wtp/reactive/action": T["wtp_msgs/msg/ReactiveAction"](
-            header=header(stamp), episode=3, step=2, action=np.array([2.0]), uncertainty=0.25
-        ),
-        "/wtp/meta/decision": T["wtp_msgs/msg/MetaDecision"](
-            header=header(stamp), episode=3, meta_step=1, option=2, horizon=4, uncertainty=0.25, distance=5.5,
-            cost=-6.0, planning_time=duration(1_500_000), steps_executed=4, nodes_expanded=17, fallback=False,
-            fallback_reason="",
-        ),
-        "/wtp/episode": T["wtp_msgs/msg/EpisodeSummary"](
-            header=header(stamp), env="maze", episode=3, task=7, episode_return=-12.5, steps=9, meta_steps=3,
-            success=True, option_counts=np.array([1, 0, 2, 0], dtype=np.uint32), fallbacks=0,
-        ),
-        "/wtp/plan/request": T["wtp_msgs/srv/Plan_Request"](env="maze", state=np.array([7.0, 0.0, 3.0, 4.0]), horizon=4),
-        "/wtp/plan/response": T["wtp_msgs/srv/Plan_Response"](
-            success=True, message="", status="horizon", actions=np.array([0.0, 1.0, 1.0, 3.0]), action_dim=1,
-            nodes_expanded=17, reaches_goal=False, planning_time=duration(1_500_000),
-        ),
-    }  # fmt: skip
+    """One message per recorded topic, with non-default values, built by wtp_sim.messages."""
+    plan = PlanOutcome((0, 1, 1, 3), 0.0015, nodes_expanded=17, status="horizon")
+    decision = DecisionRecord(3, 1, 2, 4, 0.25, 5.5, -6.0, 0.0015, 4, 17, False, "", (0, 1, 1, 3), "horizon", plan=plan)
+    summary = EpisodeRecord("maze", 3, 7, 42, -12.5, 9, 3, True, (1, 0, 2, 0), 0)
+    snapshot = WorldSnapshot("maze", 3, 7, 2, (7.0, 0.0, 3.0, 4.0), 5.5, -1.0, False, True, True)
+    image = np.zeros((3, 11, 11), np.float32)
+    image[0, 2, 3] = 1.0
+    fields = {
+        topics.STATE.name: messages.world_state(snapshot, stamp),
+        topics.OBSERVATION.name: messages.observation(3, 2, ["grid"], None, stamp),
+        topics.camera("grid").name: messages.image(image, stamp, "grid"),
+        topics.REACTIVE_ACTION.name: messages.reactive_action(ReactiveOutput(2, 0.25), 3, 2, stamp),
+        topics.DECISION.name: messages.meta_decision(decision, stamp, 1),
+        topics.EPISODE.name: messages.episode_summary(summary, stamp),
+        topics.PLAN_REQUEST.name: messages.plan_request("maze", snapshot.state, 4),
+        topics.PLAN_RESPONSE.name: messages.plan_response(plan, 1),
+    }
+    return {topic: rosbags_message(topics.topic(topic).msgtype, f) for topic, f in fields.items()}
+
+
+RECORDED = {topic: topics.topic(topic).msgtype for topic in sample_messages(0)}
 
 
 def same(a, b) -> bool:
@@ -179,7 +164,7 @@ def test_write_then_read_every_topic_with_no_type_registered(tmp_path):
     ]
     assert not (tmp_path / STAGING_DIR).exists()
     read = read_all(path)
-    assert set(read) == set(TOPIC_TYPES)
+    assert set(read) == set(RECORDED)
     for i, (topic, message) in enumerate(messages.items()):
         [(stamp, decoded)] = read[topic]
         assert stamp == 1_234_567_890 + i
@@ -193,16 +178,18 @@ def test_bag_is_rosbag2_mcap_with_schemas_qos_and_metadata(tmp_path):
             bag.write_message(topic, message, 10)
     info = YAML(typ="safe").load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["storage_identifier"] == "mcap"
-    assert info["relative_file_paths"] == [f"{path.name}.mcap"] and info["message_count"] == len(TOPIC_TYPES)
+    assert info["relative_file_paths"] == [f"{path.name}.mcap"] and info["message_count"] == len(RECORDED)
     assert info["custom_data"] == {"wtp.clock": "test"}
-    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
-    assert set(topics) == set(TOPIC_TYPES)
-    for name, entry in topics.items():
+    entries = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert set(entries) == set(RECORDED)
+    for name, entry in entries.items():
         meta = entry["topic_metadata"]
-        assert meta["type"] == TOPIC_TYPES[name] and meta["serialization_format"] == "cdr"
-        assert meta["type_description_hash"] == typestore().hash_rihs01(TOPIC_TYPES[name])
+        assert meta["type"] == RECORDED[name] and meta["serialization_format"] == "cdr"
+        assert meta["type_description_hash"] == typestore().hash_rihs01(RECORDED[name])
         [qos] = meta["offered_qos_profiles"]
-        assert qos["reliability"] == "reliable" and qos["history"] == "keep_last" and qos["depth"] == 10
+        table = topics.topic(name).qos  # the QoS the graph's publisher offers
+        assert qos["reliability"] == "reliable" and qos["history"] == "keep_last" and qos["depth"] == table.depth
+        assert qos["durability"] == ("transient_local" if table.transient_local else "volatile")
     with open(path / f"{path.name}.mcap", "rb") as stream:
         reader = make_reader(stream)
         assert reader.get_header().profile == "ros2"
@@ -213,7 +200,7 @@ def test_bag_is_rosbag2_mcap_with_schemas_qos_and_metadata(tmp_path):
                 k.encode() for k in channel.metadata
             )
         assert {m.log_time for _, _, m in reader.iter_messages()} == {10}
-    for msgtype in TOPIC_TYPES.values():
+    for msgtype in RECORDED.values():
         expected = "ros2idl" if "/srv/" in msgtype else "ros2msg"
         assert schemas[msgtype].encoding == expected
     # Dependencies travel with each schema.
@@ -229,7 +216,7 @@ def test_mcap_ros2_decodes_the_message_topics(tmp_path):
     with EpisodeBag(path) as bag:
         for topic, message in sample_messages(stamp=10).items():
             bag.write_message(topic, message, 10)
-    message_topics = [t for t, ty in TOPIC_TYPES.items() if "/msg/" in ty]
+    message_topics = [t for t, ty in RECORDED.items() if "/msg/" in ty]
     with open(path / f"{path.name}.mcap", "rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         decoded = {c.topic: m for _, c, _, m in reader.iter_decoded_messages(topics=message_topics)}
@@ -244,6 +231,8 @@ def test_bag_refuses_bad_input(tmp_path):
     with EpisodeBag(path) as bag:
         with pytest.raises(RecordingError, match="not recorded"):
             bag.write_raw("/nope", b"", 0)
+        with pytest.raises(RecordingError, match="wtp_sim.messages and the interface definition disagree"):
+            bag.write_fields("/wtp/episode", {"env": "maze"}, 0)
         with pytest.raises(TypeError, match="WorldState"):
             bag.write_message("/wtp/sim/state", sample_messages(0)["/wtp/episode"], 0)
         with pytest.raises(ValueError, match="stamp_ns"):
@@ -360,18 +349,29 @@ def test_recorded_topics_and_counts_match_the_episode(recorded):
         assert [s.step for s in states] == list(range(summary.steps + 1))  # after the reset and every step
         assert states[-1].terminated == summary.success and (states[-1].truncated or summary.success)
         assert len(read["/wtp/reactive/action"]) == summary.meta_steps  # every decision state
+        assert len(read["/wtp/sim/observation"]) == summary.meta_steps
         plans = sum(1 for _, d in read["/wtp/meta/decision"] if d.option != 0)
         assert len(read["/wtp/plan/request"]) == len(read["/wtp/plan/response"]) == plans
+        decisions = [d for _, d in read["/wtp/meta/decision"]]
+        assert [a for d in decisions for a in d.actions] == [float(a) for a in summary_actions(bag)]
         if summary.env == "maze":
-            [(_, image)] = read["/wtp/sim/image"][:1]
-            assert len(read["/wtp/sim/image"]) == len(states)
-            assert (image.height, image.width, image.encoding) == (176, 176, "rgb8")
+            [(_, image)] = read["/wtp/sim/camera/grid"][:1]
+            assert len(read["/wtp/sim/camera/grid"]) == summary.meta_steps
+            assert (image.height, image.width, image.encoding) == (11, 11, "rgb8")
+            [(_, observation)] = read["/wtp/sim/observation"][:1]
+            assert list(observation.cameras) == ["grid"] and len(observation.vector) == 0
         else:
-            assert "/wtp/sim/image" not in read
+            assert not any(topic.startswith("/wtp/sim/camera/") for topic in read)
         # Synthetic clock: world step i at i * control period (50 ms), messages ordered within it.
         for stamp, state in read["/wtp/sim/state"]:
             assert stamp == state.step * 50_000_000
             assert state.header.stamp.sec * 10**9 + state.header.stamp.nanosec == stamp
+
+
+def summary_actions(bag: Path) -> list[int]:
+    """The world actions of a recorded episode, from its plan responses and reactive outputs."""
+    read = read_all(bag)
+    return [int(a) for _, d in read["/wtp/meta/decision"] for a in d.actions]
 
 
 def test_recording_does_not_change_the_episodes(tmp_path):
@@ -449,36 +449,22 @@ def test_replay_rejects_bad_input_with_one_line_and_status_2(recorded, tmp_path,
     assert replay.main([str(recorded[0]), "--rate", "0"]) == 2
 
 
-def read_png(data: bytes) -> tuple[int, int, np.ndarray]:
-    """Decode an 8-bit RGB PNG without filters (what replay writes), checking every chunk's CRC."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    pos, chunks = 8, {}
-    while pos < len(data):
-        (length,) = struct.unpack(">I", data[pos : pos + 4])
-        kind, body = data[pos + 4 : pos + 8], data[pos + 8 : pos + 8 + length]
-        (crc,) = struct.unpack(">I", data[pos + 8 + length : pos + 12 + length])
-        assert zlib.crc32(kind + body) == crc
-        chunks[kind] = body
-        pos += 12 + length
-    width, height, depth, colour, *_ = struct.unpack(">IIBBBBB", chunks[b"IHDR"])
-    assert (depth, colour) == (8, 2) and b"IEND" in chunks
-    rows = np.frombuffer(zlib.decompress(chunks[b"IDAT"]), np.uint8).reshape(height, 1 + 3 * width)
-    assert (rows[:, 0] == 0).all()
-    return width, height, rows[:, 1:].reshape(height, width, 3)
-
-
 def test_render_draws_the_trajectory_over_the_start_frame(recorded, tmp_path):
+    from PIL import Image
+
     for bag in (recorded[0], recorded[2]):  # maze, doorkey
         out = tmp_path / f"{bag.name}.png"
         assert replay.main([str(bag), "--render", str(out)]) == 0
-        width, height, pixels = read_png(out.read_bytes())
         first = read_all(bag)["/wtp/sim/state"][0][1]
         env = make_env(first.env)
-        task, variant, _ = env.decode_state_vector(first.state)
-        env.reset(seed=0, options={"task": task, "variant": variant})
-        start = env.render()
-        assert (height, width) == start.shape[:2]
-        assert (pixels != start).any(axis=2).mean() > 0.01  # the path is drawn
+        task, variant, state = env.decode_state_vector(first.state)
+        frame, _ = env.draw(task, variant, [state])
+        with Image.open(out) as png:
+            assert png.format == "PNG" and png.size == (2 * frame.shape[1], 2 * frame.shape[0])
+            pixels = np.asarray(png.convert("RGB"))
+        colours = [[0xEB, 0x82, 0x14], [0x78, 0xAA, 0xE6], [0x28, 0x64, 0xD2], [0x14, 0x28, 0x8C]]
+        drawn = [np.all(np.abs(pixels.astype(int) - c) < 30, axis=2).sum() for c in colours]
+        assert sum(drawn[1:]) > 50, drawn  # the plan segments are drawn in the plan options' colours
 
 
 def test_render_of_a_folder_writes_one_png_per_bag(recorded, tmp_path):
@@ -500,9 +486,9 @@ def place_artefacts(out: Path, cfg: ExperimentConfig, seed: int):
     model = PPO("MlpPolicy", make_meta_env(cfg, ReactiveEnsemble(net)), seed=seed, device="cpu", n_steps=64)
     folder = run_dir(out, cfg, seed)
     folder.mkdir(parents=True)
-    model.save(folder / "meta_policy.zip")
+    save_meta_policy(model.policy, folder / "meta_policy.pt")
     write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
-    return folder / "meta_policy.zip", ensemble_path(out, cfg, seed)
+    return folder / "meta_policy.pt", ensemble_path(out, cfg, seed)
 
 
 def test_reproduce_recordings_land_under_bags_and_resume(tmp_path):

@@ -1,9 +1,10 @@
-"""The ensemble: batched members equal separate members, the uncertainty score, BC, the model file."""
+"""The ensemble: batched members equal separate members, both uncertainty scores, BC, the model file."""
 
 from __future__ import annotations
 
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -14,48 +15,76 @@ from wtp_reactive import (
     EnsembleSpec,
     ModelFileError,
     ReactiveEnsemble,
+    disagreement,
     entropy,
     load_ensemble,
     save_ensemble,
+    spec_for,
     train_behaviour_cloning,
 )
+from wtp_reactive.assembly import ObservationAssembler
+from wtp_sim.records import ReactiveOutput
 
 SPECS = [
-    EnsembleSpec("vector", (12,), 4, members=4, hidden=32),
-    EnsembleSpec("image", (3, 9, 9), 4, members=4, hidden=32),
+    EnsembleSpec("vector", (("vector", (12,)),), 4, members=4, hidden=32),
+    EnsembleSpec("image", (("grid", (3, 9, 9)),), 4, members=4, hidden=32),
+    EnsembleSpec(
+        "image_cont",
+        (("front", (3, 16, 16)), ("side", (3, 16, 16)), ("vector", (5,))),
+        2,
+        head="regression",
+        action_bound=(0.5, 0.25),
+        members=4,
+        conv_channels=(4, 8, 8),
+    ),
 ]
 
 
-def member_forward(net: EnsembleNet, i: int, obs: torch.Tensor) -> torch.Tensor:
+def sample(spec: EnsembleSpec, batch: int, per_member: bool = False, seed: int = 0):
+    generator = torch.Generator().manual_seed(seed)
+    lead = (spec.members, batch) if per_member else (batch,)
+    parts = {name: torch.rand(*lead, *shape, generator=generator) for name, shape in spec.inputs}
+    return parts if not spec.single_input else parts[spec.inputs[0][0]]
+
+
+def member_forward(net: EnsembleNet, i: int, obs) -> torch.Tensor:
     """Member i computed on its own, with plain torch ops on its slice of the parameters."""
-    x = obs
-    if net.conv is not None:
-        c = net.spec.observation_shape[0]
-        w = net.conv.weight[16 * i : 16 * (i + 1)]
-        b = net.conv.bias[16 * i : 16 * (i + 1)]
-        x = torch.max_pool2d(torch.relu(torch.nn.functional.conv2d(x, w, b)), 2).reshape(len(obs), -1)
-        assert w.shape[1] == c
+    spec = net.spec
+    parts = obs if isinstance(obs, dict) else {spec.inputs[0][0]: obs}
+    if spec.architecture == "vector":
+        x = parts["vector"]
+    elif spec.architecture == "image":
+        conv = net.conv
+        w, b = conv.weight[16 * i : 16 * (i + 1)], conv.bias[16 * i : 16 * (i + 1)]
+        x = torch.max_pool2d(torch.relu(torch.nn.functional.conv2d(parts["grid"], w, b)), 2).flatten(1)
+    else:
+        x = torch.cat([parts[n] for n, _ in spec.image_inputs], dim=1)
+        for conv, out in zip(net.convs, spec.conv_channels, strict=True):
+            w, b = conv.weight[out * i : out * (i + 1)], conv.bias[out * i : out * (i + 1)]
+            x = torch.max_pool2d(torch.relu(torch.nn.functional.conv2d(x, w, b, padding=1)), 2)
+        x = torch.nn.functional.adaptive_avg_pool2d(x, 8).flatten(1)
+        x = torch.cat([x, parts["vector"]], dim=1)
     for k, layer in enumerate(net.fc):
         x = x @ layer.weight[i] + layer.bias[i, 0]
         if k < len(net.fc) - 1:
             x = torch.relu(x)
-    return x
+    return torch.tanh(x) * net.bound if spec.head == "regression" else x
 
 
 @pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.architecture)
 def test_batched_forward_equals_each_member_alone(spec):
     torch.manual_seed(0)
     net = EnsembleNet(spec)
-    obs = torch.rand(5, *spec.observation_shape)
-    logits = net(obs)
-    assert logits.shape == (4, 5, 4)
+    obs = sample(spec, 5)
+    out = net(obs)
+    assert out.shape == (4, 5, spec.action_dim)
     for i in range(4):
-        torch.testing.assert_close(logits[i], member_forward(net, i, obs), rtol=1e-5, atol=1e-5)
-    # Per-member inputs: member i sees its own batch.
-    per_member = torch.rand(4, 5, *spec.observation_shape)
+        torch.testing.assert_close(out[i], member_forward(net, i, obs), rtol=1e-5, atol=1e-5)
+    per_member = sample(spec, 5, per_member=True, seed=1)  # member i sees its own batch
     out = net(per_member)
     for i in range(4):
-        torch.testing.assert_close(out[i], member_forward(net, i, per_member[i]), rtol=1e-5, atol=1e-5)
+        mine = {k: v[i] for k, v in per_member.items()} if isinstance(per_member, dict) else per_member[i]
+        torch.testing.assert_close(out[i], member_forward(net, i, mine), rtol=1e-5, atol=1e-5)
 
 
 def test_members_start_different():
@@ -64,7 +93,7 @@ def test_members_start_different():
     assert not torch.allclose(w[0], w[1])
 
 
-def test_uncertainty_is_entropy_of_the_mean_distribution():
+def test_categorical_uncertainty_is_the_entropy_of_the_mean_distribution():
     probs = torch.tensor([[0.25, 0.25, 0.25, 0.25], [1.0, 0.0, 0.0, 0.0]])
     torch.testing.assert_close(entropy(probs), torch.tensor([math.log(4), 0.0]))
     ensemble = ReactiveEnsemble(EnsembleNet(SPECS[0]))
@@ -78,12 +107,30 @@ def test_uncertainty_is_entropy_of_the_mean_distribution():
     expected = entropy(torch.softmax(logits, -1)).detach().numpy()
     np.testing.assert_allclose(u, expected, rtol=1e-5)
     np.testing.assert_array_equal(actions, logits.argmax(-1).numpy())
-    assert 0.0 <= u.min() and u.max() <= ensemble.max_uncertainty + 1e-9
+    assert ensemble.uncertainty_scale == pytest.approx(math.log(4))
+    assert 0.0 <= u.min() and u.max() <= ensemble.uncertainty_scale + 1e-9
+
+
+def test_regression_action_is_the_mean_and_uncertainty_the_summed_variance():
+    spec = SPECS[2]
+    torch.manual_seed(3)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec))
+    obs = {k: v.numpy() for k, v in sample(spec, 6).items()}
+    actions, u = ensemble.predict(obs)
+    means = ensemble.net({k: torch.as_tensor(v) for k, v in obs.items()}).detach()
+    np.testing.assert_allclose(actions, means.mean(0).numpy(), rtol=1e-6)
+    expected = ((means - means.mean(0)) ** 2).mean(0).sum(-1).numpy()  # population variance over members
+    np.testing.assert_allclose(u, expected, rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(disagreement(means).numpy(), expected, rtol=1e-5, atol=1e-9)
+    assert np.all(np.abs(actions) <= np.array(spec.action_bound) + 1e-6)
+    assert ensemble.uncertainty_scale == pytest.approx(0.5**2 + 0.25**2)
+    one = ensemble.act({k: v[0] for k, v in obs.items()})
+    assert isinstance(one, ReactiveOutput) and isinstance(one.action, tuple) and len(one.action) == 2
 
 
 def test_behaviour_cloning_fits_and_disagrees_off_distribution():
     rng = np.random.default_rng(0)
-    spec = EnsembleSpec("vector", (12,), 4, members=4, hidden=64)
+    spec = EnsembleSpec("vector", (("vector", (12,)),), 4, members=4, hidden=64)
     torch.manual_seed(1)
     net = EnsembleNet(spec)
     # In distribution: one-hot inputs in the first 4 dims; label = the hot index.
@@ -100,13 +147,36 @@ def test_behaviour_cloning_fits_and_disagrees_off_distribution():
     assert u_ood.mean() > 5 * u_id.mean()
 
 
-def test_model_file_round_trip_and_errors(tmp_path):
-    net = EnsembleNet(SPECS[1])
+def test_regression_cloning_fits_with_mse_and_disagrees_off_distribution():
+    rng = np.random.default_rng(0)
+    spec = EnsembleSpec(
+        "image_cont", (("arena", (1, 16, 16)),), 2, head="regression", action_bound=(1.0, 1.0), conv_channels=(4, 8, 8)
+    )
+    torch.manual_seed(2)
+    net = EnsembleNet(spec)
+    # In distribution: one bright pixel in the top-left quarter; target = its (row, col) in [-0.5, 0.5].
+    cells = rng.integers(0, 8, (1500, 2))
+    images = np.zeros((1500, 1, 16, 16), np.float32)
+    images[np.arange(1500), 0, cells[:, 0], cells[:, 1]] = 1.0
+    targets = (cells / 7.0 - 0.5).astype(np.float32)
+    losses = train_behaviour_cloning(net, images, targets, BCConfig(epochs=15), seed=0)
+    assert losses[-1] < 0.2 * losses[0]
+    ensemble = ReactiveEnsemble(net)
+    _, u_id = ensemble.predict(images[:200])
+    novel = rng.random((200, 1, 16, 16)).astype(np.float32)
+    _, u_ood = ensemble.predict(novel)
+    assert u_ood.mean() > 3 * u_id.mean()
+
+
+def test_model_file_round_trip_keeps_the_uncertainty_scale_and_errors_are_clear(tmp_path):
+    net = EnsembleNet(SPECS[2])
     path = tmp_path / "ens.pt"
-    save_ensemble(net, path, {"env": "maze"})
+    save_ensemble(net, path, {"env": "test"})
     loaded, meta = load_ensemble(path)
-    assert meta == {"env": "maze"} and loaded.spec == net.spec
-    obs = np.random.default_rng(0).random((2, 3, 9, 9), dtype=np.float32)
+    assert (
+        meta == {"env": "test"} and loaded.spec == net.spec and loaded.uncertainty_scale == net.spec.uncertainty_scale
+    )
+    obs = {k: v.numpy() for k, v in sample(SPECS[2], 2).items()}
     np.testing.assert_array_equal(loaded.predict(obs)[1], ReactiveEnsemble(net).predict(obs)[1])
     assert [p.name for p in tmp_path.iterdir()] == ["ens.pt"]  # no temporary left behind
     with pytest.raises(ModelFileError, match="not found"):
@@ -115,10 +185,57 @@ def test_model_file_round_trip_and_errors(tmp_path):
     corrupt.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ModelFileError, match="corrupt or unreadable"):
         load_ensemble(corrupt)
-    with pytest.raises(ValueError, match="observation batch must have shape"):
-        loaded.predict(np.zeros((1, 12), np.float32))
+    with pytest.raises(ValueError, match="observation lacks the part 'side'"):
+        loaded.predict({"front": obs["front"], "vector": obs["vector"]})
+    with pytest.raises(ValueError, match="must have shape"):
+        loaded.predict({**obs, "vector": np.zeros((2, 4), np.float32)})
+
+
+def test_first_format_files_still_load(tmp_path):
+    """Ensembles written before named inputs (format 1): one unnamed input, categorical head."""
+    net = EnsembleNet(SPECS[1])
+    payload = {
+        "format": "wtp-reactive-ensemble/1",
+        "spec": {"architecture": "image", "observation_shape": [3, 9, 9], "num_actions": 4, "members": 4, "hidden": 32},
+        "state_dict": net.state_dict(),
+        "metadata": {},
+    }
+    torch.save(payload, tmp_path / "old.pt")
+    loaded, _ = load_ensemble(tmp_path / "old.pt")
+    obs = np.random.default_rng(0).random((2, 3, 9, 9), dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs)[1], ReactiveEnsemble(net).predict(obs)[1])
+    assert loaded.uncertainty_scale == pytest.approx(math.log(4))
+
+
+def test_the_paper_architecture_is_chosen_from_the_spaces():
+    discrete = gym.spaces.Discrete(4)
+    assert spec_for({"vector": (108,)}, discrete).architecture == "vector"
+    assert spec_for({"grid": (3, 11, 11)}, discrete).architecture == "image"
+    box = gym.spaces.Box(-0.05, 0.05, (2,))
+    spec = spec_for({"arena": (3, 64, 64)}, box)
+    assert (spec.architecture, spec.head) == ("image_cont", "regression")
+    assert spec.action_bound == pytest.approx((0.05, 0.05))
 
 
 def test_bad_spec_is_refused():
     with pytest.raises(ValueError, match="architecture must be one of"):
-        EnsembleSpec("transformer", (3,), 4)
+        EnsembleSpec("transformer", (("vector", (3,)),), 4)
+    with pytest.raises(ValueError, match="regression head needs 2 positive action bounds"):
+        EnsembleSpec("image_cont", (("a", (3, 8, 8)),), 2, head="regression")
+    with pytest.raises(ValueError, match="share one image size"):
+        EnsembleSpec("image_cont", (("a", (3, 8, 8)), ("b", (3, 9, 9))), 2, head="regression", action_bound=(1, 1))
+
+
+def test_observations_are_assembled_from_parts_in_any_order_with_bounded_memory():
+    assembler = ObservationAssembler(capacity=2)
+    image = np.ones((3, 4, 4), np.float32)
+    assert assembler.add_image(10, "front", image) is None
+    assert assembler.add_observation(10, 0, 5, ("front", "side"), np.arange(3, dtype=np.float32)) is None
+    done = assembler.add_image(10, "side", 2 * image)
+    assert done is not None and (done.episode, done.step, done.stamp_ns) == (0, 5, 10)
+    assert set(done.parts) == {"front", "side", "vector"} and done.parts["side"][0, 0, 0] == 2.0
+    for stamp in (20, 30, 40):  # incomplete ones: the oldest is dropped past capacity
+        assembler.add_image(stamp, "front", image)
+    assert assembler.dropped == 1
+    vector_only = assembler.add_observation(50, 1, 0, (), np.arange(2, dtype=np.float32))
+    assert vector_only is not None and set(vector_only.parts) == {"vector"}

@@ -26,7 +26,7 @@ POLICY_SEED = 3
 @pytest.fixture(scope="session")
 def artefacts(tmp_path_factory):
     """Untrained but fixed model files per env (``bringup.untrained_artefacts``), made once."""
-    from wtp_meta.bringup import untrained_artefacts
+    from wtp_meta.bringup.artefacts import untrained_artefacts
 
     folder: Path = tmp_path_factory.mktemp("artefacts")
     cache: dict = {}

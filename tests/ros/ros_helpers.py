@@ -7,31 +7,33 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
 
 from wtp_meta.arbiter import episode_seed
-from wtp_meta.meta_env import MetaConfig, MetaEnv
+from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_sim import make_env
+from wtp_sim.records import Action, EpisodeRecord
 
 
 def offline_episode(
     env_name: str, ensemble, policy, task: int | None, seed: int, config: MetaConfig
-) -> tuple[list[int], dict[str, Any], list[int]]:
+) -> tuple[list[Action], EpisodeRecord, list[int]]:
     """Episode 0 of a run with seed ``seed`` through the gym bridge (deterministic options).
 
-    Returns the world actions, the episode summary and the options. The env seed is
+    Returns the world actions, the episode record and the options. The env seed is
     ``episode_seed(seed, 0)``, the one the arbiter uses for its first episode.
     """
     meta = MetaEnv(make_env(env_name), ensemble, config)
-    obs, _ = meta.reset(seed=episode_seed(seed, 0), options=None if task is None else {"task": task})
-    actions, options = [], []
+    options = {"episode": 0} if task is None else {"episode": 0, "task": task}
+    obs, _ = meta.reset(seed=episode_seed(seed, 0), options=options)
+    actions: list[Action] = []
+    chosen = []
     while True:
         option = int(policy.predict(obs, deterministic=True)[0])
         obs, _, terminated, truncated, info = meta.step(option)
-        options.append(option)
-        actions += list(info["decision"]["actions"])
+        chosen.append(option)
+        actions += list(info["decision"].actions)
         if terminated or truncated:
-            return actions, info["episode_summary"], options
+            return actions, info["episode_summary"], chosen
 
 
 def spin_until(executor, condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:

@@ -1,4 +1,5 @@
-"""The arbiter's logic without ROS: same episodes as the gym bridge, the fallback and cost rules.
+"""The arbiter's logic without ROS: same episodes as the gym bridge, the fallback and cost rules,
+foreign states and lost nodes.
 
 The arbiter is sans-IO, so these tests answer its requests with a plain function over a local
 env, the planner and the ensemble; the ROS tests then only have to show the graph answers the
@@ -7,12 +8,10 @@ same way.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from dataclasses import dataclass
 
-import numpy as np
 import pytest
-import torch
 from ros_helpers import offline_episode
 
 from wtp_meta.arbiter import (
@@ -20,24 +19,19 @@ from wtp_meta.arbiter import (
     ArbiterError,
     AwaitReactive,
     MetaPolicyFileError,
-    PlanOutcome,
+    NodeLostError,
     Publish,
-    ReactiveOutput,
-    RequestPlan,
     ResetWorld,
-    StepWorld,
-    WorldSnapshot,
-    drive,
     episode_seed,
     load_meta_policy,
-    plan_actions,
 )
-from wtp_meta.meta_env import MetaConfig
-from wtp_planner import plan
+from wtp_meta.mdp import ExecuteActions, Execution, MetaConfig, RequestPlan, drive, plan_outcome
+from wtp_planner import PlannerConfig
 from wtp_reactive import load_ensemble
-from wtp_sim import make_env
+from wtp_sim import env_names, make_env
+from wtp_sim.records import EpisodeRecord, PlanOutcome
 
-ENVS = ("maze", "boxpush", "doorkey")
+ENVS = env_names()
 
 
 class LocalWorld:
@@ -46,51 +40,37 @@ class LocalWorld:
     def __init__(self, env_name: str, ensemble, planner=None) -> None:
         self.env = make_env(env_name)
         self.ensemble = ensemble
-        self.planner = planner or self.search
+        self.planner = planner or (lambda request: plan_outcome(self.env, request.horizon, PlannerConfig()))
+        self.episode = 0
         self.published: list = []
 
-    def snapshot(self, reward=0.0, terminated=False, truncated=False) -> WorldSnapshot:
-        env = self.env
-        return WorldSnapshot(
-            0,
-            env.task_index,
-            env.steps,
-            tuple(env.state_vector()),
-            env.distance_to_goal(),
-            reward,
-            terminated,
-            truncated,
-        )
-
-    def search(self, request: RequestPlan) -> PlanOutcome:
-        task, variant, state = self.env.decode_state_vector(request.state)
-        result = plan(self.env.model_for(task, variant), state, request.horizon, 200_000)
-        return PlanOutcome(
-            tuple(result.actions),
-            result.planning_time_s,
-            nodes_expanded=result.nodes_expanded,
-            status=result.status.value,
-        )
-
     def __call__(self, request):
+        env = self.env
         if isinstance(request, ResetWorld):
             options = None if request.task is None else {"task": request.task}
-            self.env.reset(seed=request.seed, options=options)
-            return self.snapshot()
+            env.reset(seed=request.seed, options=options)
+            self.episode = request.episode
+            return env.snapshot(self.episode, 0.0, False, False)
         if isinstance(request, AwaitReactive):
-            return ReactiveOutput(*self.ensemble.act(self.env.observation()))
+            return self.ensemble.act(env.observation())
         if isinstance(request, RequestPlan):
             return self.planner(request)
-        if isinstance(request, StepWorld):
-            _, reward, terminated, truncated, _ = self.env.step(request.action)
-            return self.snapshot(reward, terminated, truncated)
+        if isinstance(request, ExecuteActions):
+            snapshots = []
+            for action in request.actions:
+                _, reward, terminated, truncated, _ = env.step(action)
+                snapshots.append(env.snapshot(self.episode, reward, terminated, truncated))
+                if terminated or truncated:
+                    break
+            last = snapshots[-1]
+            return Execution(tuple(s.reward for s in snapshots), last.terminated, last.truncated, tuple(snapshots))
         assert isinstance(request, Publish)
         self.published.append(request.record)
         return None
 
 
 def make_arbiter(env_name: str, policy, config: MetaConfig, ensemble) -> Arbiter:
-    return Arbiter(env_name, policy, config, ensemble.max_uncertainty, make_env(env_name).distance_scale)
+    return Arbiter(env_name, policy, config, ensemble.uncertainty_scale, make_env(env_name).distance_scale)
 
 
 @pytest.mark.parametrize("env_name", ENVS)
@@ -101,14 +81,13 @@ def test_arbiter_episode_equals_the_gym_bridge(env_name, artefacts):
     config = MetaConfig.for_env(env_name)
     for task, seed in [(None, 11), (1, 5), (2, 7)]:
         actions, summary, _ = offline_episode(env_name, ensemble, policy, task, seed, config)
-        offline_return = summary["return"]
         arbiter = make_arbiter(env_name, policy, config, ensemble)
         world = LocalWorld(env_name, ensemble)
         record = drive(arbiter.run_episode(0, task, episode_seed(seed, 0)), world)
         assert [a for d in arbiter.decisions for a in d.actions] == actions
-        assert record.episode_return == offline_return  # exactly: same additions in the same order
-        assert sum(d.cost for d in arbiter.decisions) == record.episode_return
-        assert world.published == [*arbiter.decisions, record]
+        assert record.episode_return == summary.episode_return  # exactly: same additions in the same order
+        assert [d for d in world.published if not isinstance(d, EpisodeRecord)] == arbiter.decisions
+        assert world.published[-1] == record and record.complete and not record.invalid_reason
         assert record.steps == len(actions) and record.meta_steps == len(arbiter.decisions)
 
 
@@ -135,6 +114,49 @@ def test_planner_unavailable_falls_back_and_charges_the_planning_cost(artefacts)
     assert first.planning_time_s > 0
     assert record.fallbacks == 2 and record.option_counts[3] == 1 and record.option_counts[1] == 1
     assert sum(d.cost for d in arbiter.decisions) == record.episode_return
+
+
+def test_a_foreign_reset_mid_episode_ends_it_as_invalid(artefacts):
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
+    arbiter = make_arbiter("maze", ScriptedPolicy([0, 0, 0]), MetaConfig.for_env("maze"), ensemble)
+    world = LocalWorld("maze", ensemble)
+    calls = {"n": 0}
+
+    def perform(request):
+        answer = world(request)
+        if isinstance(request, ExecuteActions):
+            calls["n"] += 1
+            if calls["n"] == 2:  # another client reset the simulator in between: step numbers restart
+                world.env.reset(seed=99)
+                world.env.step(0)
+                snapshot = world.env.snapshot(5, -1.0, False, False)
+                return dataclasses.replace(answer, snapshots=(snapshot,))
+        return answer
+
+    record = drive(arbiter.run_episode(0, 0, 0), perform)
+    assert not record.success and record.complete and record.meta_steps == 2
+    assert "another client reset or stepped it" in record.invalid_reason
+
+
+def test_a_lost_simulator_ends_the_episode_incomplete_and_its_summary_is_still_published(artefacts):
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
+    arbiter = make_arbiter("maze", ScriptedPolicy([0, 0]), MetaConfig.for_env("maze"), ensemble)
+    world = LocalWorld("maze", ensemble)
+    episode = arbiter.run_episode(0, 0, 0)
+    request = episode.send(None)
+    steps = 0
+    while True:
+        if isinstance(request, ExecuteActions) and steps == 1:
+            request = episode.throw(NodeLostError("the simulator did not answer a step within 10 s"))
+            continue
+        steps += isinstance(request, ExecuteActions)
+        try:
+            request = episode.send(world(request))
+        except StopIteration as stop:
+            record = stop.value
+            break
+    assert not record.complete and not record.success and record.meta_steps == 1
+    assert record.invalid_reason.startswith("the simulator did not answer") and world.published[-1] == record
 
 
 def test_latency_mode_charges_measured_time_over_the_control_period(artefacts):
@@ -164,33 +186,21 @@ def test_policy_of_the_wrong_shape_is_refused(artefacts):
         make_arbiter("maze", policy, MetaConfig.for_env("maze", history=2), ensemble)
 
 
-def test_meta_policy_file_errors_are_clear(tmp_path):
-    with pytest.raises(MetaPolicyFileError, match="not found"):
-        load_meta_policy(tmp_path / "missing.zip")
-    corrupt = tmp_path / "corrupt.zip"
-    corrupt.write_bytes(b"not a zip")
-    with pytest.raises(MetaPolicyFileError, match="corrupt or unreadable"):
-        load_meta_policy(corrupt)
+def test_an_invalid_option_from_the_policy_stops_the_arbiter(artefacts):
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
+    arbiter = make_arbiter("maze", ScriptedPolicy([7]), MetaConfig.for_env("maze"), ensemble)
+    with pytest.raises(ArbiterError, match="invalid option"):
+        drive(arbiter.run_episode(0, 0, 0), LocalWorld("maze", ensemble))
 
 
-def test_plan_actions_from_a_flat_response():
-    assert plan_actions([1.0, 3.0], 1) == (1, 3)
-    assert plan_actions([], 0) == ()
-    with pytest.raises(ArbiterError, match="action_dim 1"):
-        plan_actions([1.0, 2.0], 2)
-    with pytest.raises(ArbiterError, match="not an integer"):
-        plan_actions([math.nan], 1)
+def test_an_execution_without_snapshots_breaks_the_protocol(artefacts):
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
+    arbiter = make_arbiter("maze", ScriptedPolicy([0]), MetaConfig.for_env("maze"), ensemble)
+    world = LocalWorld("maze", ensemble)
 
+    def perform(request):
+        answer = world(request)
+        return dataclasses.replace(answer, snapshots=()) if isinstance(request, ExecuteActions) else answer
 
-def test_untrained_artefacts_are_deterministic(tmp_path):
-    from wtp_meta.bringup import untrained_artefacts
-
-    a = untrained_artefacts(tmp_path / "a", "maze", seed=3)
-    b = untrained_artefacts(tmp_path / "b", "maze", seed=3)
-    ea, _ = load_ensemble(a.ensemble)
-    eb, _ = load_ensemble(b.ensemble)
-    obs = np.zeros((1, 3, 11, 11), np.float32)
-    assert np.array_equal(ea.predict(obs)[1], eb.predict(obs)[1])
-    pa, pb = load_meta_policy(a.meta_policy), load_meta_policy(b.meta_policy)
-    for x, y in zip(pa.policy.parameters(), pb.policy.parameters(), strict=True):
-        assert torch.equal(x, y)
+    with pytest.raises(ArbiterError, match="world snapshot of every executed action"):
+        drive(arbiter.run_episode(0, 0, 0), perform)

@@ -20,21 +20,17 @@ pytest.importorskip("wtp_msgs.msg", reason="wtp_msgs is not built/sourced: run v
 
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
 from ros_helpers import offline_episode, spin_until  # noqa: E402
 
 from wtp_meta.arbiter import load_meta_policy  # noqa: E402
-from wtp_meta.arbiter_node import (  # noqa: E402
-    DECISION_QOS,
-    DECISION_TOPIC,
-    EPISODE_QOS,
-    EPISODE_TOPIC,
-    parameters_from,
-)
-from wtp_meta.composed_node import run_composed  # noqa: E402
-from wtp_meta.meta_env import MetaConfig  # noqa: E402
+from wtp_meta.arbiter_node import parameters_from  # noqa: E402
+from wtp_meta.bringup.composed_node import run_composed  # noqa: E402
+from wtp_meta.mdp import MetaConfig  # noqa: E402
 from wtp_msgs.msg import EpisodeSummary, MetaDecision  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
+from wtp_sim import env_class, env_names, topics  # noqa: E402
 
 CANDIDATES = [(1, 5), (0, 5), (2, 5), (3, 5), (1, 6)]
 """(task, seed) pairs tried, in order, for an episode that uses more than one option."""
@@ -47,8 +43,10 @@ class Listener(Node):
         super().__init__("test_listener", context=context)
         self.decisions: list[MetaDecision] = []
         self.summaries: list[EpisodeSummary] = []
-        self.create_subscription(MetaDecision, DECISION_TOPIC, self.decisions.append, DECISION_QOS)
-        self.create_subscription(EpisodeSummary, EPISODE_TOPIC, self.summaries.append, EPISODE_QOS)
+        qos = QoSProfile(**topics.DECISION.qos.rclpy_kwargs())
+        self.create_subscription(MetaDecision, topics.DECISION.name, self.decisions.append, qos)
+        qos = QoSProfile(**topics.EPISODE.qos.rclpy_kwargs())
+        self.create_subscription(EpisodeSummary, topics.EPISODE.name, self.summaries.append, qos)
 
 
 def seconds(duration) -> float:
@@ -59,7 +57,15 @@ def graph_parameters(env: str, files, task: int, seed: int, planner: bool = True
     params = {
         "sim": {"env": env},
         "reactive": {"env": env, "ensemble": str(files.ensemble)},
-        "arbiter": {"env": env, "meta_policy": str(files.meta_policy), "task": task, "seed": seed, **arbiter},
+        "arbiter": {
+            "env": env,
+            "meta_policy": str(files.meta_policy),
+            "ensemble": str(files.ensemble),
+            "task": task,
+            "seed": seed,
+            "keep_decisions": True,
+            **arbiter,
+        },
     }
     if planner:
         params["planner"] = {"env": env}
@@ -112,29 +118,27 @@ def pick_episode(env: str, files):
     return first
 
 
-@pytest.mark.parametrize("env", ["maze", "boxpush", "doorkey"])
+@pytest.mark.parametrize("env", env_names())
 def test_graph_episode_equals_the_gym_bridge(env, artefacts, ros_context, tmp_path):
     files = artefacts(env)
     task, seed, actions, offline, options = pick_episode(env, files)
-    record = env == "maze"  # the image env: every recorded topic appears
-    extra = {"record_dir": str(tmp_path / "bags")} if record else {}
+    extra = {"record_dir": str(tmp_path / "bags"), "summary_path": str(tmp_path / "run.json")}
     run, listener = run_graph(ros_context, graph_parameters(env, files, task, seed, **extra))
 
     (episode,) = run.episodes
     assert [a for d in run.decisions for a in d.actions] == actions
-    assert episode.episode_return == offline["return"]  # exactly, not approximately
-    assert (episode.steps, episode.success, list(episode.option_counts)) == (
-        offline["steps"],
-        offline["success"],
-        offline["option_counts"],
+    assert episode.episode_return == offline.episode_return  # exactly, not approximately
+    assert (episode.steps, episode.success, episode.option_counts) == (
+        offline.steps,
+        offline.success,
+        offline.option_counts,
     )
-    assert episode.fallbacks == offline["fallbacks"]
+    assert episode.fallbacks == offline.fallbacks and episode.complete
     assert [d.option for d in run.decisions] == options
     (summary,) = listener.summaries
-    assert summary.episode_return == offline["return"] and summary.task == task
+    assert summary.episode_return == offline.episode_return and summary.task == task
     check_messages_add_up(listener)
-    if record:
-        check_bag(tmp_path / "bags", env, episode, run.decisions)
+    check_bag(tmp_path / "bags", env, episode, run.decisions)
 
 
 def check_bag(folder, env, episode, decisions) -> None:
@@ -147,15 +151,17 @@ def check_bag(folder, env, episode, decisions) -> None:
         messages = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()]
     counts = {t: sum(1 for topic, _ in messages if topic == t) for t, _ in messages}
     plans = sum(d.option != 0 for d in decisions)
-    assert counts == {
-        "/wtp/sim/state": episode.steps + 1,
-        "/wtp/sim/image": episode.steps + 1,
-        "/wtp/reactive/action": episode.steps + 1,
+    expected = {
+        "/wtp/sim/state": episode.steps + 1,  # after the reset and every executed action
+        "/wtp/sim/observation": episode.meta_steps,  # one per decision state
+        "/wtp/reactive/action": episode.meta_steps,
         "/wtp/meta/decision": episode.meta_steps,
-        "/wtp/plan/request": plans,
-        "/wtp/plan/response": plans,
         "/wtp/episode": 1,
     }
+    expected.update({topics.camera(name).name: episode.meta_steps for name in env_class(env).camera_names})
+    if plans:
+        expected.update({"/wtp/plan/request": plans, "/wtp/plan/response": plans})
+    assert counts == expected
     costs = sum(m.cost for t, m in messages if t == "/wtp/meta/decision")
     (summary,) = [m for t, m in messages if t == "/wtp/episode"]
     assert costs == summary.episode_return == episode.episode_return
@@ -170,7 +176,7 @@ def test_without_a_planner_the_arbiter_falls_back_and_finishes(artefacts, ros_co
     assert plans, "the test policy should choose to plan at least once"
     assert all(d.fallback and d.fallback_reason.startswith("planner unavailable") for d in plans)
     assert all(d.steps_executed == 1 for d in plans)
-    alpha, horizons = 0.5, (2, 4, 6)
+    alpha, horizons = 0.5, env_class("maze").plan_horizons
     assert all(d.cost == -alpha * horizons[d.option - 1] - 1.0 for d in plans)
     (summary,) = listener.summaries
     assert summary.fallbacks == len(plans) and summary.steps > 0

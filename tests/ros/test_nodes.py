@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready")]
@@ -13,17 +14,23 @@ pytest.importorskip("wtp_msgs.msg", reason="wtp_msgs is not built/sourced: run v
 
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
 from ros_helpers import call, spin_until  # noqa: E402
+from sensor_msgs.msg import Image  # noqa: E402
 
 from wtp_meta.arbiter_node import parameters_from  # noqa: E402
-from wtp_msgs.msg import ReactiveAction, WorldState  # noqa: E402
+from wtp_msgs.msg import Observation, ReactiveAction, WorldState  # noqa: E402
 from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
 from wtp_planner import plan  # noqa: E402
-from wtp_planner.planner_node import PLAN_SERVICE, PlannerNode  # noqa: E402
+from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
-from wtp_reactive.reactive_node import ACTION_QOS, ACTION_TOPIC, ReactiveNode  # noqa: E402
-from wtp_sim import make_env  # noqa: E402
-from wtp_sim.sim_node import RESET_SERVICE, STATE_QOS, STATE_TOPIC, STEP_SERVICE, SimNode  # noqa: E402
+from wtp_reactive.reactive_node import ReactiveNode  # noqa: E402
+from wtp_sim import make_env, messages, topics  # noqa: E402
+from wtp_sim.sim_node import SimNode  # noqa: E402
+
+
+def qos(topic):
+    return QoSProfile(**topic.qos.rclpy_kwargs())
 
 
 @pytest.fixture
@@ -44,13 +51,17 @@ def graph(ros_context):
     executor.shutdown()
 
 
+def step_request(*actions, observe=False, token=""):
+    return StepSim.Request(token=token, actions=[float(a) for a in actions], action_dim=1, observe=observe)
+
+
 def test_sim_refuses_bad_steps_and_leaves_the_state_unchanged(graph, ros_context):
     executor, client_node, add = graph
     add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
-    reset = client_node.create_client(ResetSim, RESET_SERVICE)
-    step = client_node.create_client(StepSim, STEP_SERVICE)
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    step = client_node.create_client(StepSim, topics.STEP.name)
 
-    early = call(executor, step, StepSim.Request(action=[0.0]))
+    early = call(executor, step, step_request(0))
     assert not early.success and "reset first" in early.message
 
     refused = call(executor, reset, ResetSim.Request(episode=0, task=999, seed=0))
@@ -58,28 +69,75 @@ def test_sim_refuses_bad_steps_and_leaves_the_state_unchanged(graph, ros_context
 
     started = call(executor, reset, ResetSim.Request(episode=7, task=2, seed=4))
     assert started.success and started.state.episode == 7 and started.state.task == 2 and started.state.step == 0
-    for bad in ([4.0], [-1.0], [math.nan], [1.5], [], [1.0, 2.0]):
-        answer = call(executor, step, StepSim.Request(action=bad))
+    for bad in ([4.0], [-1.0], [math.nan], [math.inf], [1.5], [1.0, 9.0]):
+        answer = call(executor, step, step_request(*bad))
         assert not answer.success, bad
         assert "[0, 3]" in answer.message, answer.message
-        assert list(answer.state.state) == list(started.state.state) and answer.state.step == 0
-    good = call(executor, step, StepSim.Request(action=[1.0]))
-    assert good.success and good.state.step == 1 and good.state.reward == -1.0
+        assert list(answer.state.state) == list(started.state.state) and answer.state.step == 0 and answer.executed == 0
+    empty = call(executor, step, step_request())
+    assert not empty.success and "no action" in empty.message
+    wrong_dim = call(executor, step, StepSim.Request(actions=[1.0, 2.0], action_dim=2))
+    assert not wrong_dim.success and "action_dim 2" in wrong_dim.message
+    good = call(executor, step, step_request(1))
+    assert good.success and good.state.step == 1 and good.state.reward == -1.0 and good.executed == 1
 
-    env = make_env("maze")  # walk to the goal, then one step too many
+    env = make_env("maze")  # the whole plan to the goal in one request, then one step too many
     call(executor, reset, ResetSim.Request(episode=8, task=2, seed=4))
     env.reset(seed=4, options={"task": 2})
-    for action in plan(env.world_model(), env.state, 100).actions:
-        last = call(executor, step, StepSim.Request(action=[float(action)]))
-    assert last.success and last.state.terminated and last.state.distance_to_goal == 0.0
-    over = call(executor, step, StepSim.Request(action=[0.0]))
-    assert not over.success and "episode 8 is over" in over.message and over.state.step == last.state.step
+    actions = plan(env.world_model(), env.state, 100).actions
+    whole = call(executor, step, step_request(*actions, 0, 0))  # two extra actions: execution stops at the goal
+    assert (
+        whole.success
+        and whole.executed == len(actions)
+        and [s.step for s in whole.states] == list(range(1, len(actions) + 1))
+    )
+    assert whole.state.terminated and whole.state.distance_to_goal == 0.0
+    over = call(executor, step, step_request(0))
+    assert not over.success and "episode 8 is over" in over.message and over.state.step == whole.state.step
+
+
+def test_sim_accepts_requests_only_with_the_run_token(graph, ros_context):
+    executor, client_node, add = graph
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "run_token": "abc"})))
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    step = client_node.create_client(StepSim, topics.STEP.name)
+    foreign = call(executor, reset, ResetSim.Request(episode=0, task=1, seed=0))
+    assert not foreign.success and "belongs to another run" in foreign.message
+    assert call(executor, reset, ResetSim.Request(token="abc", episode=0, task=1, seed=0)).success
+    assert not call(executor, step, step_request(1, token="xyz")).success
+    assert call(executor, step, step_request(1, token="abc")).success
+
+
+def test_sim_publishes_the_observation_of_decision_states_only(graph, ros_context):
+    executor, client_node, add = graph
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
+    observations, images, states = [], [], []
+    client_node.create_subscription(Observation, topics.OBSERVATION.name, observations.append, qos(topics.OBSERVATION))
+    client_node.create_subscription(Image, topics.camera("grid").name, images.append, qos(topics.camera("grid")))
+    client_node.create_subscription(WorldState, topics.STATE.name, states.append, qos(topics.STATE))
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    step = client_node.create_client(StepSim, topics.STEP.name)
+    call(executor, reset, ResetSim.Request(episode=1, task=3, seed=2))
+    call(executor, step, step_request(0, 1, 2))  # inside an option: states only
+    call(executor, step, step_request(3, observe=True))  # the end of an option: a decision state
+    assert spin_until(executor, lambda: len(states) == 5 and len(observations) == 2 and len(images) == 2)
+    assert [o.step for o in observations] == [0, 4] and list(observations[0].cameras) == ["grid"]
+    env = make_env("maze")
+    env.reset(seed=2, options={"task": 3})
+    for a in (0, 1, 2, 3):
+        env.step(a)
+    assert np.array_equal(messages.image_array(images[1]), env.observation())  # exact, through the wire
+    assert (
+        messages.stamp_ns(images[1].header)
+        == messages.stamp_ns(observations[1].header)
+        == messages.stamp_ns(states[-1].header)
+    )
 
 
 def test_sim_random_task_reset_follows_the_seed(graph, ros_context):
     executor, client_node, add = graph
     add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "doorkey"})))
-    reset = client_node.create_client(ResetSim, RESET_SERVICE)
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
     env = make_env("doorkey")
     for seed in (0, 1, 2):
         answer = call(executor, reset, ResetSim.Request(random_task=True, seed=seed))
@@ -91,14 +149,17 @@ def test_sim_random_task_reset_follows_the_seed(graph, ros_context):
 def test_planner_rejects_bad_requests_and_keeps_serving(graph, ros_context):
     executor, client_node, add = graph
     add(PlannerNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "max_horizon": 10})))
-    client = client_node.create_client(Plan, PLAN_SERVICE)
+    client = client_node.create_client(Plan, topics.PLAN.name)
     env = make_env("maze")
     env.reset(seed=0, options={"task": 0, "variant": 0})
     good_state = env.state_vector()
+    walls = env.tasks[0].walls
+    wall = next((r, c) for r in range(1, 10) for c in range(1, 10) if walls[r][c])
     bad_requests = {
         "wrong length": (good_state[:-1], 4, "must have 4 entries"),
         "NaN": ([*good_state[:-1], math.nan], 4, "finite integer"),
         "out of range": ([99.0, *good_state[1:]], 4, "task must be in [0, 19]"),
+        "inside a wall": ([0.0, 0.0, float(wall[0]), float(wall[1])], 4, "is a wall of task 0"),
         "horizon 0": (good_state, 0, "horizon must be in [1, 10]"),
         "horizon above max": (good_state, 11, "horizon must be in [1, 10]"),
     }
@@ -118,14 +179,20 @@ def test_planner_rejects_bad_requests_and_keeps_serving(graph, ros_context):
     assert tuple(answer.actions) == expected
 
 
-def test_reactive_node_publishes_the_ensemble_output_for_each_state(graph, ros_context, artefacts):
+def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(graph, ros_context, artefacts):
     executor, client_node, add = graph
     files = artefacts("maze")
-    params = {"env": "maze", "ensemble": str(files.ensemble)}
-    add(ReactiveNode(context=ros_context, parameter_overrides=parameters_from(params)))
+    node = add(
+        ReactiveNode(
+            context=ros_context, parameter_overrides=parameters_from({"env": "maze", "ensemble": str(files.ensemble)})
+        )
+    )
     received: list[ReactiveAction] = []
-    client_node.create_subscription(ReactiveAction, ACTION_TOPIC, received.append, ACTION_QOS)
-    publisher = client_node.create_publisher(WorldState, STATE_TOPIC, STATE_QOS)
+    client_node.create_subscription(
+        ReactiveAction, topics.REACTIVE_ACTION.name, received.append, qos(topics.REACTIVE_ACTION)
+    )
+    observation_pub = client_node.create_publisher(Observation, topics.OBSERVATION.name, qos(topics.OBSERVATION))
+    camera_pub = client_node.create_publisher(Image, topics.camera("grid").name, qos(topics.camera("grid")))
     env = make_env("maze")
     ensemble, _ = load_ensemble(files.ensemble)
     expected = []
@@ -133,10 +200,16 @@ def test_reactive_node_publishes_the_ensemble_output_for_each_state(graph, ros_c
     for step, action in enumerate([0, 1, 2, 3]):
         if step:
             env.step(action)
-        publisher.publish(WorldState(env="maze", episode=2, step=env.steps, state=env.state_vector()))
-        expected.append((2, env.steps, *ensemble.act(env.observation())))
-    publisher.publish(WorldState(env="maze", episode=2, step=99, state=[1.0]))  # undecodable: ignored
-    assert spin_until(executor, lambda: len(received) >= len(expected))
+        stamp = 1_000 + step
+        image = messages.image(env.observation(), stamp, "grid")
+        camera_pub.publish(messages.fill(Image(), image))
+        observation_pub.publish(messages.fill(Observation(), messages.observation(2, env.steps, ["grid"], None, stamp)))
+        output = ensemble.act(env.observation())
+        expected.append((2, env.steps, output.action, output.uncertainty))
+    bad = messages.image(np.zeros((3, 5, 5), np.float32), 9_999, "grid")  # wrong shape: counted, ignored
+    camera_pub.publish(messages.fill(Image(), bad))
+    observation_pub.publish(messages.fill(Observation(), messages.observation(2, 99, ["grid"], None, 9_999)))
+    assert spin_until(executor, lambda: len(received) >= len(expected) and node.ignored == 1)
     spin_until(executor, lambda: len(received) > len(expected), timeout_s=0.3)
     got = [(m.episode, m.step, int(m.action[0]), m.uncertainty) for m in received]
     assert got == [(e, s, a, u) for e, s, a, u in expected]

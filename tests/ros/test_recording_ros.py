@@ -15,7 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wtp_meta.recording import TOPIC_TYPES, EpisodeBag, episode_bag_path, typestore
+from wtp_meta.recording import EpisodeBag, episode_bag_path, typestore
+from wtp_sim import topics
+
+TOPIC_TYPES = {t.name: t.msgtype for t in topics.FIXED_TOPICS} | {topics.camera("grid").name: "sensor_msgs/msg/Image"}
+"""Every recorded topic: the fixed ones and one camera."""
 
 pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready")]
 
@@ -110,6 +114,8 @@ def to_rclpy(msgtype: str, values: dict):
 def same(a, b) -> bool:
     if hasattr(a, "__msgtype__"):
         return all(same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__ if f != "__msgtype__")
+    if isinstance(a, list) and a and hasattr(a[0], "__msgtype__"):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, np.ndarray):
         return np.array_equal(a, b)
     return a == b
@@ -165,7 +171,7 @@ def test_republish_sends_the_recorded_bytes_with_their_timing(tmp_path, monkeypa
     from rclpy.node import Node
     from rclpy.qos import QoSProfile
 
-    from wtp_meta import replay
+    from wtp_meta.replay import check as replay
 
     # Four world states 100 ms apart, plus a plan request and response: 0.3 s of bag time.
     path = episode_bag_path(tmp_path, "maze", 0)
@@ -214,3 +220,32 @@ def test_republish_sends_the_recorded_bytes_with_their_timing(tmp_path, monkeypa
     assert [(t, raw) for t, raw, _ in received] == sent
     elapsed = received[-1][2] - received[0][2]
     assert 0.1 < elapsed < 2.0  # 0.3 s of bag time at rate 2 is 0.15 s
+
+
+def test_the_field_dicts_fill_rclpy_messages_and_serialize_like_rosbags():
+    """wtp_sim.messages builds one dict per message; rclpy and rosbags messages built from it agree."""
+    from wtp_meta.recording import rosbags_message
+    from wtp_sim import messages
+    from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
+
+    snapshot = WorldSnapshot("maze", 3, 7, 2, (7.0, 0.0, 3.0, 4.0), 5.5, -1.0, False, True, True)
+    plan = PlanOutcome((1, 2), 0.0015, nodes_expanded=17, status="horizon")
+    decision = DecisionRecord(3, 1, 2, 4, 0.25, 5.5, -4.0, 0.0015, 2, 17, False, "", (1, 2), "horizon", plan=plan)
+    image = np.zeros((3, 4, 5), np.float32)
+    image[2, 1, 1] = 1.0
+    cases = {
+        "wtp_msgs/msg/WorldState": messages.world_state(snapshot, 10),
+        "wtp_msgs/msg/Observation": messages.observation(3, 2, ["grid"], np.arange(3, dtype=np.float32), 10),
+        "sensor_msgs/msg/Image": messages.image(image, 10, "grid"),
+        "wtp_msgs/msg/ReactiveAction": messages.reactive_action(ReactiveOutput((0.5, -0.5), 0.1), 3, 2, 10),
+        "wtp_msgs/msg/MetaDecision": messages.meta_decision(decision, 10, 1),
+        "wtp_msgs/msg/EpisodeSummary": messages.episode_summary(
+            EpisodeRecord("maze", 3, 7, 1, -4.0, 2, 1, True, (0, 0, 1, 0), 0), 10
+        ),
+        "wtp_msgs/srv/Plan_Request": messages.plan_request("maze", snapshot.state, 4),
+        "wtp_msgs/srv/Plan_Response": messages.plan_response(plan, 1),
+    }
+    for msgtype, fields in cases.items():
+        ours = rosbags_message(msgtype, fields)
+        theirs = messages.fill(rclpy_class(msgtype)(), fields)
+        assert same(STORE.deserialize_cdr(serialize_message(theirs), msgtype), ours), msgtype

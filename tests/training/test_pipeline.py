@@ -40,7 +40,8 @@ def test_summary_has_the_documented_schema(tiny_results):
         assert 0.0 <= method["success_rate"] <= 1.0
         assert sum(method["option_pct"].values()) == pytest.approx(100.0)
     assert saved["methods"]["long"]["option_pct"]["long"] == 100.0
-    assert saved["uncertainty"]["in_distribution"] is not None
+    for split in ("in_distribution", "in_distribution_seen", "in_distribution_unseen", "out_of_distribution"):
+        assert split in saved["uncertainty"]
     assert saved["wall_time_s"] > 0
     assert (out / "table1.md").read_text().count("| Maze |") == 1
     assert (out / "table2.md").exists()
@@ -52,13 +53,17 @@ def test_every_model_has_its_config_and_seed_beside_it(tiny_results):
         folder = out / "maze" / "runs" / cfg.run_tag() / f"seed_{seed}"
         saved = json.loads((folder / "config.json").read_text())
         assert saved["seed"] == seed and saved["config"] == cfg.to_dict()
-        assert (folder / "meta_policy.zip").exists() and (folder / "eval.json").exists()
+        assert (folder / "meta_policy.pt").exists() and (folder / "eval.json").exists()
+        manifest = json.loads((folder / "artefacts.json").read_text())
+        assert manifest["seed"] == seed and manifest["default"] is False  # a tiny budget is not the default run
+        assert (folder / manifest["meta_policy"]).resolve() == (folder / "meta_policy.pt").resolve()
+        assert (folder / manifest["ensemble"]).is_file()
     assert not list(out.rglob(".*.tmp")) and not [p for p in out.rglob(".*") if p.is_file()]
 
 
 def test_rerun_reuses_finished_work(tiny_results):
     out, cfg, summary = tiny_results
-    files = [p for p in out.rglob("*") if p.suffix in {".pt", ".zip", ".npz"} or p.name == "eval.json"]
+    files = [p for p in out.rglob("*") if p.suffix in {".pt", ".npz"} or p.name in ("eval.json", "artefacts.json")]
     before = {p: p.stat().st_mtime_ns for p in files}
     again = reproduce([cfg], [0, 1], out, workers=1, progress=False)[0]
     assert {p: p.stat().st_mtime_ns for p in files} == before
@@ -68,9 +73,10 @@ def test_rerun_reuses_finished_work(tiny_results):
 def test_fixed_baselines_are_paired_across_methods(tiny_results):
     out, cfg, _ = tiny_results
     ev = json.loads((out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "eval.json").read_text())
-    # A fixed long-plan policy in a deterministic env: every episode returns 1.5 x its steps at most.
-    returns = ev["methods"]["long"]["returns"]
-    assert len(returns) == 4 and all(r < 0 for r in returns)
+    tasks = {method: result["tasks"] for method, result in ev["methods"].items()}
+    assert len(tasks["meta"]) == 4 and len({str(t) for t in tasks.values()}) == 1  # same episodes for every method
+    other = json.loads((out / "maze" / "runs" / cfg.run_tag() / "seed_1" / "eval.json").read_text())
+    assert other["methods"]["meta"]["tasks"] != tasks["meta"]  # another seed, other episodes
 
 
 def test_bootstrap_ci_and_bold_rule():
@@ -104,31 +110,25 @@ def test_tables_mark_the_best_and_overlapping_entries(tiny_results):
     ],
 )
 def test_bad_input_gives_one_line_error_and_nonzero_exit(args, message, tmp_path, capsys):
-    with pytest.raises(SystemExit) if "--envs" in args else _NoExit():
+    try:
         code = main([*args, "--out", str(tmp_path / "r")])
-        assert code == 2
+    except SystemExit as exit_:  # argparse's own errors (an unknown env) exit from parse_args
+        code = exit_.code
+    assert code == 2
     err = capsys.readouterr().err.strip()
-    assert message in err and len(err.splitlines()) <= 2
+    assert message in err and len(err.splitlines()) == 1, err
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").rglob("*.json"))
-
-
-class _NoExit:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path, capsys):
     out, cfg, _ = tiny_results
     ensemble = next((out / "maze" / "ensembles").glob("*.pt"))
-    policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.zip"
+    policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.pt"
     corrupt = tmp_path / "corrupt.zip"
     corrupt.write_bytes(b"not a zip")
     cases = [
         (["--ensemble", str(tmp_path / "none.pt"), "--meta-policy", str(policy)], "reactive ensemble file not found"),
-        (["--ensemble", str(ensemble), "--meta-policy", str(tmp_path / "none.zip")], "meta-policy file not found"),
+        (["--ensemble", str(ensemble), "--meta-policy", str(tmp_path / "none.pt")], "meta-policy file not found"),
         (["--ensemble", str(ensemble), "--meta-policy", str(corrupt)], "is corrupt or unreadable"),
         (["--ensemble", str(corrupt), "--meta-policy", str(policy)], "is corrupt or unreadable"),
     ]
@@ -150,7 +150,7 @@ def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path, ca
 def test_evaluate_command_prints_all_methods(tiny_results, capsys):
     out, cfg, _ = tiny_results
     ensemble = next((out / "maze" / "ensembles").glob("*seed0.pt"))
-    policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.zip"
+    policy = out / "maze" / "runs" / cfg.run_tag() / "seed_0" / "meta_policy.pt"
     args = ["evaluate", "--env", "maze", "--episodes", "2", "--ensemble", str(ensemble), "--meta-policy", str(policy)]
     assert main(args) == 0
     assert set(json.loads(capsys.readouterr().out)) == {"meta", "reactive", "short", "medium", "long"}

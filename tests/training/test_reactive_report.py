@@ -5,15 +5,15 @@ from __future__ import annotations
 import torch
 
 from training.reactive_report import main, report
-from wtp_meta.pretrain import ensemble_spec_for
-from wtp_reactive import EnsembleNet, save_ensemble
+from wtp_reactive import EnsembleNet, save_ensemble, spec_for
 from wtp_sim import make_env
 
 
 def test_report_covers_every_task_and_fails_cleanly_on_a_missing_file(tmp_path, capsys):
     torch.manual_seed(0)
     path = tmp_path / "ens.pt"
-    save_ensemble(EnsembleNet(ensemble_spec_for(make_env("doorkey"))), path)
+    env = make_env("doorkey")
+    save_ensemble(EnsembleNet(spec_for(env.observation_shapes(), env.action_space)), path)
     rows = report("doorkey", path)
     assert [r["task"] for r in rows] == list(range(20))
     assert [r["split"] for r in rows] == ["ID"] * 10 + ["OOD"] * 10

@@ -6,13 +6,13 @@
   <description>Meta-MDP gym bridge, the meta-arbiter, and episode recording and replay.</description>
   <maintainer email="wtp-dev@example.com">wtp developers</maintainer>
   <license>MIT</license>
-
   <exec_depend>wtp_sim</exec_depend>
   <exec_depend>wtp_planner</exec_depend>
   <exec_depend>wtp_reactive</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>wtp_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

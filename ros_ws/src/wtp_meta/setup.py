@@ -21,8 +21,8 @@ setup(
     entry_points={
         "console_scripts": [
             "arbiter_node = wtp_meta.arbiter_node:main",
-            "bringup = wtp_meta.bringup:main",
-            "replay = wtp_meta.replay:main",
+            "bringup = wtp_meta.bringup.command:main",
+            "replay = wtp_meta.replay.check:main",
         ]
     },
 )

@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ReactiveAction.msg"
   "msg/MetaDecision.msg"
   "msg/EpisodeSummary.msg"
+  "msg/Observation.msg"
   "srv/Plan.srv"
   "srv/ResetSim.srv"
   "srv/StepSim.srv"

@@ -6,10 +6,10 @@
   <description>Depth-limited A* over a generic search-problem protocol, with the plan horizon as the depth limit.</description>
   <maintainer email="wtp-dev@example.com">wtp developers</maintainer>
   <license>MIT</license>
-
+  <exec_depend>wtp_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>wtp_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -6,10 +6,11 @@
   <description>Ensemble of behaviour-cloned networks whose disagreement is the reactive uncertainty score.</description>
   <maintainer email="wtp-dev@example.com">wtp developers</maintainer>
   <license>MIT</license>
-
+  <exec_depend>wtp_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>wtp_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -6,10 +6,10 @@
   <description>Environments (Box Push, DoorKey, Maze, ...), seeded task sets and exact world models for the planner.</description>
   <maintainer email="wtp-dev@example.com">wtp developers</maintainer>
   <license>MIT</license>
-
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>wtp_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -33,9 +33,14 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def write_json(path: str | os.PathLike, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically."""
+    """Write ``data`` as indented JSON, atomically (a ``/dev/fd/N`` pipe is written directly)."""
+    text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
+    if Path(path).parent == Path("/dev/fd"):
+        with open(path, "w") as pipe:
+            pipe.write(text)
+        return
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n")
+        tmp.write_text(text)
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:

@@ -3,6 +3,8 @@ std_msgs/Header header
 string env
 uint32 episode
 uint32 task
+# Episode seed (start/goal variant, action noise; the task too when it was drawn).
+int64 seed
 float64 episode_return
 uint32 steps
 uint32 meta_steps
@@ -11,3 +13,8 @@ bool success
 # Number of times each option was chosen: reactive, short, medium, long.
 uint32[4] option_counts
 uint32 fallbacks
+
+# False when the episode was cut short because a node of the graph was lost.
+bool complete
+# Why the episode is not a valid episode of its run (e.g. a foreign reset); empty when valid.
+string invalid_reason

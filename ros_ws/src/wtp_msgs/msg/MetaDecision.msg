@@ -13,14 +13,21 @@ uint8 option
 # Planning horizon in steps (0 for REACTIVE).
 uint32 horizon
 
+# Reactive uncertainty and distance feature at the decision state (raw values).
 float64 uncertainty
 float64 distance
-# Reward charged for choosing this option (negative or zero).
+# Reward charged for this option: the planning cost plus -1 per executed world step.
 float64 cost
 
 builtin_interfaces/Duration planning_time
 uint32 steps_executed
 uint32 nodes_expanded
+# How the plan's search ended (goal, horizon, partial, budget, failed); empty for REACTIVE.
+string plan_status
+
+# The world actions executed, flattened: len(actions) == steps_executed * action_dim.
+float64[] actions
+uint32 action_dim
 
 # True when the chosen option could not be carried out and a fallback was used.
 bool fallback

@@ -41,12 +41,13 @@ from typing import Generic, Protocol, TypeVar
 
 S = TypeVar("S", bound=Hashable)
 A = TypeVar("A")
+A_co = TypeVar("A_co", covariant=True)
 
 
-class SearchProblem(Protocol[S, A]):
+class SearchProblem(Protocol[S, A_co]):
     """What the planner needs of a world model. Every action costs one time step."""
 
-    def successors(self, state: S) -> Iterable[tuple[A, S]]:
+    def successors(self, state: S) -> Iterable[tuple[A_co, S]]:
         """``(action, next_state)`` pairs in a fixed order; actions that change nothing may be omitted."""
         ...
 
@@ -56,6 +57,15 @@ class SearchProblem(Protocol[S, A]):
 
     def heuristic(self, state: S) -> float:
         """Admissible, consistent lower bound on the steps to the goal; ``math.inf`` for a dead end."""
+        ...
+
+
+class Planner(Protocol):
+    """A depth-limited planner: :func:`plan` is one (A* over any :class:`SearchProblem`, which covers
+    the grid world models and the continuous envs' lattices alike)."""
+
+    def __call__(self, problem: SearchProblem, start: Hashable, horizon: int, max_expansions: int = ...) -> Plan:
+        """Search from ``start`` to at most ``horizon`` actions deep (see :func:`plan`)."""
         ...
 
 
@@ -188,7 +198,9 @@ def plan(
     path: list[A] = []
     i = result_index
     while i > 0:
-        path.append(actions[i])  # type: ignore[arg-type]
+        step = actions[i]
+        assert step is not None  # only the start (index 0) has no action
+        path.append(step)
         i = parents[i]
     path.reverse()
     return Plan(tuple(path), status, horizon, expanded, len(parents), time.perf_counter() - t0)

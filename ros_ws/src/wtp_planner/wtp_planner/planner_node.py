@@ -1,18 +1,17 @@
-"""ROS 2 node ``planner_node``: the depth-limited A* planner as the ``/wtp/plan`` service.
+"""ROS 2 node ``planner_node``: the depth-limited planner as the ``/wtp/plan`` service.
 
-It plans on the exact world model of one environment: a request's ``state`` is a WorldState
-state vector ``[task, variant, *state]``, decoded with ``TaskEnv.decode_state_vector``.
+A request's ``state`` is a WorldState state vector ``[task, variant, *state]``, decoded and checked
+with ``TaskEnv.decode_state_vector`` (a vector that is not a valid state of the env, e.g. an agent
+inside a wall, is refused); the plan comes from :func:`wtp_planner.plan_from` on the env's planning
+problem and travels as env actions, flattened with the env's ``action_dim``.
 
-Parameters:
-    env (str): environment whose world models are served (default ``maze``).
-    max_horizon (int): largest horizon accepted; 0 means the env's episode limit (default 0).
-    max_expansions (int): node budget per search (default 200000, as in the gym bridge).
+Parameters: :class:`wtp_planner.node_config.PlannerNodeConfig` (``env``, ``max_horizon``,
+``max_expansions``).
 
 Every request is answered and the node keeps serving. ``success=false`` with a message for a
-state of the wrong length, a NaN or out-of-range entry, another env, a horizon of 0 or above
-``max_horizon``; also (with ``status`` "failed") for a search that found no action.
-``planning_time`` is the server's steady-clock time (``time.perf_counter_ns``) for decoding the
-state and searching, and is set, with ``nodes_expanded``, whenever a search ran.
+state of the wrong length, a NaN or out-of-range entry, an invalid state, another env, a horizon
+of 0 or above ``max_horizon``; also (with ``status`` "failed") for a search that found no action.
+``planning_time`` is the server's steady-clock time for decoding the state and searching.
 """
 
 from __future__ import annotations
@@ -21,15 +20,17 @@ import sys
 import time
 
 import rclpy
-from rclpy.duration import Duration
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from wtp_msgs.srv import Plan as PlanSrv
-from wtp_planner import PlannerInputError, plan
-from wtp_sim import make_env
-
-PLAN_SERVICE = "/wtp/plan"
+from wtp_planner import PlannerConfig, PlannerInputError, plan_from
+from wtp_planner.node_config import PlannerNodeConfig
+from wtp_sim import make_env, messages, options, topics
+from wtp_sim.records import PlanOutcome
+from wtp_sim.shutdown import stop_on_signals
 
 
 class PlannerNode(Node):
@@ -37,55 +38,67 @@ class PlannerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_planner", **kwargs)
-        name = self.declare_parameter("env", "maze").value
-        self.env = make_env(name)
-        self.max_horizon = int(self.declare_parameter("max_horizon", 0).value) or self.env.max_steps
-        self.max_expansions = int(self.declare_parameter("max_expansions", 200_000).value)
-        self.create_service(PlanSrv, PLAN_SERVICE, self._plan)
-        self.get_logger().info(f"planning for {name} (horizon 1..{self.max_horizon})")
+        cfg = options.declare_parameters(self, PlannerNodeConfig, ParameterDescriptor)
+        self.env = make_env(cfg.env)
+        self.max_horizon = cfg.max_horizon or self.env.max_steps
+        self.planner = PlannerConfig(max_expansions=cfg.max_expansions)
+        self.create_service(PlanSrv, topics.PLAN.name, self._plan)
+        self.get_logger().info(f"planning for {cfg.env} (horizon 1..{self.max_horizon})")
 
     def _plan(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
+        dim = self.env.action_dim
         if request.env and request.env != self.env.name:
-            response.message = f"this planner serves env {self.env.name!r}, not {request.env!r}"
-            return response
+            return self._refuse(response, f"this planner serves env {self.env.name!r}, not {request.env!r}")
         if not 1 <= request.horizon <= self.max_horizon:
-            response.message = f"horizon must be in [1, {self.max_horizon}], got {request.horizon}"
-            return response
+            return self._refuse(response, f"horizon must be in [1, {self.max_horizon}], got {request.horizon}")
         t0 = time.perf_counter_ns()
         try:
             task, variant, state = self.env.decode_state_vector(request.state)
-            result = plan(self.env.model_for(task, variant), state, int(request.horizon), self.max_expansions)
+            result = plan_from(self.env, task, variant, state, int(request.horizon), self.planner)
         except (ValueError, PlannerInputError) as exc:
-            response.message = str(exc)
-            return response
+            return self._refuse(response, str(exc))
         except Exception as exc:  # a server must answer and keep serving, whatever the request
             self.get_logger().error(f"planning failed on state {list(request.state)}: {exc!r}")
-            response.message = f"internal planner error: {type(exc).__name__}: {exc}"
-            return response
-        elapsed = time.perf_counter_ns() - t0
-        response.success = result.success
-        response.status = result.status.value
-        response.message = "" if result.success else "no action improves on the start state"
-        response.actions = [float(a) for a in result.actions]
-        response.action_dim = 1
-        response.nodes_expanded = result.nodes_expanded
-        response.reaches_goal = result.reaches_goal
-        response.planning_time = Duration(nanoseconds=max(elapsed, 1)).to_msg()
-        return response
+            return self._refuse(response, f"internal planner error: {type(exc).__name__}: {exc}")
+        elapsed_s = max(time.perf_counter_ns() - t0, 1) * 1e-9
+        outcome = PlanOutcome(
+            actions=result.actions,
+            planning_time_s=elapsed_s,
+            nodes_expanded=result.nodes_expanded,
+            reaches_goal=result.reaches_goal,
+            status=result.status.value,
+            message="" if result.success else "no action improves on the start state",
+        )
+        return messages.fill(response, messages.plan_response(outcome, dim))
+
+    def _refuse(self, response: PlanSrv.Response, message: str) -> PlanSrv.Response:
+        outcome = PlanOutcome((), 0.0, searched=False, message=message)
+        return messages.fill(response, messages.plan_response(outcome, self.env.action_dim))
 
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node until Ctrl-C or an external shutdown."""
-    rclpy.init(args=args)
+    """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = stop_on_signals(rclpy.try_shutdown)
+    logger = rclpy.logging.get_logger("wtp_planner")
     node = None
     try:
-        node = PlannerNode()
+        try:
+            node = PlannerNode()
+        except ValueError as exc:
+            logger.fatal(str(exc))
+            return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
+    except Exception:
+        if not stop.requested:
+            raise  # a failure while stopping (a callback publishing into the closed context) is no error
     finally:
+        if stop.requested:
+            logger.info(f"signal {stop.signal}: shut down")
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

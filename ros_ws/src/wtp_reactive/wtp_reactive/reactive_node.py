@@ -1,36 +1,38 @@
-"""ROS 2 node ``reactive_node``: the pretrained ensemble's action and uncertainty for every state.
+"""ROS 2 node ``reactive_node``: the pretrained ensemble's action and uncertainty for each decision state.
 
-For each ``/wtp/sim/state`` message it rebuilds the reactive observation from the state vector
-(``TaskEnv.observation_for`` on the decoded ``(task, variant, state)``, the same code the
-simulator uses) and publishes a ``/wtp/reactive/action`` ReactiveAction with the state's
-header, episode and step, the ensemble action (one element) and its uncertainty (entropy of the
-members' mean distribution, nats).
+The simulator publishes the reactive observation of every decision state (``/wtp/sim/observation``
+with the vector part and ``/wtp/sim/camera/<name>`` per camera, one stamp); this node assembles
+it (:class:`wtp_reactive.assembly.ObservationAssembler`), runs the ensemble once, and publishes a
+``/wtp/reactive/action`` ReactiveAction with the observation's stamp, episode and step, the
+action (one element for a discrete action, the vector for a continuous one) and its uncertainty.
+It renders nothing and rebuilds nothing: what the sim observed is what the policy sees.
 
-Parameters:
-    env (str): environment name (default ``maze``); states of another env are ignored.
-    ensemble (str): path of the ensemble file (``wtp_reactive.save_ensemble``); required.
-    torch_threads (int): torch threads of this process (default 1: one small forward pass per
-        state is fastest single-threaded, and the other nodes share the cores).
+Parameters: :class:`wtp_reactive.node_config.ReactiveNodeConfig` (``env``, ``ensemble``,
+``torch_threads``). An observation that does not fit the ensemble, or a message that cannot be
+decoded, is counted, logged once, and ignored; the node keeps serving.
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
+import numpy as np
 import rclpy
 import torch
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import Image
 
-from wtp_msgs.msg import ReactiveAction, WorldState
+from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_reactive import ModelFileError, load_ensemble
-from wtp_sim import make_env
-from wtp_sim.sim_node import STATE_QOS, STATE_TOPIC
-
-ACTION_TOPIC = "/wtp/reactive/action"
-ACTION_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""The arbiter waits for the output of every decision state: none may be lost."""
+from wtp_reactive.assembly import AssembledObservation, ObservationAssembler
+from wtp_reactive.node_config import ReactiveNodeConfig
+from wtp_sim import env_class, messages, options, topics
+from wtp_sim.shutdown import stop_on_signals
 
 
 class ReactiveNode(Node):
@@ -38,65 +40,101 @@ class ReactiveNode(Node):
 
     Raises:
         wtp_reactive.ModelFileError: the ensemble file is missing or corrupt.
-        ValueError: the ensemble does not fit the env's observations or actions.
+        ValueError: a bad parameter, or an ensemble that does not fit the env's observations.
     """
 
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_reactive", **kwargs)
-        name = self.declare_parameter("env", "maze").value
-        path = self.declare_parameter("ensemble", "").value
-        if not path:
+        cfg = options.declare_parameters(self, ReactiveNodeConfig, ParameterDescriptor)
+        if not cfg.ensemble:
             raise ValueError("parameter ensemble (the path of a reactive ensemble .pt file) is required")
-        torch.set_num_threads(int(self.declare_parameter("torch_threads", 1).value))
-        self.env = make_env(name)
-        self.ensemble, _ = load_ensemble(path)
-        spec = self.ensemble.spec
-        if spec.observation_shape != self.env.observation_space.shape or spec.num_actions != self.env.action_space.n:
-            raise ValueError(
-                f"ensemble {path} is for observations {spec.observation_shape} and {spec.num_actions} actions; "
-                f"{name} has {self.env.observation_space.shape} and {self.env.action_space.n}"
-            )
-        self.publisher = self.create_publisher(ReactiveAction, ACTION_TOPIC, ACTION_QOS)
-        self.create_subscription(WorldState, STATE_TOPIC, self._on_state, STATE_QOS)
-        self.get_logger().info(f"reactive ensemble {path} ({spec.members} members) for {name}")
-
-    def _on_state(self, msg: WorldState) -> None:
-        if msg.env != self.env.name:
-            self.get_logger().warning(f"ignoring a state of env {msg.env!r} (this node serves {self.env.name!r})")
-            return
-        try:
-            task, variant, state = self.env.decode_state_vector(msg.state)
-        except ValueError as exc:
-            self.get_logger().warning(f"ignoring an undecodable state: {exc}")
-            return
-        action, uncertainty = self.ensemble.act(self.env.observation_for(task, variant, state))
-        self.publisher.publish(
-            ReactiveAction(
-                header=msg.header,
-                episode=msg.episode,
-                step=msg.step,
-                action=[float(action)],
-                uncertainty=float(uncertainty),
-            )
+        torch.set_num_threads(cfg.torch_threads)
+        cameras = env_class(cfg.env).camera_names
+        self.ensemble, _ = load_ensemble(cfg.ensemble)
+        images = [name for name, _ in self.ensemble.spec.image_inputs]
+        if len(images) != len(cameras) or (len(images) > 1 and set(images) != set(cameras)):
+            raise ValueError(f"ensemble {cfg.ensemble} takes cameras {images}; {cfg.env} has {list(cameras)}")
+        self.assembler = ObservationAssembler()
+        self.ignored = 0
+        """Messages that could not be used (counted; the first one is logged)."""
+        self.publisher = self.create_publisher(
+            ReactiveAction, topics.REACTIVE_ACTION.name, QoSProfile(**topics.REACTIVE_ACTION.qos.rclpy_kwargs())
         )
+        self.create_subscription(
+            Observation,
+            topics.OBSERVATION.name,
+            self._on_observation,
+            QoSProfile(**topics.OBSERVATION.qos.rclpy_kwargs()),
+        )
+        for name in cameras:
+            topic = topics.camera(name)
+            self.create_subscription(
+                Image, topic.name, self._image_callback(name), QoSProfile(**topic.qos.rclpy_kwargs())
+            )
+        self.get_logger().info(f"reactive ensemble {cfg.ensemble} ({self.ensemble.spec.members} members) for {cfg.env}")
+
+    def _ignore(self, what: str) -> None:
+        self.ignored += 1
+        if self.ignored == 1:
+            self.get_logger().warning(f"ignoring {what} (further ignored messages are only counted)")
+
+    def _on_observation(self, msg: Observation) -> None:
+        vector = np.asarray(msg.vector, dtype=np.float32)
+        done = self.assembler.add_observation(
+            messages.stamp_ns(msg.header), int(msg.episode), int(msg.step), tuple(msg.cameras), vector
+        )
+        if done is not None:
+            self._act(done)
+
+    def _image_callback(self, camera: str) -> Callable[[Image], None]:
+        def callback(msg: Image) -> None:
+            self._on_image(camera, msg)
+
+        return callback
+
+    def _on_image(self, camera: str, msg: Image) -> None:
+        try:
+            image = messages.image_array(msg)
+        except ValueError as exc:
+            self._ignore(f"an image on camera {camera}: {exc}")
+            return
+        done = self.assembler.add_image(messages.stamp_ns(msg.header), camera, image)
+        if done is not None:
+            self._act(done)
+
+    def _act(self, observation: AssembledObservation) -> None:
+        try:
+            output = self.ensemble.act(observation.parts)
+        except ValueError as exc:  # a part of the wrong shape: not an observation of this env
+            self._ignore(f"the observation of episode {observation.episode} step {observation.step}: {exc}")
+            return
+        fields = messages.reactive_action(output, observation.episode, observation.step, observation.stamp_ns)
+        self.publisher.publish(messages.fill(ReactiveAction(), fields))
 
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node until Ctrl-C or an external shutdown (exit status 2 for a bad ensemble file)."""
-    rclpy.init(args=args)
+    """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = stop_on_signals(rclpy.try_shutdown)
+    logger = rclpy.logging.get_logger("wtp_reactive")
     node = None
     try:
         try:
             node = ReactiveNode()
         except (ModelFileError, ValueError) as exc:
-            rclpy.logging.get_logger("wtp_reactive").fatal(str(exc))
+            logger.fatal(str(exc))
             return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
+    except Exception:
+        if not stop.requested:
+            raise  # a failure while stopping (a callback publishing into the closed context) is no error
     finally:
+        if stop.requested:
+            logger.info(f"signal {stop.signal}: shut down")
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

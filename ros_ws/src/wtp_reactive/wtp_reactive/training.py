@@ -1,9 +1,10 @@
 """Behaviour cloning of the ensemble, and its model file.
 
-Every member is trained on the same (observation, action) pairs with cross-entropy, but from
-its own random initialisation and with its own minibatch order, which is what makes members
-disagree off the training distribution. All members step together: one forward, one loss (the
-sum of the members' mean losses), one optimiser step.
+Every member is trained on the same (observation, action) pairs, with cross-entropy for a
+categorical head and mean squared error for a regression head, but from its own random
+initialisation and with its own minibatch order, which is what makes members disagree off the
+training distribution. All members step together: one forward, one loss (the sum of the
+members' mean losses), one optimiser step.
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from wtp_reactive.ensemble import EnsembleNet, EnsembleSpec, ReactiveEnsemble
+from wtp_reactive.ensemble import EnsembleNet, EnsembleSpec, Observation, ReactiveEnsemble
 
-FILE_FORMAT = "wtp-reactive-ensemble/1"
+FILE_FORMAT = "wtp-reactive-ensemble/2"
+READABLE_FORMATS = ("wtp-reactive-ensemble/1", FILE_FORMAT)
+"""Format 1 (one unnamed input, categorical head) is still read."""
 
 
 class ModelFileError(RuntimeError):
@@ -29,7 +32,7 @@ class ModelFileError(RuntimeError):
 
 @dataclass(frozen=True)
 class BCConfig:
-    """Behaviour-cloning hyperparameters (paper: 30 epochs, batch 64, cross-entropy)."""
+    """Behaviour-cloning hyperparameters (paper: 30 epochs, batch 64, cross-entropy or MSE)."""
 
     epochs: int = 30
     """Passes over the data set."""
@@ -41,18 +44,18 @@ class BCConfig:
 
 def train_behaviour_cloning(
     net: EnsembleNet,
-    observations: np.ndarray,
+    observations: Observation,
     actions: np.ndarray,
     config: BCConfig | None = None,
     seed: int = 0,
     optimizer: torch.optim.Optimizer | None = None,
 ) -> list[float]:
-    """Fit every member to ``actions`` by cross-entropy, in place.
+    """Fit every member to ``actions`` (cross-entropy or MSE, by the head), in place.
 
     Args:
         net: the ensemble to train.
-        observations: ``(N, *obs_shape)`` float array.
-        actions: ``(N,)`` integer labels in ``[0, d)``.
+        observations: ``(N, *shape)`` float array, or named parts of ``N`` rows each.
+        actions: ``(N,)`` integer labels in ``[0, d)`` (categorical) or ``(N, a)`` targets (regression).
         config: epochs, batch size, learning rate.
         seed: seeds the members' minibatch orders.
         optimizer: reuse an optimiser across calls (joint training); default a fresh Adam.
@@ -61,20 +64,26 @@ def train_behaviour_cloning(
         The mean training loss of each epoch.
     """
     config = config or BCConfig()
-    n = len(observations)
+    inputs = ReactiveEnsemble(net).tensors(observations)
+    parts = {net.spec.inputs[0][0]: inputs} if isinstance(inputs, torch.Tensor) else inputs
+    n = len(next(iter(parts.values())))
     if n == 0:
         return []
     if len(actions) != n:
         raise ValueError(f"observations and actions differ in length: {n} vs {len(actions)}")
-    obs = torch.as_tensor(np.asarray(observations, dtype=np.float32))
-    labels = torch.as_tensor(np.asarray(actions, dtype=np.int64))
-    if labels.min() < 0 or labels.max() >= net.spec.num_actions:
-        raise ValueError(f"action labels must lie in [0, {net.spec.num_actions - 1}]")
-    m = net.spec.members
+    spec = net.spec
+    if spec.head == "categorical":
+        labels = torch.as_tensor(np.asarray(actions, dtype=np.int64))
+        if labels.min() < 0 or labels.max() >= spec.action_dim:
+            raise ValueError(f"action labels must lie in [0, {spec.action_dim - 1}]")
+    else:
+        labels = torch.as_tensor(np.asarray(actions, dtype=np.float32))
+        if tuple(labels.shape[1:]) != (spec.action_dim,):
+            raise ValueError(f"regression targets must have shape (N, {spec.action_dim}), got {tuple(labels.shape)}")
+    m = spec.members
     # The fused CPU kernel makes the optimiser step ~2x cheaper than the default for-each path.
     optimizer = optimizer or torch.optim.Adam(net.parameters(), lr=config.learning_rate, fused=True)
     generator = torch.Generator().manual_seed(seed)
-    loss_fn = nn.CrossEntropyLoss()
     net.train()
     history = []
     batches = max(1, n // config.batch_size)
@@ -83,8 +92,12 @@ def train_behaviour_cloning(
         total = 0.0
         for b in range(batches):
             idx = orders[:, b * config.batch_size : (b + 1) * config.batch_size]  # (M, B)
-            logits = net(obs[idx])  # per-member minibatches: (M, B, d)
-            loss = loss_fn(logits.reshape(-1, logits.shape[-1]), labels[idx].reshape(-1)) * m
+            batch = {name: tensor[idx] for name, tensor in parts.items()}  # per-member minibatches
+            out = net(batch)  # (M, B, d)
+            if spec.head == "categorical":
+                loss = nn.functional.cross_entropy(out.reshape(-1, out.shape[-1]), labels[idx].reshape(-1)) * m
+            else:
+                loss = nn.functional.mse_loss(out, labels[idx]) * m
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -127,12 +140,10 @@ def load_ensemble(path: str | os.PathLike) -> tuple[ReactiveEnsemble, dict[str, 
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a corrupt archive
         raise ModelFileError(f"reactive ensemble file {path} is corrupt or unreadable ({type(exc).__name__})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
+    if not isinstance(payload, dict) or payload.get("format") not in READABLE_FORMATS:
         raise ModelFileError(f"{path} is not a wtp reactive ensemble (expected format {FILE_FORMAT!r})")
     try:
-        spec_fields = dict(payload["spec"])
-        spec_fields["observation_shape"] = tuple(spec_fields["observation_shape"])
-        net = EnsembleNet(EnsembleSpec(**spec_fields))
+        net = EnsembleNet(EnsembleSpec.from_dict(payload["spec"]))
         net.load_state_dict(payload["state_dict"])
     except Exception as exc:
         raise ModelFileError(f"reactive ensemble file {path} does not match its own spec ({exc})") from exc

@@ -1,30 +1,44 @@
 """wtp_sim: the environment suite, its seeded task sets and exact world models (no ROS imports).
 
-Environments are looked up by their short name (``boxpush``, ``doorkey``, ``maze``, ...) with
-:func:`make_env`, or through gymnasium as ``wtp/<Name>-v0``. Entry points are strings, so an
-environment's heavy dependencies (minigrid, mujoco) load only when it is used.
+Environments are registered once, in :data:`REGISTRY` (short name -> entry point and gymnasium
+id); everything else about an env (plan horizons, time limit, PPO budget, title, distance scale,
+cameras, drawing) is a class attribute or method of the env class, found through
+:func:`env_class`. Entry points are strings, so an environment's heavy dependencies (minigrid,
+mujoco) load only when it is used. ``docs/adding_an_env.md`` walks through adding one.
+
+Besides the environments, ``wtp_sim`` is the root of the project's dependency order and holds
+the graph's ROS-free interface: the typed records of every message (:mod:`wtp_sim.records`),
+the topic and service table (:mod:`wtp_sim.topics`), the record <-> message-field conversion
+(:mod:`wtp_sim.messages`) and the dataclass-driven options and parameters
+(:mod:`wtp_sim.options`).
 """
 
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
 
 import gymnasium as gym
 
-from wtp_sim.base import EnvConfig, EnvConfigError, TaskEnv
+from wtp_sim.base import EnvConfig, EnvConfigError, PlanningProblem, TaskEnv
 
-ENV_ENTRY_POINTS: dict[str, str] = {
-    "boxpush": "wtp_sim.boxpush:BoxPushEnv",
-    "doorkey": "wtp_sim.doorkey:DoorKeyEnv",
-    "maze": "wtp_sim.maze:MazeEnv",
-}
-"""Short name -> ``module:Class`` of every environment of the suite."""
 
-GYM_IDS: dict[str, str] = {
-    "boxpush": "wtp/BoxPush-v0",
-    "doorkey": "wtp/DoorKey-v0",
-    "maze": "wtp/Maze-v0",
+@dataclass(frozen=True)
+class EnvEntry:
+    """One environment of the suite: where its class lives and its gymnasium id."""
+
+    entry_point: str
+    """``module:Class``."""
+    gym_id: str
+    """Registered with ``gymnasium.register`` (``gymnasium.make(gym_id)`` builds the env)."""
+
+
+REGISTRY: dict[str, EnvEntry] = {
+    "boxpush": EnvEntry("wtp_sim.boxpush:BoxPushEnv", "wtp/BoxPush-v0"),
+    "doorkey": EnvEntry("wtp_sim.doorkey:DoorKeyEnv", "wtp/DoorKey-v0"),
+    "maze": EnvEntry("wtp_sim.maze:MazeEnv", "wtp/Maze-v0"),
 }
+"""Short name -> entry of every environment of the suite (the one place an env is registered)."""
 
 
 class UnknownEnvError(ValueError):
@@ -33,19 +47,19 @@ class UnknownEnvError(ValueError):
 
 def env_names() -> list[str]:
     """The valid environment names, sorted."""
-    return sorted(ENV_ENTRY_POINTS)
+    return sorted(REGISTRY)
 
 
 def check_env_name(name: str) -> str:
     """Return ``name`` if it is a valid environment name, else raise UnknownEnvError."""
-    if name not in ENV_ENTRY_POINTS:
+    if name not in REGISTRY:
         raise UnknownEnvError(f"unknown env {name!r}; valid envs: {', '.join(env_names())}")
     return name
 
 
 def env_class(name: str) -> type[TaskEnv]:
     """The environment class registered under ``name``."""
-    module, _, cls = ENV_ENTRY_POINTS[check_env_name(name)].partition(":")
+    module, _, cls = REGISTRY[check_env_name(name)].entry_point.partition(":")
     return getattr(importlib.import_module(module), cls)
 
 
@@ -54,15 +68,16 @@ def make_env(name: str, config: EnvConfig | None = None, render_mode: str | None
     return env_class(name)(config, render_mode=render_mode)
 
 
-for _name, _gym_id in GYM_IDS.items():
-    if _gym_id not in gym.registry:
-        gym.register(id=_gym_id, entry_point=ENV_ENTRY_POINTS[_name])
+for _entry in REGISTRY.values():
+    if _entry.gym_id not in gym.registry:
+        gym.register(id=_entry.gym_id, entry_point=_entry.entry_point)
 
 __all__ = [
-    "ENV_ENTRY_POINTS",
-    "GYM_IDS",
+    "REGISTRY",
     "EnvConfig",
     "EnvConfigError",
+    "EnvEntry",
+    "PlanningProblem",
     "TaskEnv",
     "UnknownEnvError",
     "check_env_name",

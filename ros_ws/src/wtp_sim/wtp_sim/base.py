@@ -7,30 +7,43 @@ start/goal *variants*. The first ``round(id_fraction * num_tasks)`` tasks are in
 on ``(env, num_tasks, task_seed)``, never on the episode seed, so it is the same on every
 machine.
 
-Shared semantics (subclasses only supply the hooks at the bottom):
+Shared semantics (subclasses only supply the facts and hooks listed below):
 
 * Reward: -1 per world step (one unit of time); the meta level adds planning costs.
 * Termination: the goal is reached (``is_success``). Truncation: ``max_steps`` world steps.
-* Action noise ``epsilon``: with probability ``noise`` a uniformly random action from
-  ``action_space`` replaces the chosen one (``info["executed_action"]`` says which ran).
+* Actions (:data:`wtp_sim.records.Action`): an ``int`` for a ``Discrete`` action space, a tuple
+  of floats for a ``Box`` one. A ``Box`` action must be finite and of the right length; it is
+  clipped to the box (per axis). Anything else is refused with a ``ValueError`` naming the
+  valid set, and the world does not change.
+* Action noise ``epsilon``: ``Discrete``: with probability ``epsilon`` a uniformly random action
+  replaces the chosen one. ``Box``: Gaussian noise of variance ``epsilon`` (standard deviation
+  ``sqrt(epsilon)``) is added to each component, then the action is clipped again.
+  ``info["executed_action"]`` says what ran.
 * All randomness comes from ``self.np_random`` (seeded by ``reset(seed=...)``).
-* ``world_model()`` is an exact model of the current task's dynamics for the planner
-  (compact hashable states, ``successors``, ``is_goal``, ``heuristic``) and ``state`` is the
-  current state in that model.
-* ``distance_to_goal()`` is the meta-observation's distance feature: computable in constant
-  time without search (each env documents its definition).
+* The planner plans on ``planning_problem(task, variant, state)``: an exact model of the task's
+  dynamics as a search problem (grid envs: their world model; continuous envs: a lattice anchored
+  at the state). ``state`` is the current state in the env's compact hashable form.
+* ``distance_to_goal()`` is the meta-observation's distance feature: computable without search.
+
+Facts every env class declares (class attributes, found through the registry; nothing about an
+env is stored anywhere else): ``name``, ``title``, ``plan_horizons`` (short, medium, long),
+``task_horizon`` (the appendix's row), ``default_max_steps``, ``default_timesteps`` (PPO
+budget), ``distance_scale``, ``demo_steps`` (behaviour-cloning states), ``camera_names`` (the
+image parts of the observation), ``integer_state``, ``task_fingerprint``; and how to draw states
+for replay (:meth:`TaskEnv.draw`).
 """
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
 import numpy as np
+
+from wtp_sim.records import Action, WorldSnapshot
 
 S = TypeVar("S", bound=Hashable)
 
@@ -46,13 +59,13 @@ class EnvConfig:
     id_fraction: float = 0.5
     """Fraction of the task set that is in-distribution for the reactive policy, in [0, 1]."""
     noise: float = 0.0
-    """Action noise epsilon in [0, 1]: probability that a random action replaces the chosen one."""
+    """Action noise epsilon in [0, 1]: discrete envs, probability of a random action; continuous envs, variance of Gaussian noise on the action."""
     num_tasks: int = 20
     """Size of the task set."""
     task_seed: int = 0
     """Seed of the task-set generator (fixed so every machine sees the same tasks)."""
     max_steps: int | None = None
-    """Episode time limit in world steps; None uses the environment's documented default."""
+    """Episode time limit in world steps; None uses the environment's default_max_steps."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.id_fraction, (int, float)) and 0.0 <= self.id_fraction <= 1.0):
@@ -70,6 +83,35 @@ class EnvConfig:
         return int(round(self.id_fraction * self.num_tasks))
 
 
+@dataclass(frozen=True)
+class PlanningProblem:
+    """What the planner searches for one state: a search problem, its start node, and the action map.
+
+    ``problem`` follows ``wtp_planner.SearchProblem`` (successors, is_goal, heuristic). Its actions
+    are env actions unless ``to_env_actions`` is given: then a found action sequence is converted
+    with it (e.g. Cartesian moves to joint actions); a conversion that fails returns None. Its
+    nodes are env states unless ``state_of`` maps them (e.g. lattice indices to positions); the
+    tests use it to hold the model to the env's own step.
+    """
+
+    problem: Any
+    start: Hashable
+    to_env_actions: Callable[[tuple[Any, ...]], tuple[Action, ...] | None] | None = None
+    state_of: Callable[[Any], Any] | None = None
+
+    def env_state(self, node: Any) -> Any:
+        """The env state a search node stands for (None when there is no such map)."""
+        if self.state_of is None:
+            return node if self.to_env_actions is None else None
+        return self.state_of(node)
+
+    def env_actions(self, search_actions: tuple[Any, ...]) -> tuple[Action, ...] | None:
+        """The env actions of a plan found on ``problem`` (None: they cannot be executed)."""
+        if self.to_env_actions is None:
+            return tuple(search_actions)
+        return self.to_env_actions(search_actions)
+
+
 class TaskEnv(gym.Env, Generic[S]):
     """Base class of the suite; see the module docstring for the shared semantics.
 
@@ -78,20 +120,43 @@ class TaskEnv(gym.Env, Generic[S]):
     task set) and the start/goal variant (default: uniform over the task's variants).
     """
 
+    # -- facts -----------------------------------------------------------------------------
     name: ClassVar[str]
     """Short name used everywhere (CLI, results, ROS parameter)."""
+    title: ClassVar[str]
+    """Name in tables and figures (e.g. ``Box Push``)."""
+    plan_horizons: ClassVar[tuple[int, int, int]]
+    """Short / medium / long plan horizons k (the paper's appendix table)."""
+    task_horizon: ClassVar[int]
+    """The appendix's "task horizon": the plan horizons are about 15%/30%/50% of it."""
     default_max_steps: ClassVar[int]
     """Default episode time limit in world steps."""
+    default_timesteps: ClassVar[int]
+    """Default PPO budget in meta-steps (where the learning curves flatten, docs/timesteps.md)."""
     distance_scale: ClassVar[float]
     """Typical magnitude of ``distance_to_goal`` at a start state, for normalisation."""
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
+    demo_steps: ClassVar[int] = 10_000
+    """Planner-labelled states for behaviour cloning (the appendix's "steps collected")."""
+    camera_names: ClassVar[tuple[str, ...]] = ()
+    """Names of the image parts of the reactive observation (one ``sensor_msgs/Image`` topic each)."""
+    integer_state: ClassVar[bool] = True
+    """Whether :meth:`encode_state` yields integers (grid envs) rather than floats."""
+    task_fingerprint: ClassVar[str] = ""
+    """First 16 hex digits of the SHA-256 of ``repr(tasks)`` for the default task set: if a dependency
+    (numpy's generator, MiniGrid's layouts) changes the tasks, every stored result is about other
+    tasks, and the registry test says so."""
+    state_size: ClassVar[int]
+    """Length of :meth:`encode_state`."""
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    action_space: gym.spaces.Discrete | gym.spaces.Box
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         self.config = config if config is not None else EnvConfig()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise EnvConfigError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
-        self.tasks: tuple[Any, ...] = _task_set(type(self), self.config.num_tasks, self.config.task_seed)
+        self.tasks: tuple[Any, ...] = task_set(type(self), self.config.num_tasks, self.config.task_seed)
         self.in_distribution_tasks: tuple[int, ...] = tuple(range(self.config.num_in_distribution))
         self.max_steps = self.config.max_steps or self.default_max_steps
         self.task_index = 0
@@ -100,9 +165,7 @@ class TaskEnv(gym.Env, Generic[S]):
 
     # -- gymnasium API ---------------------------------------------------------------------
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
         task = options.get("task")
@@ -122,18 +185,16 @@ class TaskEnv(gym.Env, Generic[S]):
         self._load(self.task_index, self.variant_index)
         return self.observation(), self._info(None, self.is_success())
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         action = self.validate_action(action)
-        executed = action
-        if self.config.noise > 0.0 and self.np_random.random() < self.config.noise:
-            executed = self.random_action()
+        executed = self._perturb(action) if self.config.noise > 0.0 else action
         self._apply(executed)
         self.steps += 1
         terminated = self.is_success()
         truncated = (not terminated) and self.steps >= self.max_steps
         return self.observation(), -1.0, terminated, truncated, self._info(executed, terminated)
 
-    def _info(self, executed: Any, success: bool) -> dict[str, Any]:
+    def _info(self, executed: Action | None, success: bool) -> dict[str, Any]:
         # Kept cheap: it is built on every world step. The distance feature is not in here
         # (nothing per step needs it); call distance_to_goal() where it is wanted.
         return {
@@ -144,31 +205,89 @@ class TaskEnv(gym.Env, Generic[S]):
             "success": success,
         }
 
-    def validate_action(self, action: Any) -> Any:
-        """Return ``action`` as the env's action type, or raise ValueError naming the valid set."""
-        assert isinstance(self.action_space, gym.spaces.Discrete)
-        n = int(self.action_space.n)
-        if isinstance(action, np.ndarray) and action.size == 1:
-            action = action.reshape(()).item()
-        if isinstance(action, (float, np.floating)) and math.isfinite(action) and float(action).is_integer():
-            action = int(action)
-        if isinstance(action, bool) or not isinstance(action, (int, np.integer)) or not 0 <= action < n:
-            raise ValueError(f"{self.name}: action must be an integer in [0, {n - 1}], got {action!r}")
-        return int(action)
+    # -- actions ---------------------------------------------------------------------------
 
-    def random_action(self) -> Any:
+    @property
+    def discrete(self) -> bool:
+        """Whether actions are indices (``Discrete``) rather than float vectors (``Box``)."""
+        return isinstance(self.action_space, gym.spaces.Discrete)
+
+    @property
+    def action_dim(self) -> int:
+        """Floats per action on the wire: 1 for a discrete action, the box's length otherwise."""
+        return 1 if isinstance(self.action_space, gym.spaces.Discrete) else int(self.action_space.shape[0])
+
+    def validate_action(self, action: Any) -> Action:
+        """``action`` as the env's action type, or ValueError naming the valid set (module docstring)."""
+        space = self.action_space
+        if isinstance(space, gym.spaces.Discrete):
+            n = int(space.n)
+            if isinstance(action, np.ndarray) and action.size == 1:
+                action = action.reshape(()).item()
+            elif isinstance(action, (list, tuple)) and len(action) == 1:
+                action = action[0]
+            if isinstance(action, (float, np.floating)) and math.isfinite(action) and float(action).is_integer():
+                action = int(action)
+            if isinstance(action, bool) or not isinstance(action, (int, np.integer)) or not 0 <= action < n:
+                raise ValueError(f"{self.name}: action must be an integer in [0, {n - 1}], got {action!r}")
+            return int(action)
+        dim = int(space.shape[0])
+        try:
+            values = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f"{self.name}: action must be {dim} finite numbers, got {action!r}") from None
+        if values.shape != (dim,) or not np.all(np.isfinite(values)):
+            raise ValueError(
+                f"{self.name}: action must be {dim} finite numbers (clipped to [{space.low.min():g}, "
+                f"{space.high.max():g}] per axis), got {action!r}"
+            )
+        return tuple(float(v) for v in np.clip(values, space.low, space.high))
+
+    def _perturb(self, action: Action) -> Action:
+        if isinstance(self.action_space, gym.spaces.Discrete):
+            if self.np_random.random() < self.config.noise:
+                return self.random_action()
+            return action
+        noise = self.np_random.normal(0.0, math.sqrt(self.config.noise), size=self.action_dim)
+        space = self.action_space
+        return tuple(float(v) for v in np.clip(np.asarray(action) + noise, space.low, space.high))
+
+    def random_action(self) -> Action:
         """A uniformly random action drawn from the env's own generator."""
-        assert isinstance(self.action_space, gym.spaces.Discrete)
-        return int(self.np_random.integers(int(self.action_space.n)))
+        space = self.action_space
+        if isinstance(space, gym.spaces.Discrete):
+            return int(self.np_random.integers(int(space.n)))
+        return tuple(float(v) for v in self.np_random.uniform(space.low, space.high))
+
+    def decode_actions(self, values: Sequence[float], action_dim: int) -> tuple[Action, ...]:
+        """Actions from a message's flat ``float64[]`` and ``action_dim``, each validated.
+
+        Raises:
+            ValueError: a wrong ``action_dim``, a length that is not a multiple of it, or an
+                invalid action (the message names it and the valid set).
+        """
+        values = list(values)
+        if values and action_dim != self.action_dim:
+            raise ValueError(f"{self.name}: actions have dimension {self.action_dim}, got action_dim {action_dim}")
+        if len(values) % self.action_dim:
+            raise ValueError(f"{self.name}: {len(values)} action values are not a multiple of {self.action_dim}")
+        dim = self.action_dim
+        return tuple(self.validate_action(values[i : i + dim]) for i in range(0, len(values), dim))
 
     @property
     def in_distribution(self) -> bool:
         """Whether the current task is in-distribution for the reactive policy."""
         return self.task_index in self.in_distribution_tasks
 
+    # -- planning --------------------------------------------------------------------------
+
     def world_model(self) -> Any:
-        """The exact world model (a ``SearchProblem``) of the current task."""
+        """The exact world model (a ``SearchProblem``) of the current task (grid envs)."""
         return self.model_for(self.task_index, self.variant_index)
+
+    def planning_problem(self, task: int, variant: int, state: S) -> PlanningProblem:
+        """What the planner searches from ``state`` (default: the task's world model, actions as they are)."""
+        return PlanningProblem(self.model_for(task, variant), state)
 
     # -- flat state vectors (ROS messages, recordings) ---------------------------------------
 
@@ -177,27 +296,93 @@ class TaskEnv(gym.Env, Generic[S]):
         return [float(self.task_index), float(self.variant_index), *map(float, self.encode_state(self.state))]
 
     def decode_state_vector(self, vector: Any) -> tuple[int, int, S]:
-        """Inverse of :meth:`state_vector`: ``(task, variant, state)``.
+        """Inverse of :meth:`state_vector`: ``(task, variant, state)`` of a *valid* state of this env.
 
         Raises:
-            ValueError: wrong length, a non-finite or non-integer entry, or a task, variant or
-                state outside this env (the message names what was wrong).
+            ValueError: wrong length, a non-finite entry, a non-integer task or variant (or state
+                entry of a grid env), a task or variant outside this env, or a state that cannot
+                occur in it (:meth:`check_state`); the message names what was wrong.
         """
-        values = [float(v) for v in vector]
+        try:
+            values = [float(v) for v in vector]
+        except (TypeError, ValueError):
+            raise ValueError(f"{self.name}: state vector must be a list of numbers, got {vector!r}") from None
         expected = 2 + self.state_size
         if len(values) != expected:
             raise ValueError(
                 f"{self.name}: state vector must have {expected} entries [task, variant, ...], got {len(values)}"
             )
         for i, v in enumerate(values):
-            if not math.isfinite(v) or not float(v).is_integer():
-                raise ValueError(f"{self.name}: state vector entry {i} must be a finite integer value, got {v}")
+            integer = i < 2 or self.integer_state
+            if not math.isfinite(v) or (integer and not float(v).is_integer()):
+                kind = "a finite integer" if integer else "a finite"
+                raise ValueError(f"{self.name}: state vector entry {i} must be {kind} value, got {v}")
         task, variant = int(values[0]), int(values[1])
         if not 0 <= task < len(self.tasks):
             raise ValueError(f"{self.name}: task must be in [0, {len(self.tasks) - 1}], got {task}")
         if not 0 <= variant < self.num_variants(task):
             raise ValueError(f"{self.name}: variant must be in [0, {self.num_variants(task) - 1}], got {variant}")
-        return task, variant, self.decode_state([int(v) for v in values[2:]])
+        raw = [int(v) for v in values[2:]] if self.integer_state else values[2:]
+        state = self.decode_state(raw)
+        self.check_state(task, variant, state)
+        return task, variant, state
+
+    def snapshot(self, episode: int, reward: float, terminated: bool, truncated: bool) -> WorldSnapshot:
+        """The current world as a :class:`~wtp_sim.records.WorldSnapshot` (a ``WorldState`` message)."""
+        return WorldSnapshot(
+            env=self.name,
+            episode=episode,
+            task=self.task_index,
+            step=self.steps,
+            state=tuple(self.state_vector()),
+            distance_to_goal=float(self.distance_to_goal()),
+            reward=float(reward),
+            terminated=bool(terminated),
+            truncated=bool(truncated),
+            in_distribution=self.in_distribution,
+        )
+
+    # -- observations ----------------------------------------------------------------------
+
+    def observation(self) -> Any:
+        """The reactive policy's observation of the current state."""
+        return self.observation_for(self.task_index, self.variant_index, self.state)
+
+    def observation_parts(self, observation: Any) -> dict[str, np.ndarray]:
+        """An observation as named parts: the cameras (``camera_names``) and ``vector``.
+
+        A ``Box`` observation of rank 3 is the single camera; of rank 1 the vector; a ``Dict``
+        observation is already split.
+        """
+        if isinstance(observation, dict):
+            return dict(observation)
+        array = np.asarray(observation)
+        if array.ndim == 3:
+            assert len(self.camera_names) == 1, f"{self.name}: an image observation needs one camera name"
+            return {self.camera_names[0]: array}
+        return {"vector": array}
+
+    def observation_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Shapes of the observation's named parts (:meth:`observation_parts`), from the observation space."""
+        space = self.observation_space
+        if isinstance(space, gym.spaces.Dict):
+            return {name: tuple(sub.shape or ()) for name, sub in space.spaces.items()}
+        shape = tuple(space.shape or ())
+        if len(shape) == 3:
+            assert len(self.camera_names) == 1, f"{self.name}: an image observation needs one camera name"
+            return {self.camera_names[0]: shape}
+        return {"vector": shape}
+
+    # -- drawing (replay) ------------------------------------------------------------------
+
+    def draw(self, task: int, variant: int, states: Sequence[S]) -> tuple[np.ndarray, np.ndarray]:
+        """The start frame of a task variant and the agent's position in it for each state.
+
+        Returns:
+            ``(image, points)``: an ``(H, W, 3)`` uint8 frame and an ``(N, 2)`` float array of
+            ``(x, y)`` pixel coordinates (x to the right, y down), one per state.
+        """
+        raise NotImplementedError
 
     # -- hooks -----------------------------------------------------------------------------
 
@@ -211,7 +396,7 @@ class TaskEnv(gym.Env, Generic[S]):
         return 1
 
     def model_for(self, task: int, variant: int) -> Any:
-        """The world model of one task variant (cached by subclasses where useful)."""
+        """The world model of one task variant (grid envs; cached by subclasses where useful)."""
         raise NotImplementedError
 
     def _load(self, task: int, variant: int) -> None:
@@ -235,35 +420,32 @@ class TaskEnv(gym.Env, Generic[S]):
         """Search-free distance feature for the meta-observation (documented per env)."""
         raise NotImplementedError
 
-    def observation(self) -> np.ndarray:
-        """The reactive policy's observation of the current state."""
-        return self.observation_for(self.task_index, self.variant_index, self.state)
-
-    def observation_for(self, task: int, variant: int, state: S) -> np.ndarray:
-        """The reactive policy's observation of any model state of any task (no stepping).
-
-        Lets a consumer that only receives state vectors (the ROS reactive node) rebuild the
-        observation with the same code the simulator uses.
-        """
+    def observation_for(self, task: int, variant: int, state: S) -> Any:
+        """The reactive policy's observation of any model state of any task (no stepping)."""
         raise NotImplementedError
 
-    state_size: ClassVar[int]
-    """Length of :meth:`encode_state`."""
-
-    def encode_state(self, state: S) -> list[int]:
-        """The model state as ``state_size`` integers."""
+    def encode_state(self, state: S) -> list[int] | list[float]:
+        """The model state as ``state_size`` numbers."""
         raise NotImplementedError
 
-    def decode_state(self, values: list[int]) -> S:
+    def decode_state(self, values: list[Any]) -> S:
         """Inverse of :meth:`encode_state`; raises ValueError for a value outside the env."""
         raise NotImplementedError
 
+    def check_state(self, task: int, variant: int, state: S) -> None:
+        """Raise ValueError (naming why) if ``state`` cannot occur in this task variant."""
 
-@functools.lru_cache(maxsize=64)
-def _task_set(cls: type[TaskEnv], num_tasks: int, task_seed: int) -> tuple[Any, ...]:
-    # One generator per (env, seed): independent of the episode seed and of the process.
-    seed_seq = np.random.SeedSequence([task_seed, _stable_hash(cls.name)])
-    return tuple(cls.generate_tasks(np.random.default_rng(seed_seq), num_tasks))
+
+_TASK_SETS: dict[tuple[str, int, int], tuple[Any, ...]] = {}
+
+
+def task_set(cls: type[TaskEnv], num_tasks: int, task_seed: int) -> tuple[Any, ...]:
+    """The task set of an env class: one generator per (env, seed), independent of episode seeds (memoised)."""
+    key = (cls.name, num_tasks, task_seed)
+    if key not in _TASK_SETS:
+        seed_seq = np.random.SeedSequence([task_seed, _stable_hash(cls.name)])
+        _TASK_SETS[key] = tuple(cls.generate_tasks(np.random.default_rng(seed_seq), num_tasks))
+    return _TASK_SETS[key]
 
 
 def _stable_hash(text: str) -> int:

@@ -21,12 +21,16 @@ Spec
   frozen boxes, e.g. two boxes side by side against a wall). All truly can never be solved;
   pruning them keeps depth-limited plans from walking into them.
 * Tasks: goals, boxes and agent placed uniformly at random on distinct cells (boxes start in
-  no dead position); kept only if the full A* solution is between 12 and 40 steps.
+  no dead position); kept only if the optimal solution is between 12 and 40 steps (a
+  breadth-first search to depth 40 over the live states decides it: the env does not use the
+  planner).
+* Valid states: the agent and the three boxes on distinct playable cells.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -34,7 +38,7 @@ import gymnasium as gym
 import numpy as np
 
 from wtp_sim.base import TaskEnv
-from wtp_sim.render import grid_image
+from wtp_sim.render import cell_centres, grid_image
 
 PLAYABLE = 6
 SIZE = PLAYABLE + 2
@@ -68,6 +72,7 @@ class BoxPushModel:
         cells = [(r, c) for r in range(1, PLAYABLE + 1) for c in range(1, PLAYABLE + 1)]
         self._box_cost = {cell: min(abs(cell[0] - g[0]) + abs(cell[1] - g[1]) for g in goals) for cell in cells}
         self._dead = frozenset(cell for cell in cells if self._is_dead_cell(cell))
+        self._box_parts: dict[tuple[Cell, ...], tuple[int, tuple[Cell, ...]] | None] = {}
 
     def _is_dead_cell(self, cell: Cell) -> bool:
         if cell in self.goal_set:
@@ -124,28 +129,68 @@ class BoxPushModel:
         """Freeze deadlock test: blocked on both axes, possibly by other frozen boxes."""
         return self._blocked(box, (1, 0), boxes, walls_too) and self._blocked(box, (0, 1), boxes, walls_too)
 
+    def _box_part(self, boxes: tuple[Cell, ...]) -> tuple[int, tuple[Cell, ...]] | None:
+        """``(sum of box distances, misplaced boxes)`` of a box configuration, or None if it is dead.
+
+        Depends on the boxes only, so it is memoised (at most C(36, 3) = 7140 configurations):
+        the deadlock tests dominate the cost of a heuristic call otherwise.
+        """
+        if boxes in self._box_parts:
+            return self._box_parts[boxes]
+        misplaced = tuple(box for box in boxes if box not in self.goal_set)
+        dead = any(box in self._dead or self._frozen(box, boxes) for box in misplaced)
+        part = None if dead else (sum(self._box_cost[box] for box in misplaced), misplaced)
+        self._box_parts[boxes] = part
+        return part
+
     def heuristic(self, state: BoxState) -> float:
         agent, boxes = state
-        total = 0
-        nearest = math.inf
-        for box in boxes:
-            if box in self.goal_set:
-                continue
-            if box in self._dead or self._frozen(box, boxes):
-                return math.inf
-            total += self._box_cost[box]
-            nearest = min(nearest, abs(box[0] - agent[0]) + abs(box[1] - agent[1]))
-        if total == 0:
+        part = self._box_part(boxes)
+        if part is None:
+            return math.inf
+        total, misplaced = part
+        if not misplaced:
             return 0.0
+        nearest = min(abs(box[0] - agent[0]) + abs(box[1] - agent[1]) for box in misplaced)
         return float(total + nearest - 1)
+
+    def solution_length(self, start: BoxState, limit: int) -> int | None:
+        """Optimal number of steps from ``start`` to the goal if at most ``limit``, else None.
+
+        Breadth-first; a state at depth ``g`` with ``g + heuristic > limit`` is not expanded (the
+        heuristic is admissible, so no solution within ``limit`` passes through it), nor is a dead
+        one (heuristic ``inf``).
+        """
+        if self.is_goal(start):
+            return 0
+        seen = {start}
+        frontier = deque([start])
+        for depth in range(1, limit + 1):
+            next_frontier: deque[BoxState] = deque()
+            for state in frontier:
+                for _, child in self.successors(state):
+                    if child in seen:
+                        continue
+                    seen.add(child)
+                    if self.is_goal(child):
+                        return depth
+                    if depth + self.heuristic(child) <= limit:
+                        next_frontier.append(child)
+            frontier = next_frontier
+        return None
 
 
 class BoxPushEnv(TaskEnv[BoxState]):
     __doc__ = __doc__
 
     name: ClassVar[str] = "boxpush"
+    title: ClassVar[str] = "Box Push"
+    plan_horizons: ClassVar[tuple[int, int, int]] = (5, 10, 15)
+    task_horizon: ClassVar[int] = 30
     default_max_steps: ClassVar[int] = 250
+    default_timesteps: ClassVar[int] = 60_000
     distance_scale: ClassVar[float] = 20.0
+    task_fingerprint: ClassVar[str] = "eac0ba1fc91614d7"
 
     def __init__(self, config=None, render_mode=None) -> None:
         super().__init__(config, render_mode)
@@ -160,8 +205,6 @@ class BoxPushEnv(TaskEnv[BoxState]):
 
     @classmethod
     def generate_tasks(cls, rng: np.random.Generator, count: int) -> list[BoxPushTask]:
-        from wtp_planner import plan  # generation only: the env's dynamics never use the planner
-
         cells = [(r, c) for r in range(1, PLAYABLE + 1) for c in range(1, PLAYABLE + 1)]
         tasks: list[BoxPushTask] = []
         while len(tasks) < count:
@@ -172,9 +215,9 @@ class BoxPushEnv(TaskEnv[BoxState]):
             model = BoxPushModel(goals)
             if math.isinf(model.heuristic(start)) or model.is_goal(start):
                 continue
-            solution = plan(model, start, horizon=10_000, max_expansions=200_000)
-            if solution.reaches_goal and MIN_SOLUTION <= len(solution.actions) <= MAX_SOLUTION:
-                tasks.append(BoxPushTask(goals, start, len(solution.actions)))
+            length = model.solution_length(start, MAX_SOLUTION)
+            if length is not None and length >= MIN_SOLUTION:
+                tasks.append(BoxPushTask(goals, start, length))
         return tasks
 
     def model_for(self, task: int, variant: int = 0) -> BoxPushModel:
@@ -246,10 +289,16 @@ class BoxPushEnv(TaskEnv[BoxState]):
 
     def render(self) -> np.ndarray:
         """RGB image, 16 pixels per cell: goals green, boxes brown (dark on a goal), agent blue."""
-        marks: list[tuple[object, tuple[int, int, int]]] = [
-            (tuple(g), (120, 200, 120)) for g in np.argwhere(self._goals)
-        ]
-        for box in np.argwhere(self._boxes):
-            marks.append((tuple(box), (110, 70, 20) if self._goals[tuple(box)] else (190, 130, 60)))
-        marks.append((tuple(self._agent), (40, 90, 220)))
+        return self._frame(self.tasks[self.task_index].goals, self.state)
+
+    def _frame(self, goals: tuple[Cell, ...], state: BoxState) -> np.ndarray:
+        agent, boxes = state
+        marks: list[tuple[Cell, tuple[int, int, int]]] = [(g, (120, 200, 120)) for g in goals]
+        marks += [(box, (110, 70, 20) if box in goals else (190, 130, 60)) for box in boxes]
+        marks.append((agent, (40, 90, 220)))
         return grid_image(self._walls, marks)
+
+    def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
+        """The task's start frame and the agent's cell centres."""
+        spec: BoxPushTask = self.tasks[task]
+        return self._frame(spec.goals, spec.start), cell_centres([state[0] for state in states])

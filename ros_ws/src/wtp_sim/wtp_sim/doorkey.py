@@ -99,7 +99,7 @@ class DoorKeyModel:
         self.door = task.door
         self.goal = task.goal
         # Cells the key cannot be dropped on: MiniGrid drops only onto an empty cell.
-        self._no_drop = self.walls | {task.door, task.goal}
+        self.no_drop = self.walls | {task.door, task.goal}
         self._door_to_goal = abs(task.door[0] - task.goal[0]) + abs(task.door[1] - task.goal[1])
 
     def transition(self, state: DoorKeyState, action: int) -> DoorKeyState:
@@ -119,7 +119,7 @@ class DoorKeyModel:
                 return (x, y, d, True, None, door)
             return state
         if action == DROP:
-            if carrying and front not in self._no_drop:
+            if carrying and front not in self.no_drop:
                 return (x, y, d, False, front, door)
             return state
         if action == TOGGLE:
@@ -161,8 +161,13 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
     __doc__ = __doc__
 
     name: ClassVar[str] = "doorkey"
+    title: ClassVar[str] = "DoorKey"
+    plan_horizons: ClassVar[tuple[int, int, int]] = (4, 8, 12)
+    task_horizon: ClassVar[int] = 25
     default_max_steps: ClassVar[int] = 250
+    default_timesteps: ClassVar[int] = 60_000
     distance_scale: ClassVar[float] = 12.0  # mean distance at the 20 default starts (optimal plan: 17.9)
+    task_fingerprint: ClassVar[str] = "cf6739de927866f5"
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         super().__init__(config, render_mode)
@@ -192,9 +197,10 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
     def _load(self, task: int, variant: int) -> None:
         spec = self.tasks[task]
         self._minigrid.reset(seed=spec.layout_seed)
-        self._key = self._minigrid.grid.get(*spec.key)
-        self._door = self._minigrid.grid.get(*spec.door)
-        assert isinstance(self._key, Key) and isinstance(self._door, Door) and self.state == spec.start_state, (
+        key, door = self._minigrid.grid.get(*spec.key), self._minigrid.grid.get(*spec.door)
+        assert isinstance(key, Key) and isinstance(door, Door), f"doorkey: task {task} has no key or door"
+        self._key, self._door = key, door
+        assert self.state == spec.start_state, (
             f"doorkey: MiniGrid seed {spec.layout_seed} no longer generates task {task}'s layout; "
             "the task set was built with minigrid 3.2.0"
         )
@@ -208,7 +214,8 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
         key, door = self._key, self._door
         assert key is not None and door is not None, "doorkey: call reset() first"
         carrying = env.carrying is key
-        key_pos = None if carrying else (int(key.cur_pos[0]), int(key.cur_pos[1]))
+        position = key.cur_pos
+        key_pos = None if carrying or position is None else (int(position[0]), int(position[1]))
         door_state = DOOR_OPEN if door.is_open else (DOOR_LOCKED if door.is_locked else DOOR_CLOSED)
         return (
             int(env.agent_pos[0]),
@@ -260,9 +267,27 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
             raise ValueError(f"doorkey: key position must be (-1, -1) exactly when carried, got {values}")
         return (x, y, d, bool(carrying), None if carrying else (kx, ky), door)
 
+    def check_state(self, task: int, variant: int, state: DoorKeyState) -> None:
+        x, y, _, _, key, door = state
+        model = self.model_for(task, variant)
+        if (x, y) in model.walls:
+            raise ValueError(f"doorkey: the agent cannot stand in the wall at {(x, y)} of task {task}")
+        if (x, y) == model.door and door != DOOR_OPEN:
+            raise ValueError(f"doorkey: the agent cannot stand in the doorway {(x, y)} of a closed or locked door")
+        if key is not None and (key in model.no_drop or key == (x, y)):
+            raise ValueError(f"doorkey: the key cannot lie at {key} (a wall, the door, the goal or the agent's cell)")
+
     def render(self) -> np.ndarray:
         """MiniGrid's own full-grid RGB frame, ``(128, 128, 3)`` uint8 (16 pixels per cell)."""
         return self._minigrid.get_frame(highlight=False, tile_size=16)
+
+    def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
+        """MiniGrid's frame of the task's start and the agent's cell centres (x right, y down)."""
+        minigrid = _make_minigrid()  # a separate instance: drawing leaves the live episode alone
+        minigrid.reset(seed=self.tasks[task].layout_seed)
+        frame = minigrid.get_frame(highlight=False, tile_size=16)
+        points = np.array([[s[0] * 16 + 8, s[1] * 16 + 8] for s in states], dtype=np.float64).reshape(-1, 2)
+        return frame, points
 
 
 class _BlindMiniGridDoorKey(MiniGridDoorKey):
@@ -272,7 +297,7 @@ class _BlindMiniGridDoorKey(MiniGridDoorKey):
     (the env builds its own full-grid observation) and costs about 0.6 ms of a 0.65 ms step.
     """
 
-    def gen_obs(self) -> None:  # type: ignore[override]
+    def gen_obs(self) -> None:
         return None
 
 
@@ -310,7 +335,7 @@ def _read_layout(minigrid: MiniGridDoorKey, seed: int) -> DoorKeyTask:
 
 
 def _cell_type(obj: object) -> str | None:
-    return None if obj is None else obj.type  # type: ignore[attr-defined]
+    return None if obj is None else str(getattr(obj, "type", None))
 
 
 def _static_observation(task: DoorKeyTask) -> np.ndarray:

@@ -12,6 +12,7 @@ Spec
 * Reward: -1 per step. Termination: the agent is on the goal. Truncation: 100 steps.
 * Distance feature: Manhattan distance from the agent to the goal (no search).
 * World model: state ``(row, col)``; heuristic = Manhattan distance (consistent).
+* Valid states: the agent on an open cell of the task's layout.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from wtp_sim.base import TaskEnv
-from wtp_sim.render import grid_image
+from wtp_sim.render import cell_centres, grid_image
 
 SIZE = 11
 WALL_PROBABILITY = 0.3
@@ -83,8 +84,14 @@ class MazeEnv(TaskEnv[Cell]):
     __doc__ = __doc__
 
     name: ClassVar[str] = "maze"
+    title: ClassVar[str] = "Maze"
+    plan_horizons: ClassVar[tuple[int, int, int]] = (2, 4, 6)
+    task_horizon: ClassVar[int] = 12
     default_max_steps: ClassVar[int] = 100
+    default_timesteps: ClassVar[int] = 60_000
     distance_scale: ClassVar[float] = 2.0 * (SIZE - 2)
+    task_fingerprint: ClassVar[str] = "fe7cd2cbec51e371"
+    camera_names: ClassVar[tuple[str, ...]] = ("grid",)
 
     def __init__(self, config=None, render_mode=None) -> None:
         super().__init__(config, render_mode)
@@ -97,7 +104,7 @@ class MazeEnv(TaskEnv[Cell]):
 
     @classmethod
     def generate_tasks(cls, rng: np.random.Generator, count: int) -> list[MazeTask]:
-        tasks = []
+        tasks: list[MazeTask] = []
         while len(tasks) < count:
             task = _random_layout(rng)
             if task is not None:
@@ -155,15 +162,27 @@ class MazeEnv(TaskEnv[Cell]):
             raise ValueError(f"maze: agent cell must lie in [1, {SIZE - 2}] x [1, {SIZE - 2}], got {(r, c)}")
         return (r, c)
 
+    def check_state(self, task: int, variant: int, state: Cell) -> None:
+        if self.tasks[task].walls[state[0]][state[1]]:
+            raise ValueError(f"maze: cell {state} is a wall of task {task}: the agent cannot stand there")
+
     def render(self) -> np.ndarray:
         """RGB image, 16 pixels per cell: walls grey, agent blue, goal green."""
-        return grid_image(self._walls, [(self._goal, (40, 170, 60)), (self._agent, (40, 90, 220))])
+        goal, agent = (int(self._goal[0]), int(self._goal[1])), self.state
+        return grid_image(self._walls, [(goal, (40, 170, 60)), (agent, (40, 90, 220))])
+
+    def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
+        """The variant's start frame and the agent's cell centres."""
+        spec = self.tasks[task]
+        start, goal = spec.variants[variant]
+        frame = grid_image(np.array(spec.walls, dtype=bool), [(goal, (40, 170, 60)), (start, (40, 90, 220))])
+        return frame, cell_centres(list(states))
 
 
 def _random_layout(rng: np.random.Generator) -> MazeTask | None:
     walls = np.ones((SIZE, SIZE), dtype=bool)
     walls[1:-1, 1:-1] = rng.random((SIZE - 2, SIZE - 2)) < WALL_PROBABILITY
-    open_cells = [tuple(map(int, rc)) for rc in np.argwhere(~walls)]
+    open_cells: list[Cell] = [(int(r), int(c)) for r, c in np.argwhere(~walls)]
     if not open_cells:
         return None
     # Keep the largest connected region so that every open cell is reachable.

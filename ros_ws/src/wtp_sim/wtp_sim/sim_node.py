@@ -3,50 +3,43 @@
 There is no free-running clock: the world moves only when ``/wtp/sim/step`` is called, so an
 episode is a deterministic function of its task, seed and actions.
 
-Parameters:
-    env (str): environment name (``wtp_sim.env_names()``), default ``maze``.
-    id_fraction (float): fraction of in-distribution tasks, in [0, 1] (default 0.5).
-    noise (float): action noise epsilon in [0, 1] (default 0).
-    seed (int): seeds the node's generator once at start-up; a reset with a negative seed
-        continues it (default 0).
-    publish_image (bool): publish ``/wtp/sim/image`` for image envs (default true).
+Parameters: :class:`wtp_sim.node_config.SimNodeConfig` (``env``, ``id_fraction``, ``noise``,
+``seed``, ``run_token``).
 
 Services:
-    ``/wtp/sim/reset`` (wtp_msgs/srv/ResetSim): new episode (task or a random task, seed).
-    ``/wtp/sim/step`` (wtp_msgs/srv/StepSim): one action. A refused step (no episode yet, the
-    episode is over, an action outside the action space, NaN, wrong dimension) answers
-    ``success=false`` with a message naming the valid range and leaves the world unchanged.
+    ``/wtp/sim/reset`` (wtp_msgs/srv/ResetSim): new episode (task or a random task, seed); the
+    observation of the start state is published.
+    ``/wtp/sim/step`` (wtp_msgs/srv/StepSim): execute a sequence of actions (one for a reactive
+    step, a whole plan for a plan option), stopping when the episode ends; with ``observe`` the
+    observation of the state reached is published (a decision state). A refused request (no
+    episode yet, the episode is over, a wrong token, an action that is NaN, infinite, of the wrong
+    dimension or outside the action space) answers ``success=false`` with a message naming the
+    valid range and executes nothing: every action is checked before the first one runs.
 
-Topics:
-    ``/wtp/sim/state`` (wtp_msgs/msg/WorldState): after every reset and step (reliable,
-    transient local, so a late subscriber still gets the current state).
-    ``/wtp/sim/image`` (sensor_msgs/msg/Image, rgb8 from ``env.render()``): image envs only
-    (envs whose reactive observation is an image), same header as the WorldState.
+Topics (names and QoS: :mod:`wtp_sim.topics`):
+    ``/wtp/sim/state`` (WorldState): after every reset and every executed action.
+    ``/wtp/sim/observation`` (Observation) and ``/wtp/sim/camera/<name>`` (sensor_msgs/Image, one
+    per camera of the env, same header stamp): the reactive observation of decision states only,
+    so the reactive policy runs (and a camera renders) only where its output is used.
 """
 
 from __future__ import annotations
 
 import sys
 
-import numpy as np
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 
-from wtp_msgs.msg import WorldState
+from wtp_msgs.msg import Observation, WorldState
 from wtp_msgs.srv import ResetSim, StepSim
-from wtp_sim import EnvConfig, make_env
-
-STATE_TOPIC = "/wtp/sim/state"
-IMAGE_TOPIC = "/wtp/sim/image"
-RESET_SERVICE = "/wtp/sim/reset"
-STEP_SERVICE = "/wtp/sim/step"
-
-STATE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""Every state must reach the reactive node, even one published before it matched."""
-IMAGE_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+from wtp_sim import EnvConfig, make_env, messages, options, topics
+from wtp_sim.node_config import SimNodeConfig
+from wtp_sim.shutdown import stop_on_signals
 
 
 class SimNode(Node):
@@ -54,93 +47,126 @@ class SimNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_sim", **kwargs)
-        name = self.declare_parameter("env", "maze").value
-        config = EnvConfig(
-            id_fraction=float(self.declare_parameter("id_fraction", 0.5).value),
-            noise=float(self.declare_parameter("noise", 0.0).value),
-        )
-        seed = int(self.declare_parameter("seed", 0).value)
-        publish_image = bool(self.declare_parameter("publish_image", True).value)
-        self.env = make_env(name, config)
-        self.env.reset(seed=seed)  # seeds the generator that negative-seed resets continue
+        self.config = options.declare_parameters(self, SimNodeConfig, ParameterDescriptor)
+        cfg = self.config
+        self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise))
+        self.env.reset(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
         self.episode: int | None = None  # None until the first reset: steps are refused
         self.last_state: WorldState | None = None
-        self.state_pub = self.create_publisher(WorldState, STATE_TOPIC, STATE_QOS)
-        is_image_env = len(self.env.observation_space.shape) == 3
-        self.image_pub = (
-            self.create_publisher(Image, IMAGE_TOPIC, IMAGE_QOS) if publish_image and is_image_env else None
+        self.done = False
+        self.state_pub = self.create_publisher(
+            WorldState, topics.STATE.name, QoSProfile(**topics.STATE.qos.rclpy_kwargs())
         )
-        self.create_service(ResetSim, RESET_SERVICE, self._reset)
-        self.create_service(StepSim, STEP_SERVICE, self._step)
-        self.get_logger().info(f"serving {name} (noise {config.noise}, images {'on' if self.image_pub else 'off'})")
+        self.observation_pub = self.create_publisher(
+            Observation, topics.OBSERVATION.name, QoSProfile(**topics.OBSERVATION.qos.rclpy_kwargs())
+        )
+        self.camera_pubs = {
+            name: self.create_publisher(
+                Image, topics.camera(name).name, QoSProfile(**topics.camera(name).qos.rclpy_kwargs())
+            )
+            for name in self.env.camera_names
+        }
+        self.create_service(ResetSim, topics.RESET.name, self._reset)
+        self.create_service(StepSim, topics.STEP.name, self._step)
+        self.get_logger().info(
+            f"serving {cfg.env} (noise {cfg.noise}, cameras {list(self.camera_pubs) or 'none'}"
+            f"{', token required' if cfg.run_token else ''})"
+        )
+
+    def _refused_token(self, token: str) -> str:
+        if self.config.run_token and token != self.config.run_token:
+            return "refused: this simulator belongs to another run (wrong or missing token)"
+        return ""
 
     def _reset(self, request: ResetSim.Request, response: ResetSim.Response) -> ResetSim.Response:
-        options = None if request.random_task else {"task": int(request.task)}
-        try:
-            self.env.reset(seed=int(request.seed) if request.seed >= 0 else None, options=options)
-        except ValueError as exc:  # EnvConfigError: task out of range
-            response.success, response.message = False, str(exc)
+        response.message = self._refused_token(request.token)
+        if response.message:
             return response
-        self.episode = int(request.episode)
-        response.success, response.state = True, self._publish(0.0, False, False)
+        options_ = None if request.random_task else {"task": int(request.task)}
+        try:
+            self.env.reset(seed=int(request.seed) if request.seed >= 0 else None, options=options_)
+        except ValueError as exc:  # EnvConfigError: task out of range
+            response.message = str(exc)
+            return response
+        self.episode, self.done = int(request.episode), False
+        response.state = self._publish_state(0.0, False, False)
+        self._publish_observation()
+        response.success = True
         return response
 
     def _step(self, request: StepSim.Request, response: StepSim.Response) -> StepSim.Response:
-        if self.episode is None or self.last_state is None:
-            response.success, response.message = False, f"no episode: call {RESET_SERVICE} first"
+        response.message = self._refused_token(request.token)
+        if response.message:
             return response
-        if self.last_state.terminated or self.last_state.truncated:
-            response.success = False
-            response.message = f"episode {self.episode} is over: call {RESET_SERVICE} to start a new one"
-            response.state = self.last_state
+        if self.episode is None or self.last_state is None:
+            response.message = f"no episode: call {topics.RESET.name} first"
+            return response
+        response.state = self.last_state
+        if self.done:
+            response.message = f"episode {self.episode} is over: call {topics.RESET.name} to start a new one"
             return response
         try:
-            _, reward, terminated, truncated, _ = self.env.step(np.asarray(request.action, dtype=np.float64))
-        except ValueError as exc:  # validate_action names the valid range; nothing changed
-            response.success, response.message, response.state = False, str(exc), self.last_state
+            actions = self.env.decode_actions(request.actions, int(request.action_dim))
+            if not actions:
+                raise ValueError("no action to execute")
+        except ValueError as exc:  # names the valid range; nothing ran
+            response.message = str(exc)
             return response
-        response.success, response.state = True, self._publish(reward, terminated, truncated)
+        states = []
+        for action in actions:
+            _, reward, terminated, truncated, _ = self.env.step(action)
+            states.append(self._publish_state(reward, terminated, truncated))
+            if terminated or truncated:
+                self.done = True
+                break
+        if request.observe and not self.done:
+            self._publish_observation()
+        response.success, response.executed, response.states, response.state = True, len(states), states, states[-1]
         return response
 
-    def _publish(self, reward: float, terminated: bool, truncated: bool) -> WorldState:
-        env = self.env
-        msg = WorldState(
-            env=env.name,
-            episode=self.episode,
-            task=env.task_index,
-            step=env.steps,
-            state=env.state_vector(),
-            distance_to_goal=float(env.distance_to_goal()),
-            reward=float(reward),
-            terminated=bool(terminated),
-            truncated=bool(truncated),
-            in_distribution=env.in_distribution,
-        )
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = env.name
+    def _publish_state(self, reward: float, terminated: bool, truncated: bool) -> WorldState:
+        assert self.episode is not None
+        snapshot = self.env.snapshot(self.episode, reward, terminated, truncated)
+        msg = messages.fill(WorldState(), messages.world_state(snapshot, self.get_clock().now().nanoseconds))
         self.state_pub.publish(msg)
-        if self.image_pub is not None:
-            rgb = np.ascontiguousarray(env.render(), dtype=np.uint8)
-            height, width = rgb.shape[:2]
-            image = Image(header=msg.header, height=height, width=width, encoding="rgb8", step=width * 3)
-            image.data = rgb.tobytes()
-            self.image_pub.publish(image)
         self.last_state = msg
         return msg
 
+    def _publish_observation(self) -> None:
+        """The observation of the current (decision) state: the vector part, then one image per camera."""
+        assert self.episode is not None and self.last_state is not None
+        parts = self.env.observation_parts(self.env.observation())
+        stamp = messages.stamp_ns(self.last_state.header)
+        cameras = [name for name in self.env.camera_names if name in parts]
+        fields = messages.observation(self.episode, self.env.steps, cameras, parts.get("vector"), stamp)
+        for name in cameras:
+            self.camera_pubs[name].publish(messages.fill(Image(), messages.image(parts[name], stamp, name)))
+        self.observation_pub.publish(messages.fill(Observation(), fields))
+
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node until Ctrl-C or an external shutdown."""
-    rclpy.init(args=args)
+    """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = stop_on_signals(rclpy.try_shutdown)
+    logger = rclpy.logging.get_logger("wtp_sim")
     node = None
     try:
-        node = SimNode()
+        try:
+            node = SimNode()
+        except ValueError as exc:
+            logger.fatal(str(exc))
+            return 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         pass
+    except Exception:
+        if not stop.requested:
+            raise  # a failure while stopping (a callback publishing into the closed context) is no error
     finally:
+        if stop.requested:
+            logger.info(f"signal {stop.signal}: shut down")
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

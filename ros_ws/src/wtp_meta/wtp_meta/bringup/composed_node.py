@@ -1,12 +1,13 @@
 """The whole graph composed in one process: the four nodes on one ``SingleThreadedExecutor``.
 
 This is what ``bringup --mode composed`` and the in-process tests run. Nodes talk through the
-same topics and services as separate processes would (intra-process, no discovery needed).
+same topics and services as separate processes would (intra-process, no discovery needed). It is
+the one module that imports other packages' node modules: composing them is its job.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import rclpy
@@ -20,7 +21,7 @@ from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
 from wtp_sim.sim_node import SimNode
 
-NODE_CLASSES: dict[str, type[Node]] = {
+NODE_CLASSES: dict[str, Callable[..., Node]] = {
     "sim": SimNode,
     "planner": PlannerNode,
     "reactive": ReactiveNode,

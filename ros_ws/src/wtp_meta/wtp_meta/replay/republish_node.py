@@ -72,7 +72,7 @@ class BagRepublisher:
                         self._publishers[key] = node.create_publisher(
                             message_class(connection.msgtype),
                             connection.topic,
-                            qos_profile(connection.ext.offered_qos_profiles),
+                            qos_profile(getattr(connection.ext, "offered_qos_profiles", [])),
                         )
 
     @property

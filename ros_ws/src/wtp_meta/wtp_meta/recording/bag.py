@@ -6,8 +6,9 @@ A bag is a rosbag2 bag directory (format version 9, storage ``mcap``)::
         metadata.yaml                       rosbag2 metadata (topics, counts, QoS, type hashes)
         <env>_episode_<NNNNN>.mcap          profile ``ros2``, ``cdr`` messages, zstd chunks
 
-Every topic of :data:`TOPIC_TYPES` that received at least one message has a channel, its
-``offered_qos_profiles`` (:data:`RECORDING_QOS`) and a schema that carries its dependencies, so
+Every topic of the graph's table (:mod:`wtp_sim.topics`) that received at least one message has a
+channel, its ``offered_qos_profiles`` (the QoS its publisher offers, from the same table) and a
+schema that carries its dependencies, so
 ``rosbags.highlevel.AnyReader`` decodes the bag without any type registered by hand and without a
 ROS installation. Message schemas are ``ros2msg``. The two service parts
 (``wtp_msgs/srv/Plan_Request`` and ``Plan_Response``) use ``ros2idl`` schemas in rosbag2's
@@ -41,6 +42,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
@@ -48,31 +50,25 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
+from wtp_sim import topics
+
 INTERFACE_PACKAGE = "wtp_msgs"
 
-TOPIC_TYPES: dict[str, str] = {
-    "/wtp/sim/state": "wtp_msgs/msg/WorldState",
-    "/wtp/sim/image": "sensor_msgs/msg/Image",
-    "/wtp/reactive/action": "wtp_msgs/msg/ReactiveAction",
-    "/wtp/meta/decision": "wtp_msgs/msg/MetaDecision",
-    "/wtp/episode": "wtp_msgs/msg/EpisodeSummary",
-    "/wtp/plan/request": "wtp_msgs/srv/Plan_Request",
-    "/wtp/plan/response": "wtp_msgs/srv/Plan_Response",
-}
-"""Recorded topic -> ROS type. The Plan service's request and response are recorded as topics."""
 
-RECORDING_QOS = Qos(
-    history=QosHistory.KEEP_LAST,
-    depth=10,
-    reliability=QosReliability.RELIABLE,
-    durability=QosDurability.VOLATILE,
-    deadline=QosTime(0, 0),
-    lifespan=QosTime(0, 0),
-    liveliness=QosLiveliness.SYSTEM_DEFAULT,
-    liveliness_lease_duration=QosTime(0, 0),
-    avoid_ros_namespace_conventions=False,
-)
-"""QoS written as every topic's ``offered_qos_profiles``: rclpy's default publisher profile (depth 10)."""
+def recorded_qos(qos: topics.Qos) -> Qos:
+    """A topic's QoS (from the table) as the rosbags ``Qos`` of ``offered_qos_profiles``."""
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=qos.depth,
+        reliability=QosReliability.RELIABLE if qos.reliable else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if qos.transient_local else QosDurability.VOLATILE,
+        deadline=QosTime(0, 0),
+        lifespan=QosTime(0, 0),
+        liveliness=QosLiveliness.SYSTEM_DEFAULT,
+        liveliness_lease_duration=QosTime(0, 0),
+        avoid_ros_namespace_conventions=False,
+    )
+
 
 STAGING_DIR = ".partial"
 """Hidden sub-folder of a bag folder holding the bags still being written."""
@@ -156,7 +152,7 @@ def interface_files() -> dict[str, Path]:
             }
             if files:
                 return files
-    source = Path(__file__).resolve().parents[2] / INTERFACE_PACKAGE
+    source = Path(__file__).resolve().parents[3] / INTERFACE_PACKAGE
     files = {
         f"{INTERFACE_PACKAGE}/{p.parent.name}/{p.stem}": p
         for kind in ("msg", "srv")
@@ -225,7 +221,7 @@ def _idl_struct(store: Typestore, msgtype: str) -> tuple[str, list[str]]:
     package, namespace, name = msgtype.split("/")
     dependencies: list[str] = []
 
-    def idl_type(node: tuple) -> str:
+    def idl_type(node: Any) -> str:
         kind, spec = node
         if kind == Nodetype.BASE:
             base, bound = spec
@@ -261,7 +257,8 @@ class EpisodeBag:
         path: the final bag directory (e.g. from :func:`episode_bag_path`); it must not exist.
         custom_data: string pairs stored in ``metadata.yaml``'s ``custom_data`` (e.g. the clock used).
 
-    Topics must be keys of :data:`TOPIC_TYPES`; a topic's channel is created on its first message.
+    Topics must be topics of the graph (:func:`wtp_sim.topics.topic`); a topic's channel is created
+    on its first message.
     Timestamps are nanoseconds (the MCAP log and publish time; the recorder decides the clock).
     ``close()`` finishes the bag and moves it to ``path``; it is idempotent. ``discard()`` drops
     the episode. Leaving the ``with`` block normally closes, by an exception discards.
@@ -286,23 +283,22 @@ class EpisodeBag:
         self.closed = False
         """True once the bag is closed or discarded."""
 
-    def write_raw(self, topic: str, cdr: bytes, stamp_ns: int) -> None:
+    def write_raw(self, topic: str, cdr: bytes | memoryview, stamp_ns: int) -> None:
         """Write already serialized CDR bytes (e.g. from an rclpy ``raw=True`` subscription)."""
         writer = self._open_writer()
-        if topic not in TOPIC_TYPES:
-            raise RecordingError(f"topic {topic!r} is not recorded; recorded topics: {', '.join(TOPIC_TYPES)}")
+        entry = _entry(topic)
         if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, int) or not 0 <= stamp_ns < 2**63:
             raise ValueError(f"stamp_ns must be a non-negative integer number of nanoseconds, got {stamp_ns!r}")
         connection = self._connections.get(topic)
         if connection is None:
-            msgdef, rihs01 = message_definition(TOPIC_TYPES[topic])
+            msgdef, rihs01 = message_definition(entry.msgtype)
             connection = writer.add_connection(
                 topic,
-                TOPIC_TYPES[topic],
+                entry.msgtype,
                 msgdef=msgdef,
                 rihs01=rihs01,
                 serialization_format="cdr",
-                offered_qos_profiles=[RECORDING_QOS],
+                offered_qos_profiles=[recorded_qos(entry.qos)],
             )
             self._connections[topic] = connection
         writer.write(connection, stamp_ns, bytes(cdr))
@@ -310,13 +306,16 @@ class EpisodeBag:
 
     def write_message(self, topic: str, message: Any, stamp_ns: int) -> None:
         """Serialize a rosbags message of the topic's type (from :func:`typestore`) and write it."""
-        expected = TOPIC_TYPES.get(topic)
-        if expected is None:
-            raise RecordingError(f"topic {topic!r} is not recorded; recorded topics: {', '.join(TOPIC_TYPES)}")
+        expected = _entry(topic).msgtype
         actual = getattr(message, "__msgtype__", type(message).__name__)
         if actual != expected:
             raise TypeError(f"{topic} records {expected} messages, got {actual}")
         self.write_raw(topic, typestore().serialize_cdr(message, expected), stamp_ns)
+
+    def write_fields(self, topic: str, fields: dict[str, Any], stamp_ns: int) -> None:
+        """Write a message given as the complete field dict of :mod:`wtp_sim.messages`."""
+        msgtype = _entry(topic).msgtype
+        self.write_raw(topic, typestore().serialize_cdr(rosbags_message(msgtype, fields), msgtype), stamp_ns)
 
     def close(self) -> None:
         """Finish the bag and move it to its final path (idempotent)."""
@@ -365,3 +364,48 @@ class EpisodeBag:
             self.close()
         else:
             self.discard()
+
+
+def _entry(topic: str) -> topics.Topic:
+    try:
+        return topics.topic(topic)
+    except (KeyError, ValueError) as exc:
+        raise RecordingError(f"topic {topic!r} is not recorded: {exc}") from None
+
+
+_NUMPY_NAMES = {"byte": "uint8", "char": "uint8"}
+"""ROS base types whose numpy dtype has another name (the rest share theirs: float64, uint32, ...)."""
+
+
+def rosbags_message(msgtype: str, fields: dict[str, Any]) -> Any:
+    """A rosbags message of ``msgtype`` from a complete field dict (nested dicts for nested messages).
+
+    Raises:
+        RecordingError: a field of the type is missing from ``fields`` or ``fields`` has one too many.
+    """
+    store = typestore()
+    _, definition = store.fielddefs[msgtype]
+    names = [name for name, _ in definition]
+    if set(fields) != set(names):
+        raise RecordingError(
+            f"{msgtype} fields {sorted(names)} expected, got {sorted(fields)}: "
+            "wtp_sim.messages and the interface definition disagree"
+        )
+    values = {}
+    for name, (kind, spec_value) in definition:
+        spec: Any = spec_value  # rosbags' field spec: a union the type checker cannot narrow by `kind`
+        value = fields[name]
+        if kind == Nodetype.NAME:
+            value = rosbags_message(spec, value)
+        elif kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            element_kind, element_spec = spec[0]
+            if element_kind == Nodetype.NAME:
+                value = [rosbags_message(element_spec, v) for v in value]
+            elif element_spec[0] == "string":
+                value = [str(v) for v in value]
+            elif isinstance(value, (bytes, bytearray)):
+                value = np.frombuffer(value, dtype=np.uint8).copy()
+            else:
+                value = np.asarray(value, dtype=_NUMPY_NAMES.get(element_spec[0], element_spec[0]))
+        values[name] = value
+    return store.types[msgtype](**values)

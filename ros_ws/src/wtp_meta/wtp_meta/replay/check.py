@@ -7,13 +7,12 @@ For every finished bag (one directory, or every bag below a folder; unfinished o
     world steps, meta-steps, options used, fallbacks, planning-time mean / p50 / max) and
     checked against the recorded ``EpisodeSummary``. A disagreement, a missing summary or a
     non-fallback planning decision without a positive ``planning_time`` ends with exit status 1.
-(b) ``--render out.png`` draws the trajectory over the env's ``render()`` at the start state:
-    each world step is a line between agent cells coloured by the option that took it
-    (reactive orange, short / medium / long light to dark blue), start outlined, end filled.
-    Positions come from ``WorldState.state`` through the env's ``decode_state_vector``. With a
-    folder, ``out.png`` names a directory that gets one ``<bag>.png`` per bag.
+(b) ``--render out.png`` draws the trajectory over the env's start frame (:mod:`wtp_meta.replay.render`:
+    the env's ``draw`` gives the frame and the agent's position for every recorded state; each
+    world step is a segment coloured by the option that took it). With a folder, ``out.png`` names
+    a directory that gets one ``<bag>.png`` per bag.
 (c) ``--republish`` publishes the bags' messages again (raw CDR, original relative timing scaled
-    by ``--rate``) through :mod:`wtp_meta.replay_node`; this one needs the ROS 2 environment.
+    by ``--rate``) through :mod:`wtp_meta.replay.republish_node`; this one needs the ROS 2 environment.
 
 Exit status: 0 all checks pass, 1 a check failed, 2 bad input (missing path, not a bag, an
 unfinished bag, a corrupt file), 130 interrupted. Only ``--republish`` imports rclpy.
@@ -25,27 +24,23 @@ import argparse
 import json
 import logging
 import math
-import struct
 import sys
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from wtp_meta.atomic import atomic_path
-from wtp_meta.meta_env import OPTIONS
 from wtp_meta.recording import find_bags, find_partial_bags, is_partial
+from wtp_meta.replay.render import render_png, write_png
+from wtp_sim import topics
+from wtp_sim.messages import seconds
+from wtp_sim.records import OPTIONS
 
 log = logging.getLogger(__name__)
 
 RETURN_TOLERANCE = 1e-6
 """Largest accepted |sum of costs - episode_return|: both are sums of the same rewards."""
-CELL_PX = 16
-"""Pixels per grid cell of the envs' ``render()`` (``wtp_sim.render.grid_image``, MiniGrid tile size)."""
-OPTION_RGB = ((235, 130, 20), (120, 170, 230), (40, 100, 210), (20, 40, 140))
-"""Path colour per option: reactive, short, medium, long."""
 
 
 class BagError(ValueError):
@@ -85,7 +80,7 @@ def read_episode(path: Path) -> RecordedEpisode:
         raise BagError(f"no such bag or folder: {path}")
     if not (path / "metadata.yaml").is_file():
         raise BagError(f"{path} is not a rosbag2 bag (no metadata.yaml)")
-    wanted = {"/wtp/sim/state", "/wtp/meta/decision", "/wtp/episode"}
+    wanted = {topics.STATE.name, topics.DECISION.name, topics.EPISODE.name}
     try:
         with AnyReader([path]) as reader:
             episode = RecordedEpisode(
@@ -97,9 +92,9 @@ def read_episode(path: Path) -> RecordedEpisode:
             connections = [c for c in reader.connections if c.topic in wanted]
             for connection, _, raw in reader.messages(connections=connections):
                 message = reader.deserialize(raw, connection.msgtype)
-                if connection.topic == "/wtp/sim/state":
+                if connection.topic == topics.STATE.name:
                     episode.world_states.append(message)
-                elif connection.topic == "/wtp/meta/decision":
+                elif connection.topic == topics.DECISION.name:
                     episode.decisions.append(message)
                 else:
                     episode.summary = message
@@ -139,11 +134,6 @@ def bags_from(path: Path) -> list[Path]:
 # -- recomputation ------------------------------------------------------------------------------
 
 
-def duration_s(duration: Any) -> float:
-    """A ``builtin_interfaces/Duration`` in seconds."""
-    return duration.sec + duration.nanosec * 1e-9
-
-
 def recompute(episode: RecordedEpisode) -> dict[str, Any]:
     """The episode's statistics recomputed from its MetaDecision messages."""
     decisions = episode.decisions
@@ -154,7 +144,7 @@ def recompute(episode: RecordedEpisode) -> dict[str, Any]:
     for decision in decisions:
         counts[decision.option] += 1
     plans = [d for d in decisions if d.option != 0]
-    times_ms = np.array([duration_s(d.planning_time) * 1e3 for d in plans], dtype=np.float64)
+    times_ms = np.array([seconds(d.planning_time) * 1e3 for d in plans], dtype=np.float64)
     return {
         "episode_return": episode_return,
         "steps": int(sum(d.steps_executed for d in decisions)),
@@ -196,114 +186,23 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
     unmeasured = [
         int(d.meta_step)
         for d in episode.decisions
-        if d.option != 0 and not d.fallback and duration_s(d.planning_time) <= 0.0
+        if d.option != 0 and not d.fallback and seconds(d.planning_time) <= 0.0
     ]
     if unmeasured:
         problems.append(f"planning decisions without a positive planning_time at meta-steps {unmeasured[:10]}")
+    recorded_actions = sum(len(d.actions) for d in episode.decisions)
+    expected_actions = sum(int(d.steps_executed) * int(d.action_dim) for d in episode.decisions)
+    if recorded_actions != expected_actions:
+        problems.append(
+            f"MetaDecision.actions hold {recorded_actions} values, steps_executed * action_dim say {expected_actions}"
+        )
+    if not getattr(summary, "complete", True):
+        problems.append(f"the episode is incomplete: {summary.invalid_reason or 'a node of the graph was lost'}")
     if episode.world_states and int(episode.world_states[-1].step) != int(summary.steps):
         problems.append(
             f"the last WorldState is step {int(episode.world_states[-1].step)}, EpisodeSummary says {int(summary.steps)}"
         )
     return problems
-
-
-# -- rendering ----------------------------------------------------------------------------------
-
-
-def _agent_cell(env_name: str, state: Any) -> tuple[int, int] | None:
-    """``(row, col)`` of the agent in a decoded model state, or None for envs without a grid."""
-    if env_name == "maze":
-        return int(state[0]), int(state[1])
-    if env_name == "boxpush":
-        return int(state[0][0]), int(state[0][1])
-    if env_name == "doorkey":  # MiniGrid (x, y): x is the column
-        return int(state[1]), int(state[0])
-    return None
-
-
-def render_episode(episode: RecordedEpisode) -> np.ndarray:
-    """The trajectory drawn over the env's frame at the start state, ``(H, W, 3)`` uint8."""
-    from wtp_sim import make_env
-
-    if not episode.world_states:
-        raise BagError(f"{episode.path} holds no WorldState messages: nothing to render")
-    states = {int(ws.step): ws for ws in episode.world_states}  # one per step (the last one wins)
-    env_name = episode.world_states[0].env
-    env = make_env(env_name)
-    task, variant, _ = env.decode_state_vector(states[min(states)].state)
-    env.reset(seed=0, options={"task": task, "variant": variant})
-    image = np.array(env.render(), dtype=np.uint8)
-    cells = []
-    for step in sorted(states):
-        cell = _agent_cell(env_name, env.decode_state_vector(states[step].state)[2])
-        if cell is None:
-            log.warning("no trajectory overlay for env %s: rendering the start frame only", env_name)
-            return image
-        cells.append(cell)
-    step_options = [int(d.option) for d in episode.decisions for _ in range(int(d.steps_executed))]
-    for i, cell in enumerate(cells):
-        colour = OPTION_RGB[step_options[i - 1]] if 0 < i <= len(step_options) else OPTION_RGB[0]
-        _tint_cell(image, cell, colour, 0.25)
-    for i in range(1, len(cells)):
-        colour = OPTION_RGB[step_options[i - 1]] if i <= len(step_options) else (0, 0, 0)
-        _line(image, _centre(cells[i - 1]), _centre(cells[i]), colour)
-    _square(image, _centre(cells[0]), 5, (0, 0, 0), filled=False)
-    _square(image, _centre(cells[-1]), 3, (0, 0, 0), filled=True)
-    return image
-
-
-def _centre(cell: tuple[int, int]) -> tuple[int, int]:
-    return cell[0] * CELL_PX + CELL_PX // 2, cell[1] * CELL_PX + CELL_PX // 2
-
-
-def _tint_cell(image: np.ndarray, cell: tuple[int, int], colour: tuple[int, int, int], weight: float) -> None:
-    r, c = cell[0] * CELL_PX, cell[1] * CELL_PX
-    patch = image[r : r + CELL_PX, c : c + CELL_PX].astype(np.float64)
-    image[r : r + CELL_PX, c : c + CELL_PX] = ((1 - weight) * patch + weight * np.array(colour)).astype(np.uint8)
-
-
-def _line(image: np.ndarray, a: tuple[int, int], b: tuple[int, int], colour: tuple[int, int, int]) -> None:
-    length = max(abs(b[0] - a[0]), abs(b[1] - a[1]), 1)
-    for t in np.linspace(0.0, 1.0, length + 1):
-        _square(image, (round(a[0] + t * (b[0] - a[0])), round(a[1] + t * (b[1] - a[1]))), 1, colour, filled=True)
-
-
-def _square(image: np.ndarray, centre: tuple[int, int], half: int, colour, filled: bool) -> None:
-    h, w = image.shape[:2]
-    r0, r1 = max(centre[0] - half, 0), min(centre[0] + half + 1, h)
-    c0, c1 = max(centre[1] - half, 0), min(centre[1] + half + 1, w)
-    if filled:
-        image[r0:r1, c0:c1] = colour
-    else:
-        image[r0:r1, c0] = image[r0:r1, c1 - 1] = colour
-        image[r0, c0:c1] = image[r1 - 1, c0:c1] = colour
-
-
-def png_bytes(rgb: np.ndarray) -> bytes:
-    """An RGB ``(H, W, 3)`` uint8 image encoded as PNG (8-bit truecolour, no filtering)."""
-    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"expected an (H, W, 3) image, got shape {rgb.shape}")
-    height, width = rgb.shape[:2]
-    rows = np.concatenate([np.zeros((height, 1), np.uint8), rgb.reshape(height, 3 * width)], axis=1)
-
-    def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
-
-    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return (
-        b"\x89PNG\r\n\x1a\n"
-        + chunk(b"IHDR", header)
-        + chunk(b"IDAT", zlib.compress(rows.tobytes(), 9))
-        + chunk(b"IEND", b"")
-    )
-
-
-def write_png(path: Path, rgb: np.ndarray) -> None:
-    """Write ``rgb`` as a PNG file, atomically."""
-    data = png_bytes(rgb)
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
 
 
 # -- command line -------------------------------------------------------------------------------
@@ -371,8 +270,10 @@ def main(argv: list[str] | None = None) -> int:
             failed |= bool(problems)
             result = {"bag": str(bag), "topics": episode.topic_counts, "recomputed": stats, "problems": problems}
             if args.render is not None:
+                if not episode.world_states:
+                    raise BagError(f"{bag} holds no WorldState messages: nothing to render")
                 target = args.render if len(bags) == 1 else args.render / f"{bag.name}.png"
-                write_png(target, render_episode(episode))
+                write_png(target, render_png(episode.world_states, episode.decisions, bag.name))
                 result["render"] = str(target)
             results.append(result)
             if not args.json:
@@ -385,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{len(bags)} bags, {sum(bool(r['problems']) for r in results)} with mismatches")
         if args.republish:
             try:
-                from wtp_meta.replay_node import republish_main
+                from wtp_meta.replay.republish_node import republish_main
             except ImportError as exc:
                 raise BagError(f"--republish needs ROS 2 (rclpy): run it via scripts/ros_env.sh ({exc})") from None
             republish_main(bags, args.rate, args.wait_subscribers)

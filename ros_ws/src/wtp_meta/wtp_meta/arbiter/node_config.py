@@ -1,0 +1,76 @@
+"""Parameters of ``arbiter_node`` (ROS-free, so bringup and tests build them without ROS)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from wtp_meta.mdp import MetaConfig
+
+
+@dataclass(frozen=True)
+class ArbiterNodeConfig:
+    """Parameters of the arbiter node. The meta-MDP fields must be those the policy was trained with."""
+
+    env: str = "maze"
+    """Environment of the graph (wtp_sim.env_names())."""
+    meta_policy: str = ""
+    """Path of the meta-policy file (meta_policy.pt); required."""
+    ensemble: str = ""
+    """Path of the reactive ensemble file (its uncertainty scale normalises the meta-observation); required."""
+    alpha: float = MetaConfig.alpha
+    """Planning cost per unit of plan horizon (planning_cost alpha)."""
+    horizons: tuple[int, ...] = ()
+    """Short, medium, long plan horizons; empty: the env's plan_horizons."""
+    history: int = MetaConfig.history
+    """Meta-observations stacked in the meta-state."""
+    ablation: str = MetaConfig.ablation
+    """Meta-observation component removed (none, distance, history, previous_action, uncertainty)."""
+    planning_cost: str = MetaConfig.planning_cost
+    """alpha (alpha * k) or latency (the planner's measured time / control_period)."""
+    control_period: float = MetaConfig.control_period
+    """Seconds per world step (planning_cost latency)."""
+    episodes: int = 1
+    """Episodes to run before the node exits."""
+    task: int = -1
+    """Task of every episode; -1 draws it from the episode seed."""
+    seed: int = 0
+    """Run seed: episode i uses wtp_meta.arbiter.episode_seed(seed, i), as the offline evaluation."""
+    plan_timeout: float = 2.0
+    """Seconds to wait for a plan before falling back to the reactive action."""
+    lost_planner_timeout: float = 0.05
+    """Seconds to wait for a plan while the planner is known to be lost (after a timeout, until it answers again)."""
+    timeout: float = 10.0
+    """Seconds to wait for a simulator answer or a reactive output before the episode ends incomplete."""
+    startup_timeout: float = 30.0
+    """Seconds to wait for the simulator and the reactive node at start and after a loss."""
+    planner_wait: float = 5.0
+    """Seconds to wait for the planner at start; after that a missing planner means fallback decisions."""
+    record_dir: str = ""
+    """Folder for one MCAP bag per episode (wtp_meta.recording); empty: no recording."""
+    summary_path: str = ""
+    """Write the episode records (and, with keep_decisions, every decision) there as JSON at the end; empty: off."""
+    keep_decisions: bool = False
+    """Keep every decision record of the run (tests, benchmarks); off for long runs, whose memory must stay flat."""
+    run_token: str = ""
+    """Token of this run, sent with every simulator request (the sim node's run_token)."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be at least 1, got {self.episodes}")
+        for name in ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be a positive number of seconds, got {getattr(self, name)}")
+        if self.planner_wait < 0:
+            raise ValueError(f"planner_wait must be >= 0 seconds, got {self.planner_wait}")
+
+    def meta_config(self) -> MetaConfig:
+        """The meta-MDP of the policy (resolved horizons)."""
+        return MetaConfig.for_env(
+            self.env,
+            alpha=self.alpha,
+            horizons=self.horizons or None,
+            history=self.history,
+            ablation=self.ablation,
+            planning_cost=self.planning_cost,
+            control_period=self.control_period,
+        )

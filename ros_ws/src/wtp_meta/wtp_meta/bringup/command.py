@@ -1,0 +1,278 @@
+"""One command for the whole ROS 2 graph: ``bringup --env maze --episodes 5 --artefacts results``.
+
+Starts ``sim_node``, ``planner_node``, ``reactive_node`` and ``arbiter_node`` for one env and a
+set of trained artefacts, runs the episodes, prints a summary table and exits (also
+``python -m wtp_meta.bringup``; ``--help`` lists every option).
+
+* Artefacts: ``--artefacts DIR`` is searched for run manifests (``artefacts.json``, written by
+  ``python -m training reproduce``); the run used is the one of ``--artefact-seed`` whose settings
+  equal the requested ones (``--alpha``, ``--horizons``, ..., ``--noise``, ``--timesteps``; the
+  defaults are the env's default configuration), and bringup says which run it chose and why
+  (:func:`wtp_meta.bringup.artefacts.choose_run`). Or give ``--ensemble`` and ``--meta-policy``
+  (an ``artefacts.json`` beside the policy supplies the settings if present, else the requested
+  ones are used).
+* Both model files are loaded and checked before any node starts: a missing or corrupt file, or
+  one that does not fit the env, ends with one ``error:`` line and exit status 2.
+* ``--mode processes`` (default) runs every node as its own child process, supervised
+  (:mod:`wtp_meta.bringup.processes`: respawn, death with the supervisor, one stop per child);
+  ``--mode composed`` runs all four in this process on one executor.
+* The graph stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in domain
+  ``--domain-id``; the default, ``1 + pid % 100``, keeps concurrent runs apart. The simulator
+  accepts requests only with this run's token (a fresh random one per run).
+
+Exit status: 0 all episodes ran, 1 the graph failed, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import os
+import secrets
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from wtp_meta.arbiter.node_config import ArbiterNodeConfig
+from wtp_meta.bringup.artefacts import Artefacts, ArtefactsError, check_models, resolve_artefacts
+from wtp_meta.bringup.processes import GraphError, run_processes
+from wtp_meta.mdp import MetaConfig, MetaConfigError
+from wtp_planner.node_config import PlannerNodeConfig
+from wtp_reactive.node_config import ReactiveNodeConfig
+from wtp_sim import EnvConfig, check_env_name, env_names, options
+from wtp_sim.node_config import SimNodeConfig
+from wtp_sim.records import OPTIONS
+
+log = logging.getLogger("wtp_meta.bringup")
+
+
+@dataclass(frozen=True)
+class BringupConfig:
+    """Options of the bringup command itself (the meta-MDP and node options come from their configs)."""
+
+    env: str = ""
+    """Environment name (required)."""
+    episodes: int = 5
+    """Episodes to run."""
+    artefacts: Path = Path("results")
+    """Results folder of 'python -m training reproduce' to take the model files from."""
+    artefact_seed: int = 0
+    """Seed of the trained run to use."""
+    ensemble: Path | None = None
+    """Reactive ensemble file (with --meta-policy, instead of --artefacts)."""
+    meta_policy: Path | None = None
+    """Meta-policy file (with --ensemble, instead of --artefacts)."""
+    noise: float = EnvConfig.noise
+    """Action noise of the run to use (and of the simulator)."""
+    id_fraction: float = EnvConfig.id_fraction
+    """ID fraction of the run to use (and of the simulator)."""
+    timesteps: int | None = None
+    """PPO budget of the run to use; none: the env's default_timesteps."""
+    seed: int = 0
+    """Run seed: episode i is episode i of the offline evaluation of this seed."""
+    task: int | None = None
+    """Task of every episode; none: drawn from each episode's seed."""
+    mode: str = "processes"
+    """processes (one child process per node) or composed (all nodes in this process)."""
+    domain_id: int | None = None
+    """ROS_DOMAIN_ID of the graph, in [0, 101]; none: 1 + pid % 100."""
+    record_dir: Path | None = None
+    """Record one MCAP bag per episode in this folder."""
+    run_timeout: float | None = None
+    """Give up after this many seconds."""
+    respawn_limit: int = 3
+    """processes mode: how often each serving node may be respawned after it exits."""
+    log_level: str = "info"
+    """Node log level in processes mode."""
+
+    def __post_init__(self) -> None:
+        check_env_name(self.env)
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {self.episodes}")
+        if self.mode not in ("processes", "composed"):
+            raise ValueError(f"--mode must be processes or composed, got {self.mode!r}")
+        if self.domain_id is not None and not 0 <= self.domain_id <= 101:
+            raise ValueError(f"--domain-id must be in [0, 101], got {self.domain_id}")
+        if (self.ensemble is None) != (self.meta_policy is None):
+            raise ValueError("give both --ensemble and --meta-policy, or --artefacts")
+        if self.respawn_limit < 0:
+            raise ValueError(f"--respawn-limit must be >= 0, got {self.respawn_limit}")
+
+
+ARBITER_OPTIONS = ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout", "planner_wait")
+"""Arbiter node parameters that bringup passes through from its command line."""
+
+
+def node_parameters(
+    bring: BringupConfig, artefacts: Artefacts, meta: MetaConfig, arbiter: dict[str, Any], token: str
+) -> dict[str, dict[str, Any]]:
+    """Role -> parameters of every node of the graph (from the node config dataclasses)."""
+    world = artefacts.env_config
+    sim = SimNodeConfig(
+        env=bring.env, noise=world.noise, id_fraction=world.id_fraction, seed=bring.seed, run_token=token
+    )
+    planner = PlannerNodeConfig(env=bring.env)
+    reactive = ReactiveNodeConfig(env=bring.env, ensemble=str(artefacts.ensemble))
+    arbiter_cfg = ArbiterNodeConfig(
+        env=bring.env,
+        meta_policy=str(artefacts.meta_policy),
+        ensemble=str(artefacts.ensemble),
+        alpha=meta.alpha,
+        horizons=tuple(meta.horizons or ()),
+        history=meta.history,
+        ablation=meta.ablation,
+        planning_cost=meta.planning_cost,
+        control_period=meta.control_period,
+        episodes=bring.episodes,
+        task=-1 if bring.task is None else bring.task,
+        seed=bring.seed,
+        record_dir=str(bring.record_dir or ""),
+        run_token=token,
+        **arbiter,
+    )
+
+    def values(config: Any) -> dict[str, Any]:
+        return {k: options.parameter_value(v) for k, v in dataclasses.asdict(config).items()}
+
+    return {
+        "sim": values(sim),
+        "planner": values(planner),
+        "reactive": values(reactive),
+        "arbiter": values(arbiter_cfg),
+    }
+
+
+def graph_environment(domain_id: int) -> dict[str, str]:
+    """The variables that keep the graph local and private (set in this process, so children inherit)."""
+    values = {"ROS_DOMAIN_ID": str(domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    if not os.environ.get("HOME") and not os.environ.get("ROS_LOG_DIR"):
+        values["ROS_LOG_DIR"] = os.path.join(tempfile.gettempdir(), "wtp_ros_log")
+    return values
+
+
+def run_composed_here(parameters: dict[str, dict], timeout_s: float | None = None) -> list[dict[str, Any]]:
+    """All nodes in this process on one executor; returns the episode records."""
+    from wtp_meta.bringup.composed_node import run_composed
+
+    run = run_composed(parameters, timeout_s=timeout_s)
+    return [e.to_dict() for e in run.episodes]
+
+
+def summary_table(episodes: list[dict[str, Any]]) -> str:
+    """A Markdown table: one row per episode and the mean."""
+    header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", "complete"]
+    rows = []
+    for e in episodes:
+        counts = e["option_counts"]
+        rows.append(
+            [
+                str(e["episode"]),
+                str(e["task"]),
+                f"{e['episode_return']:.2f}",
+                str(e["steps"]),
+                "yes" if e["success"] else "no",
+                *(str(counts[o]) for o in OPTIONS),
+                str(e["fallbacks"]),
+                "yes" if e.get("complete", True) else "no",
+            ]
+        )
+    if episodes:
+        n = len(episodes)
+
+        def mean(key):
+            return sum(e[key] for e in episodes) / n
+
+        rows.append(
+            [
+                "mean",
+                "",
+                f"{mean('episode_return'):.2f}",
+                f"{mean('steps'):.1f}",
+                f"{100 * mean('success'):.0f}%",
+                *(f"{sum(e['option_counts'][o] for e in episodes) / n:.1f}" for o in OPTIONS),
+                f"{mean('fallbacks'):.1f}",
+                f"{sum(bool(e.get('complete', True)) for e in episodes)}/{n}",
+            ]
+        )
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = options.Parser(prog="bringup", description=__doc__.splitlines()[0])
+    options.add_arguments(parser, BringupConfig, help_overrides={"env": f"environment name ({', '.join(env_names())})"})
+    options.add_arguments(
+        parser, MetaConfig, help_overrides={"alpha": "planning cost per unit of horizon of the run to use"}
+    )
+    options.add_arguments(
+        parser,
+        ArbiterNodeConfig,
+        exclude=[f.name for f in dataclasses.fields(ArbiterNodeConfig) if f.name not in ARBITER_OPTIONS],
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        bring = options.from_arguments(BringupConfig, args)
+        meta = options.from_arguments(MetaConfig, args).resolved(bring.env)
+        arbiter = {name: getattr(args, name) for name in ARBITER_OPTIONS}
+        ArbiterNodeConfig(env=bring.env, **arbiter)  # validates the timeouts
+        if bring.record_dir is not None:
+            _check_record_dir(bring.record_dir, bring.env, bring.episodes)
+        artefacts = resolve_artefacts(bring, meta)
+        log.info("artefacts: %s", artefacts.source)
+        meta = _graph_meta_config(artefacts, meta)
+        check_models(bring.env, artefacts, meta)
+        token = secrets.token_hex(8)
+        parameters = node_parameters(bring, artefacts, meta, arbiter, token)
+    except (ArtefactsError, MetaConfigError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    domain_id = bring.domain_id if bring.domain_id is not None else 1 + os.getpid() % 100
+    os.environ.update(graph_environment(domain_id))
+    log.info("%s: %d episode(s), %s mode, ROS_DOMAIN_ID=%d", bring.env, bring.episodes, bring.mode, domain_id)
+    t0 = time.perf_counter()
+    try:
+        if bring.mode == "processes":
+            episodes = run_processes(parameters, bring.run_timeout, bring.log_level, bring.respawn_limit)
+        else:
+            episodes = run_composed_here(parameters, bring.run_timeout)
+    except KeyboardInterrupt:
+        print("interrupted: the graph is stopped; the bags of finished episodes are kept", file=sys.stderr)
+        return 130
+    except (GraphError, Exception) as exc:  # the graph failed: say why in one line (details are in the node logs)
+        print(f"error: the graph failed: {exc}", file=sys.stderr)
+        return 1
+    wall = time.perf_counter() - t0
+    print(summary_table(episodes))
+    per_minute = 60.0 * len(episodes) / wall if wall > 0 else math.inf
+    print(f"{len(episodes)} episode(s) in {wall:.1f} s ({per_minute:.1f} per minute), {bring.mode} mode")
+    return 0
+
+
+def _graph_meta_config(artefacts: Artefacts, requested: MetaConfig) -> MetaConfig:
+    """The trained settings, with the requested planning-cost mode (the one thing a run may differ in)."""
+    return dataclasses.replace(
+        artefacts.meta_config, planning_cost=requested.planning_cost, control_period=requested.control_period
+    )
+
+
+def _check_record_dir(folder: Path, env: str, episodes: int) -> None:
+    from wtp_meta.recording import episode_bag_path
+
+    taken = [p for p in (episode_bag_path(folder, env, e) for e in range(episodes)) if p.exists()]
+    if taken:
+        raise ValueError(f"{taken[0]} exists already (bags are never overwritten): choose another --record-dir")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""Supervising the graph's nodes as child processes (what a launch file with ``respawn`` does).
+
+Each node runs as ``python -m <module> --ros-args ...`` (the venv's interpreter, this process's
+environment). The children:
+
+* start in their own session, so a Ctrl-C at the terminal reaches only the supervisor, which
+  then stops each child once (SIGINT, then SIGTERM, then SIGKILL after a grace period);
+* die with the supervisor: each asks the kernel for SIGTERM when its parent dies
+  (``prctl(PR_SET_PDEATHSIG)``), so even a SIGKILLed supervisor leaves no node behind;
+* are respawned when one of the serving nodes (sim, planner, reactive) exits while the run goes
+  on, at most ``respawn_limit`` times per node, with a log line each time (the arbiter falls
+  back or ends the open episode incomplete meanwhile);
+* never share a temporary file with the supervisor: the arbiter's episode records come back
+  through a pipe.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+log = logging.getLogger("wtp_meta.bringup")
+
+NODE_MODULES: dict[str, str] = {
+    "sim": "wtp_sim.sim_node",
+    "planner": "wtp_planner.planner_node",
+    "reactive": "wtp_reactive.reactive_node",
+    "arbiter": "wtp_meta.arbiter_node",
+}
+"""Role -> module run as ``python -m MODULE --ros-args ...``, in start order (the arbiter last)."""
+STOP_GRACE_S = 5.0
+"""How long a child gets to exit after SIGINT (then SIGTERM) before it is killed."""
+_PR_SET_PDEATHSIG = 1
+
+
+class GraphError(RuntimeError):
+    """The graph failed (a node could not be kept running, the arbiter failed, a timeout)."""
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
+def ros_args(parameters: Mapping[str, Any]) -> list[str]:
+    """``--ros-args -p name:=value ...`` for a child process (empty strings and lists are left out)."""
+    out = ["--ros-args"]
+    for name, value in parameters.items():
+        if value == "" or value == [] or value == ():
+            continue
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, (list, tuple)):
+            text = "[" + ", ".join(map(str, value)) + "]"
+        else:
+            text = str(value)
+        out += ["-p", f"{name}:={text}"]
+    return out
+
+
+@dataclass
+class Supervisor:
+    """Starts, watches, respawns and stops the node processes of one run (module docstring)."""
+
+    parameters: Mapping[str, Mapping[str, Any]]
+    log_level: str = "info"
+    respawn_limit: int = 3
+    children: dict[str, subprocess.Popen] = field(default_factory=dict)
+    respawns: dict[str, int] = field(default_factory=dict)
+
+    def spawn(self, role: str, extra: Mapping[str, Any] | None = None, pass_fds: Sequence[int] = ()) -> None:
+        command = [sys.executable, "-m", NODE_MODULES[role], *ros_args({**self.parameters[role], **(extra or {})})]
+        command += ["--log-level", self.log_level]
+        self.children[role] = subprocess.Popen(
+            command, env=dict(os.environ), start_new_session=True, preexec_fn=_die_with_parent, pass_fds=tuple(pass_fds)
+        )
+
+    def watch(self) -> None:
+        """Respawn a serving node that exited (within the limit); GraphError past the limit."""
+        for role, child in list(self.children.items()):
+            if role == "arbiter" or child.poll() is None:
+                continue
+            used = self.respawns.get(role, 0)
+            if used >= self.respawn_limit:
+                raise GraphError(
+                    f"{NODE_MODULES[role]} exited with status {child.returncode} and was respawned "
+                    f"{used} time(s) already (--respawn-limit {self.respawn_limit})"
+                )
+            self.respawns[role] = used + 1
+            log.warning(
+                "%s exited with status %s: respawning it (%d of %d)",
+                NODE_MODULES[role],
+                child.returncode,
+                used + 1,
+                self.respawn_limit,
+            )
+            self.spawn(role)
+
+    def stop(self) -> None:
+        """SIGINT every child still running, then SIGTERM, then SIGKILL the stragglers."""
+        running = [c for c in self.children.values() if c.poll() is None]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            for child in running:
+                if child.poll() is None:
+                    child.send_signal(sig)
+            deadline = time.monotonic() + STOP_GRACE_S
+            for child in running:
+                try:
+                    child.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+            running = [c for c in running if c.poll() is None]
+            if not running:
+                return
+
+
+def run_processes(
+    parameters: Mapping[str, Mapping[str, Any]],
+    timeout_s: float | None = None,
+    log_level: str = "info",
+    respawn_limit: int = 3,
+) -> list[dict[str, Any]]:
+    """Each node in its own child process (module docstring); returns the episode records of the arbiter."""
+    supervisor = Supervisor(parameters, log_level, respawn_limit)
+    read_end, write_end = os.pipe()
+    try:
+        for role in NODE_MODULES:
+            if role == "arbiter":
+                supervisor.spawn(role, {"summary_path": f"/dev/fd/{write_end}"}, pass_fds=(write_end,))
+            elif role in parameters:
+                supervisor.spawn(role)
+        os.close(write_end)
+        write_end = -1
+        chunks: list[bytes] = []
+        pipe = os.fdopen(read_end, "rb")
+        read_end = -1
+        reader = threading.Thread(target=lambda: chunks.append(pipe.read()), daemon=True)  # never blocks the arbiter
+        reader.start()
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        arbiter = supervisor.children["arbiter"]
+        while arbiter.poll() is None:
+            supervisor.watch()
+            if deadline is not None and time.monotonic() > deadline:
+                raise GraphError(f"the episodes did not finish within {timeout_s:g} s")
+            time.sleep(0.05)
+        reader.join(timeout=STOP_GRACE_S)
+        pipe.close()
+        data = b"".join(chunks)
+        if arbiter.returncode != 0 or not data:
+            raise GraphError(f"arbiter_node exited with status {arbiter.returncode}")
+        return json.loads(data)["episodes"]
+    finally:
+        supervisor.stop()
+        for fd in (read_end, write_end):
+            if fd >= 0:
+                os.close(fd)

@@ -1,0 +1,41 @@
+"""The meta-MDP: options and their costs, the meta-observation, and the gym bridge PPO trains on."""
+
+from wtp_meta.mdp.bridge import MetaEnv
+from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache, plan_outcome
+from wtp_meta.mdp.config import ABLATIONS, PLANNING_COST_MODES, MetaConfig, MetaConfigError
+from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, uncertainty_feature
+from wtp_meta.mdp.option import (
+    EpisodeAccount,
+    ExecuteActions,
+    Execution,
+    OptionError,
+    RequestPlan,
+    check_option,
+    drive,
+    fallback_reason,
+    run_option,
+)
+
+__all__ = [
+    "ABLATIONS",
+    "DISTANCE_CLIP",
+    "PLANNING_COST_MODES",
+    "EpisodeAccount",
+    "ExecuteActions",
+    "Execution",
+    "MetaConfig",
+    "MetaConfigError",
+    "MetaEnv",
+    "MetaObservationBuilder",
+    "NoPlanCache",
+    "OptionError",
+    "PlanCache",
+    "ReactiveCache",
+    "RequestPlan",
+    "check_option",
+    "drive",
+    "fallback_reason",
+    "plan_outcome",
+    "run_option",
+    "uncertainty_feature",
+]

@@ -1,0 +1,143 @@
+"""The meta-MDP as a gymnasium env: the gym bridge PPO trains on.
+
+Observation: the meta-observation (:mod:`wtp_meta.mdp.observation`). Action: the option index
+(``Discrete(4)``: reactive, short, medium, long). One ``step`` is one meta-step with the option
+semantics of :mod:`wtp_meta.mdp.option` (the same code the ROS arbiter runs), answered locally: the
+planner through a :class:`~wtp_meta.mdp.caches.PlanCache`, the world by stepping the wrapped
+:class:`~wtp_sim.TaskEnv`. ``info["decision"]`` is the step's
+:class:`~wtp_sim.records.DecisionRecord` (what the arbiter publishes as ``MetaDecision``) and the
+last step of an episode carries ``info["episode_summary"]``, its
+:class:`~wtp_sim.records.EpisodeRecord`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from wtp_meta.mdp.caches import PlanCache, ReactiveCache
+from wtp_meta.mdp.config import MetaConfig
+from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder
+from wtp_meta.mdp.option import (
+    EpisodeAccount,
+    ExecuteActions,
+    Execution,
+    RequestPlan,
+    check_option,
+    drive,
+    run_option,
+)
+from wtp_reactive import ReactivePolicy
+from wtp_sim import TaskEnv
+from wtp_sim.records import OPTIONS, Action, PlanOutcome, ReactiveOutput
+
+WorldStepHook = Callable[[TaskEnv, Action, Action, dict[str, Any]], None]
+"""``hook(world, action, executed_action, world_info)`` after every world step."""
+
+
+class MetaEnv(gym.Env):
+    """The meta-MDP over a world env, the planner and a reactive policy (module docstring).
+
+    Args:
+        world: the world environment.
+        reactive: the reactive option (anything with ``act`` and ``uncertainty_scale``).
+        config: the meta-MDP settings (None: the env's defaults).
+        plan_cache: the planner memo (pass one to share it between envs; None makes one).
+        cache_reactive: memoise the reactive policy per state (off while it keeps learning).
+
+    ``on_world_step``, if set, is called after every world step (recording, visualisation, joint
+    training); it must not change the world.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        world: TaskEnv,
+        reactive: ReactivePolicy,
+        config: MetaConfig | None = None,
+        plan_cache: PlanCache | None = None,
+        cache_reactive: bool = True,
+    ) -> None:
+        self.world = world
+        self.config = (config or MetaConfig()).resolved(world.name)
+        self.reactive = ReactiveCache(reactive, enabled=cache_reactive)
+        self.plans = plan_cache if plan_cache is not None else PlanCache()
+        self.builder = MetaObservationBuilder(self.config, self.reactive.uncertainty_scale, world.distance_scale)
+        self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(len(OPTIONS))
+        self.on_world_step: WorldStepHook | None = None
+        self.episode = 0
+        """Number of the current episode: ``reset(options={"episode": n})`` sets it (default 0)."""
+        self.reactive_output = ReactiveOutput(0, 0.0)
+        """The reactive output at the current (decision) state."""
+        self.distance = 0.0
+        """The distance feature at the current state, computed once per meta-step."""
+        self._previous_option: int | None = None
+        self._account = EpisodeAccount()
+        self._seed = -1
+
+    # -- meta-observation ------------------------------------------------------------------
+
+    def _observation(self) -> np.ndarray:
+        self.reactive_output = self.reactive.act_in(self.world)
+        self.distance = self.world.distance_to_goal()
+        return self.builder.push(self.reactive_output.uncertainty, self.distance, self._previous_option)
+
+    # -- gymnasium API ---------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; ``options`` go to the world env, except ``episode`` (the number in the records)."""
+        super().reset(seed=seed)
+        world_options = dict(options or {})
+        self.episode = int(world_options.pop("episode", 0))
+        self.world.reset(seed=seed, options=world_options or None)
+        self.builder.reset()
+        self._seed = -1 if seed is None else int(seed)
+        self._previous_option = None
+        self._account = EpisodeAccount()
+        obs = self._observation()
+        return obs, self._info()
+
+    def step(self, option: Any):
+        option = check_option(option)
+        episode = run_option(
+            option, self.reactive_output, self.distance, self.episode, self._account.meta_steps, self.config
+        )
+        record, execution = drive(episode, self._perform)
+        self._account.add(record)
+        self._previous_option = option
+        obs = self._observation()
+        info = self._info()
+        info["decision"] = record
+        if execution.done:
+            info["episode_summary"] = self._account.record(
+                self.world.name, self.episode, self.world.task_index, self._seed, execution.terminated
+            )
+        return obs, float(record.cost), execution.terminated, execution.truncated, info
+
+    def _perform(self, request: RequestPlan | ExecuteActions) -> PlanOutcome | Execution:
+        if isinstance(request, RequestPlan):
+            return self.plans.plan(self.world, request.horizon)
+        rewards: list[float] = []
+        terminated = truncated = False
+        for action in request.actions:
+            _, reward, terminated, truncated, world_info = self.world.step(action)
+            if self.on_world_step is not None:
+                self.on_world_step(self.world, action, world_info["executed_action"], world_info)
+            rewards.append(reward)
+            if terminated or truncated:
+                break
+        return Execution(tuple(rewards), terminated, truncated)
+
+    def _info(self) -> dict[str, Any]:
+        return {
+            "task": self.world.task_index,
+            "variant": self.world.variant_index,
+            "in_distribution": self.world.in_distribution,
+            "uncertainty": self.reactive_output.uncertainty,
+            "distance": self.distance,
+        }

@@ -1,0 +1,100 @@
+"""Memo caches of the gym bridge: the planner and the reactive policy are deterministic functions.
+
+Both are keyed on the exact world state ``(task, variant, state)``: with the world, the planner
+and the ensemble deterministic, a repeated state gets the same plan and the same reactive output,
+so memoising changes no result, only speed (``docs/design.md``). For a continuous env a state
+repeats only at the task starts, so the caches there save little; they are exact all the same.
+The reactive cache must be off while the ensemble keeps learning (joint training).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable
+from typing import Any
+
+from wtp_planner import PlannerConfig, plan_from
+from wtp_reactive import ReactivePolicy
+from wtp_sim import TaskEnv
+from wtp_sim.records import PlanOutcome, ReactiveOutput
+
+
+def plan_outcome(env: TaskEnv, horizon: int, config: PlannerConfig) -> PlanOutcome:
+    """Plan from the env's current state (``wtp_planner.plan_from``) as the meta-step's PlanOutcome."""
+    result = plan_from(env, env.task_index, env.variant_index, env.state, horizon, config)
+    return PlanOutcome(
+        actions=result.actions,
+        planning_time_s=result.planning_time_s,
+        nodes_expanded=result.nodes_expanded,
+        reaches_goal=result.reaches_goal,
+        status=result.status.value,
+    )
+
+
+class PlanCache:
+    """Memoises the planner on ``(task, variant, state, horizon)``.
+
+    A hit returns the outcome exactly as first computed, its measured ``planning_time_s``
+    included, so latency-mode costs stay the real cost of computing that plan once.
+    ``max_entries`` bounds the memory: when it is reached the cache starts afresh.
+    """
+
+    def __init__(self, config: PlannerConfig | None = None, max_entries: int = 500_000) -> None:
+        if max_entries < 1:
+            raise ValueError(f"max_entries must be at least 1, got {max_entries}")
+        self.config = config or PlannerConfig()
+        self.max_entries = max_entries
+        self.hits = 0
+        self.misses = 0
+        self._plans: dict[tuple[Hashable, ...], PlanOutcome] = {}
+
+    def plan(self, env: TaskEnv, horizon: int) -> PlanOutcome:
+        key = (env.task_index, env.variant_index, env.state, horizon)
+        cached = self._plans.get(key)
+        if cached is not None:
+            self.hits += 1
+            return cached
+        self.misses += 1
+        outcome = plan_outcome(env, horizon, self.config)
+        if len(self._plans) >= self.max_entries:
+            self._plans.clear()
+        self._plans[key] = outcome
+        return outcome
+
+
+class NoPlanCache(PlanCache):
+    """Plans every call afresh (benchmarks, planners that are not deterministic)."""
+
+    def plan(self, env: TaskEnv, horizon: int) -> PlanOutcome:
+        self.misses += 1
+        return plan_outcome(env, horizon, self.config)
+
+
+class ReactiveCache:
+    """The reactive option of the bridge, optionally memoised on ``(task, variant, state)``."""
+
+    def __init__(self, policy: ReactivePolicy, enabled: bool = True, max_entries: int = 500_000) -> None:
+        self.policy = policy
+        self.enabled = enabled
+        self.max_entries = max_entries
+        self._outputs: dict[tuple[Any, ...], ReactiveOutput] = {}
+
+    @property
+    def uncertainty_scale(self) -> float:
+        return self.policy.uncertainty_scale
+
+    def act_in(self, env: TaskEnv) -> ReactiveOutput:
+        """The reactive output at the env's current state."""
+        if not self.enabled:
+            return self.policy.act(env.observation())
+        key = (env.task_index, env.variant_index, env.state)
+        out = self._outputs.get(key)
+        if out is None:
+            out = self.policy.act(env.observation())
+            if len(self._outputs) >= self.max_entries:
+                self._outputs.clear()
+            self._outputs[key] = out
+        return out
+
+    def clear(self) -> None:
+        """Forget every memoised output (the policy changed)."""
+        self._outputs.clear()

@@ -1,0 +1,100 @@
+"""Settings of the meta-MDP (one dataclass: every default and its help text live here)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from wtp_sim import env_class
+from wtp_sim.records import OPTIONS
+
+ABLATIONS = ("none", "distance", "history", "previous_action", "uncertainty")
+"""Meta-observation components that can be removed (``none``: the full method)."""
+PLANNING_COST_MODES = ("alpha", "latency")
+"""``alpha``: a plan of horizon k costs alpha*k (the paper). ``latency``: its measured planning time in control periods."""
+
+
+class MetaConfigError(ValueError):
+    """A meta-MDP setting outside its valid range."""
+
+
+@dataclass(frozen=True)
+class MetaConfig:
+    """Settings of the meta-MDP."""
+
+    alpha: float = 0.5
+    """Planning cost per unit of plan horizon (planning_cost alpha); >= 0."""
+    horizons: tuple[int, ...] | None = None
+    """Short, medium and long plan horizons k; none: the env's plan_horizons (the paper's appendix table)."""
+    history: int = 4
+    """Meta-observations stacked in the meta-state (n; the history ablation forces 1)."""
+    ablation: str = "none"
+    """Meta-observation component removed: none, distance, history, previous_action or uncertainty."""
+    planning_cost: str = "alpha"
+    """Planning cost mode: alpha (alpha * k) or latency (measured planning time / control_period)."""
+    control_period: float = 0.05
+    """Seconds per world step, used by planning_cost latency."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.alpha, (int, float)) and math.isfinite(self.alpha) and self.alpha >= 0):
+            raise MetaConfigError(f"alpha must be a finite number >= 0, got {self.alpha!r}")
+        if self.horizons is not None:
+            horizons = tuple(self.horizons)
+            if len(horizons) != 3 or any(isinstance(k, bool) or not isinstance(k, int) or k <= 0 for k in horizons):
+                raise MetaConfigError(
+                    f"horizons must be three positive integers (short, medium, long), got {self.horizons!r}"
+                )
+            object.__setattr__(self, "horizons", horizons)
+        if not (isinstance(self.history, int) and self.history >= 1):
+            raise MetaConfigError(f"history must be a positive integer, got {self.history!r}")
+        if self.ablation not in ABLATIONS:
+            raise MetaConfigError(f"ablation must be one of {', '.join(ABLATIONS)}; got {self.ablation!r}")
+        if self.planning_cost not in PLANNING_COST_MODES:
+            raise MetaConfigError(
+                f"planning_cost must be one of {', '.join(PLANNING_COST_MODES)}; got {self.planning_cost!r}"
+            )
+        if not (isinstance(self.control_period, (int, float)) and self.control_period > 0):
+            raise MetaConfigError(f"control_period must be a positive number of seconds, got {self.control_period!r}")
+        if not math.isfinite(self.control_period):
+            raise MetaConfigError(f"control_period must be finite, got {self.control_period!r}")
+
+    @classmethod
+    def for_env(cls, env_name: str, **overrides: Any) -> MetaConfig:
+        """The config of ``env_name`` with ``overrides``, horizons resolved from the env."""
+        return cls(**overrides).resolved(env_name)
+
+    def resolved(self, env_name: str) -> MetaConfig:
+        """This config with ``horizons`` filled in from the env's ``plan_horizons`` if unset."""
+        if self.horizons is not None:
+            return self
+        return dataclasses.replace(self, horizons=tuple(env_class(env_name).plan_horizons))
+
+    def horizon(self, option: int) -> int:
+        """The plan horizon of a planning option (1, 2, 3)."""
+        assert self.horizons is not None, "MetaConfig.horizons is unresolved: use MetaConfig.for_env"
+        return int(self.horizons[option - 1])
+
+    @property
+    def effective_history(self) -> int:
+        return 1 if self.ablation == "history" else self.history
+
+    @property
+    def features_per_step(self) -> int:
+        return (
+            (0 if self.ablation == "uncertainty" else 1)
+            + (0 if self.ablation == "distance" else 1)
+            + (0 if self.ablation == "previous_action" else len(OPTIONS))
+        )
+
+    @property
+    def observation_size(self) -> int:
+        """Length of the meta-observation."""
+        return self.effective_history * self.features_per_step
+
+    def planning_cost_of(self, horizon: int, planning_time_s: float) -> float:
+        """The (positive) cost charged for planning: ``alpha * k`` or ``planning_time / control_period``."""
+        if self.planning_cost == "alpha":
+            return self.alpha * horizon
+        return planning_time_s / self.control_period

@@ -1,0 +1,76 @@
+"""The meta-observation: what the meta-policy sees at each decision (computed without search).
+
+Newest first, ``history`` entries, zero-padded at the episode start::
+
+    [uncertainty_feature(u), min(distance / distance_scale, 4), one_hot(previous option)]
+
+``u`` is the reactive uncertainty at the current state. Its feature is on a log scale,
+``1 + log10(max(u / uncertainty_scale, 1e-6)) / 6`` in [0, 1], where ``uncertainty_scale`` is
+the largest uncertainty the ensemble can report (stored in its model file: ``log d`` for d
+discrete actions). Ensemble disagreements on familiar states are orders of magnitude below those
+on novel states but both are small against the scale (e.g. 0.003 vs 0.14 nats in DoorKey), and a
+linear scale would hand PPO a difference of a few hundredths. ``distance`` is the env's
+search-free distance feature divided by the env's typical start distance and clipped at 4; the
+previous option is a one-hot over the four options (all zero before the first decision). The
+ablations drop one component: ``distance``, ``previous_action``, ``uncertainty``, or ``history``
+(history = 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from wtp_meta.mdp.config import MetaConfig
+from wtp_sim.records import OPTIONS
+
+DISTANCE_CLIP = 4.0
+UNCERTAINTY_FLOOR = 1e-6
+
+
+def uncertainty_feature(uncertainty: float, uncertainty_scale: float) -> float:
+    """The log-scaled uncertainty in [0, 1] (module docstring)."""
+    ratio = min(max(uncertainty / uncertainty_scale, UNCERTAINTY_FLOOR), 1.0)
+    return 1.0 + math.log10(ratio) / -math.log10(UNCERTAINTY_FLOOR)
+
+
+class MetaObservationBuilder:
+    """Builds the meta-observation from per-decision features (module docstring).
+
+    Shared by the gym bridge and the ROS arbiter, so both see identical meta-states.
+    """
+
+    def __init__(self, config: MetaConfig, uncertainty_scale: float, distance_scale: float) -> None:
+        self.config = config
+        self.uncertainty_scale = uncertainty_scale
+        self.distance_scale = distance_scale
+        self.size = config.observation_size
+        self._history: deque[np.ndarray] = deque(maxlen=config.effective_history)
+        self._padding = np.zeros(config.features_per_step, np.float32)
+
+    def reset(self) -> None:
+        """Forget the history (episode start)."""
+        self._history.clear()
+
+    def features(self, uncertainty: float, distance: float, previous_option: int | None) -> np.ndarray:
+        """One meta-observation entry ``[u, d, one_hot(previous option)]`` minus the ablated part."""
+        cfg = self.config
+        parts: list[float] = []
+        if cfg.ablation != "uncertainty":
+            parts.append(uncertainty_feature(uncertainty, self.uncertainty_scale))
+        if cfg.ablation != "distance":
+            parts.append(min(distance / self.distance_scale, DISTANCE_CLIP))
+        if cfg.ablation != "previous_action":
+            one_hot = [0.0] * len(OPTIONS)
+            if previous_option is not None:
+                one_hot[previous_option] = 1.0
+            parts.extend(one_hot)
+        return np.asarray(parts, dtype=np.float32)
+
+    def push(self, uncertainty: float, distance: float, previous_option: int | None) -> np.ndarray:
+        """Add the newest entry and return the stacked meta-observation (newest first)."""
+        self._history.appendleft(self.features(uncertainty, distance, previous_option))
+        maxlen = self._history.maxlen or 1
+        return np.concatenate([*self._history, *([self._padding] * (maxlen - len(self._history)))])

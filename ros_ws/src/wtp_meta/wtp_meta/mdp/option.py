@@ -1,0 +1,230 @@
+"""One meta-step, written once: run the chosen option, charge it, record it.
+
+This is the option semantics of the paper, shared by the gym bridge (:class:`~wtp_meta.mdp.MetaEnv`,
+which PPO trains on), the ROS arbiter (:class:`wtp_meta.arbiter.Arbiter`) and, through their
+records, the recorders. It is written *sans-IO*: :func:`run_option` is a generator that yields
+what it needs done and receives each answer through ``send``:
+
+* :class:`RequestPlan` (plan options only) -> a :class:`~wtp_sim.records.PlanOutcome`;
+* :class:`ExecuteActions` -> an :class:`Execution` (the world ran the actions in order and
+  stopped early only when its episode ended).
+
+Semantics, with ``u``, ``d`` the reactive uncertainty and distance at the decision state:
+
+* ``0`` reactive: the reactive action runs for one world step. Cost -1.
+* ``1, 2, 3`` short / medium / long plan of horizon ``k``: the planner searches from the current
+  state, then the plan runs open loop. Cost ``-alpha * k`` (``planning_cost="alpha"``) or
+  ``-planning_time / control_period`` (``"latency"``), plus -1 per executed world step, added in
+  that order (so the same episode sums to the same float everywhere).
+* Fallback: a plan option that yields no action (the planner found nothing better than the
+  current state, refused the request, is unavailable or timed out) takes the reactive action for
+  one step; it is still charged its planning cost (in latency mode the time waited for an answer),
+  and the record says why (:func:`fallback_reason`).
+
+:class:`EpisodeAccount` adds the records of one episode up into its
+:class:`~wtp_sim.records.EpisodeRecord`; :func:`drive` runs any such generator against a plain
+``perform(request) -> answer`` function.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from wtp_meta.mdp.config import MetaConfig
+from wtp_sim.records import (
+    OPTIONS,
+    REACTIVE,
+    Action,
+    DecisionRecord,
+    EpisodeRecord,
+    PlanOutcome,
+    ReactiveOutput,
+    WorldSnapshot,
+)
+
+
+@dataclass(frozen=True)
+class RequestPlan:
+    """Plan from the current world state with this horizon; answered with a PlanOutcome (never an exception)."""
+
+    horizon: int
+
+
+@dataclass(frozen=True)
+class ExecuteActions:
+    """Execute these world actions in order, stopping when the episode ends; answered with an Execution."""
+
+    actions: tuple[Action, ...]
+
+
+@dataclass(frozen=True)
+class Execution:
+    """What executing actions did to the world.
+
+    Attributes:
+        rewards: the world reward of each executed action (fewer than sent if the episode ended).
+        terminated: the goal was reached.
+        truncated: the time limit was reached.
+        snapshots: the world after each executed action, when the executor has them (the ROS graph).
+    """
+
+    rewards: tuple[float, ...]
+    terminated: bool
+    truncated: bool
+    snapshots: tuple[WorldSnapshot, ...] = ()
+
+    @property
+    def done(self) -> bool:
+        return self.terminated or self.truncated
+
+
+OptionRequest = RequestPlan | ExecuteActions
+OptionAnswer = PlanOutcome | Execution
+
+
+class OptionError(ValueError):
+    """A meta-action outside the option set."""
+
+
+def check_option(option: Any) -> int:
+    """``option`` as an option index, or OptionError naming the valid ones."""
+    try:
+        index = int(option)
+    except (TypeError, ValueError):
+        index = -1
+    if index != option or not 0 <= index < len(OPTIONS):
+        raise OptionError(f"option must be in [0, {len(OPTIONS) - 1}] ({', '.join(OPTIONS)}), got {option!r}")
+    return index
+
+
+def fallback_reason(outcome: PlanOutcome) -> str:
+    """Why a plan option fell back to the reactive action."""
+    if not outcome.answered:
+        return outcome.message
+    if not outcome.searched:
+        return f"planner refused: {outcome.message}"
+    return f"empty plan (status {outcome.status or 'failed'})"
+
+
+def run_option(
+    option: int,
+    reactive: ReactiveOutput,
+    distance: float,
+    episode: int,
+    meta_step: int,
+    config: MetaConfig,
+) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution]]:
+    """Run one option from a decision state (module docstring); returns its record and execution.
+
+    Args:
+        option: the meta-action (validated with :func:`check_option` by the caller).
+        reactive: the reactive output at the decision state.
+        distance: the distance feature at the decision state (raw).
+        episode: episode number (goes into the record).
+        meta_step: index of this decision in its episode.
+        config: the meta-MDP (resolved horizons).
+    """
+    cost = 0.0
+    horizon = nodes = 0
+    planning_time_s = round_trip_s = 0.0
+    reason = status = ""
+    outcome: PlanOutcome | None = None
+    actions: tuple[Action, ...] = (reactive.action,)
+    if option != REACTIVE:
+        horizon = config.horizon(option)
+        answer = yield RequestPlan(horizon)
+        assert isinstance(answer, PlanOutcome), f"RequestPlan must be answered with a PlanOutcome, got {answer!r}"
+        outcome = answer
+        planning_time_s, round_trip_s = outcome.planning_time_s, outcome.round_trip_s
+        nodes, status = outcome.nodes_expanded, outcome.status
+        cost = -config.planning_cost_of(horizon, planning_time_s)
+        if outcome.actions:
+            actions = outcome.actions
+        else:
+            reason = fallback_reason(outcome)
+    execution = yield ExecuteActions(actions)
+    assert isinstance(execution, Execution), f"ExecuteActions must be answered with an Execution, got {execution!r}"
+    for reward in execution.rewards:
+        cost += reward
+    executed = len(execution.rewards)
+    record = DecisionRecord(
+        episode=episode,
+        meta_step=meta_step,
+        option=option,
+        horizon=horizon,
+        uncertainty=reactive.uncertainty,
+        distance=distance,
+        cost=cost,
+        planning_time_s=planning_time_s,
+        steps_executed=executed,
+        nodes_expanded=nodes,
+        fallback=bool(reason),
+        fallback_reason=reason,
+        actions=actions[:executed],
+        plan_status=status,
+        round_trip_s=round_trip_s,
+        plan=outcome,
+    )
+    return record, execution
+
+
+class EpisodeAccount:
+    """Adds up the decision records of one episode (return in the order of the decisions)."""
+
+    def __init__(self) -> None:
+        self.episode_return = 0.0
+        self.steps = 0
+        self.meta_steps = 0
+        self.option_counts = [0] * len(OPTIONS)
+        self.fallbacks = 0
+
+    def add(self, record: DecisionRecord) -> None:
+        self.episode_return += record.cost
+        self.steps += record.steps_executed
+        self.meta_steps += 1
+        self.option_counts[record.option] += 1
+        self.fallbacks += int(record.fallback)
+
+    def record(
+        self,
+        env: str,
+        episode: int,
+        task: int,
+        seed: int,
+        success: bool,
+        wall_time_s: float = 0.0,
+        complete: bool = True,
+        invalid_reason: str = "",
+    ) -> EpisodeRecord:
+        """The episode's :class:`~wtp_sim.records.EpisodeRecord`."""
+        return EpisodeRecord(
+            env=env,
+            episode=episode,
+            task=task,
+            seed=seed,
+            episode_return=self.episode_return,
+            steps=self.steps,
+            meta_steps=self.meta_steps,
+            success=success,
+            option_counts=tuple(self.option_counts),
+            fallbacks=self.fallbacks,
+            wall_time_s=wall_time_s,
+            complete=complete,
+            invalid_reason=invalid_reason,
+        )
+
+
+R = TypeVar("R")
+
+
+def drive(generator: Generator[Any, Any, R], perform: Callable[[Any], Any]) -> R:
+    """Run a sans-IO generator to its end with a synchronous ``perform(request) -> answer``."""
+    answer = None
+    while True:
+        try:
+            request = generator.send(answer)
+        except StopIteration as stop:
+            return stop.value
+        answer = perform(request)

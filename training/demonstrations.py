@@ -1,0 +1,193 @@
+"""Planner demonstrations for behaviour cloning, and the ensemble pretraining built on them.
+
+The expert is the planner without a depth limit (full A*: optimal actions on the env's planning
+problem, converted to env actions). A rollout starts at a task's start state and follows the
+expert; with probability ``deviation`` a uniformly random action is executed instead, while the
+label stays the expert's action for the state the agent was in. The deviations put states near
+the expert's path into the data (otherwise 10 tasks give a few hundred distinct states) so the
+cloned policy can recover from small mistakes and from action noise. A rollout ends at the goal,
+at the env's time limit, or in a dead end (no expert plan).
+
+Observations are stored as named parts (``TaskEnv.observation_parts``): one array per camera
+and one for the vector part.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from wtp_planner import PlannerConfig, plan_from
+from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, spec_for, train_behaviour_cloning
+from wtp_sim import TaskEnv
+from wtp_sim.records import Action
+
+EXPERT_HORIZON = 10_000
+EXPERT_PLANNER = PlannerConfig(max_expansions=500_000)
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """Expert-labelled states.
+
+    Attributes:
+        observations: observation part name -> ``(N, *shape)`` float32 array.
+        actions: ``(N,)`` int64 (discrete) or ``(N, a)`` float32 (continuous) expert actions.
+        tasks: ``(N,)`` task of each state.
+    """
+
+    observations: dict[str, np.ndarray]
+    actions: np.ndarray
+    tasks: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    def row_keys(self) -> list[bytes]:
+        """A digest of each row's observation (identifies repeated states)."""
+        parts = [self.observations[name] for name in sorted(self.observations)]
+        return [
+            hashlib.blake2b(b"".join(p[i].tobytes() for p in parts), digest_size=16).digest() for i in range(len(self))
+        ]
+
+    def subset(self, mask: np.ndarray) -> Demonstrations:
+        return Demonstrations({k: v[mask] for k, v in self.observations.items()}, self.actions[mask], self.tasks[mask])
+
+    @classmethod
+    def empty(cls, env: TaskEnv) -> Demonstrations:
+        actions = np.zeros((0,), np.int64) if env.discrete else np.zeros((0, env.action_dim), np.float32)
+        shapes = env.observation_shapes()
+        return cls({k: np.zeros((0, *v), np.float32) for k, v in shapes.items()}, actions, np.zeros(0, np.int64))
+
+
+class Expert:
+    """Optimal actions from the full A*, memoised (along the whole plan where search nodes are env states)."""
+
+    def __init__(self, config: PlannerConfig = EXPERT_PLANNER) -> None:
+        self.config = config
+        self._next_action: dict[tuple, Action | None] = {}
+
+    def action(self, env: TaskEnv) -> Action | None:
+        """The optimal action in the env's current state, or None if the goal is unreachable."""
+        key = (env.task_index, env.variant_index, env.state)
+        if key not in self._next_action:
+            result = plan_from(env, env.task_index, env.variant_index, env.state, EXPERT_HORIZON, self.config)
+            if not result.reaches_goal or not result.actions:
+                self._next_action[key] = None
+                return None
+            problem = env.planning_problem(env.task_index, env.variant_index, env.state)
+            if problem.start == env.state and problem.to_env_actions is None:
+                # Grid envs: every suffix of an optimal plan is optimal, memoise the whole path.
+                state = env.state
+                for action in result.actions:
+                    self._next_action.setdefault((env.task_index, env.variant_index, state), action)
+                    state = _model_step(problem.problem, state, action)
+            else:
+                self._next_action[key] = result.actions[0]
+        return self._next_action[key]
+
+
+def _model_step(model, state, action):
+    for a, nxt in model.successors(state):
+        if a == action:
+            return nxt
+    raise AssertionError("planner returned an action the model does not allow")
+
+
+def collect_demonstrations(
+    env: TaskEnv,
+    tasks: Sequence[int],
+    num_steps: int,
+    seed: int,
+    deviation: float = 0.25,
+    expert: Expert | None = None,
+) -> Demonstrations:
+    """Collect ``num_steps`` expert-labelled states from rollouts on ``tasks``.
+
+    Args:
+        env: the world env (its action noise applies to the executed actions too).
+        tasks: task indices to start rollouts from (uniformly); empty gives empty data.
+        num_steps: number of labelled states to return.
+        seed: seeds task choice, deviations and the env.
+        deviation: probability of executing a random action instead of the expert's.
+        expert: a memoised expert to share between calls.
+    """
+    if not tasks or num_steps <= 0:
+        return Demonstrations.empty(env)
+    expert = expert or Expert()
+    rng = np.random.default_rng(seed)
+    observations: dict[str, list[np.ndarray]] = {}
+    actions: list[Action] = []
+    task_ids: list[int] = []
+    episode = 0
+    while len(actions) < num_steps:
+        task = int(tasks[int(rng.integers(len(tasks)))])
+        obs, _ = env.reset(seed=seed * 1_000_003 + episode, options={"task": task})
+        episode += 1
+        done = False
+        while not done and len(actions) < num_steps:
+            label = expert.action(env)
+            if label is None:
+                break
+            for name, part in env.observation_parts(obs).items():
+                observations.setdefault(name, []).append(part)
+            actions.append(label)
+            task_ids.append(task)
+            executed = env.random_action() if rng.random() < deviation else label
+            obs, _, terminated, truncated, _ = env.step(executed)
+            done = terminated or truncated
+    return Demonstrations(
+        {name: np.stack(parts).astype(np.float32) for name, parts in observations.items()},
+        np.asarray(actions, np.int64 if env.discrete else np.float32),
+        np.asarray(task_ids, np.int64),
+    )
+
+
+def pretrain_ensemble(
+    env: TaskEnv, demos: Demonstrations, seed: int, bc: BCConfig | None = None, members: int = 4
+) -> tuple[EnsembleNet, list[float]]:
+    """A freshly initialised ensemble (seeded) behaviour-cloned on ``demos``."""
+    import torch
+
+    torch.manual_seed(seed)
+    net = EnsembleNet(spec_for(env.observation_shapes(), env.action_space, members))
+    losses = train_behaviour_cloning(net, demos.observations, demos.actions, bc or BCConfig(), seed=seed)
+    return net, losses
+
+
+def uncertainty_report(
+    ensemble: ReactiveEnsemble, train: Demonstrations, held_out_id: Demonstrations, ood: Demonstrations
+) -> dict:
+    """Mean uncertainty and expert agreement of the ensemble on three disjoint sets of states.
+
+    * ``in_distribution_seen``: held-out ID states that also occur in the training set;
+    * ``in_distribution_unseen``: held-out ID states that never occur in the training set;
+    * ``out_of_distribution``: states of OOD tasks (never trained on).
+
+    ``in_distribution`` is all held-out ID states together. The ID/OOD claim rests on the
+    unseen ID states against the OOD states (docs/design.md).
+    """
+    seen_keys = set(train.row_keys())
+    seen = np.array([k in seen_keys for k in held_out_id.row_keys()], dtype=bool)
+
+    def stats(demos: Demonstrations) -> dict[str, float | int | None]:
+        if len(demos) == 0:
+            return {"mean_uncertainty": None, "expert_agreement": None, "states": 0}
+        actions, uncertainty = ensemble.predict(demos.observations)
+        if ensemble.spec.head == "categorical":
+            agreement = float(np.mean(actions == demos.actions))
+        else:  # continuous: share of states whose action is within 10% of the action bound of the expert's
+            bound = np.asarray(ensemble.spec.action_bound)
+            agreement = float(np.mean(np.all(np.abs(actions - demos.actions) <= 0.1 * bound, axis=1)))
+        return {"mean_uncertainty": float(np.mean(uncertainty)), "expert_agreement": agreement, "states": len(demos)}
+
+    return {
+        "in_distribution": stats(held_out_id),
+        "in_distribution_seen": stats(held_out_id.subset(seen)),
+        "in_distribution_unseen": stats(held_out_id.subset(~seen)),
+        "out_of_distribution": stats(ood),
+        "uncertainty_scale": ensemble.uncertainty_scale,
+    }
