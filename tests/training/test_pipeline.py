@@ -163,3 +163,11 @@ def test_config_round_trip_and_unknown_keys():
     with pytest.raises(ConfigError, match="unknown config keys"):
         ExperimentConfig.from_dict({**cfg.to_dict(), "lr": 1})
     assert np.isfinite(cfg.alpha)
+
+
+def test_recheck_replays_the_saved_evaluations_exactly(tiny_results):
+    from training.recheck import recheck
+
+    out, _, _ = tiny_results
+    rows = recheck(out)
+    assert len(rows) == 2 * 5 and all(same for *_, same in rows)

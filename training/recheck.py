@@ -1,0 +1,72 @@
+"""Re-evaluate saved runs and compare every episode's return with their ``eval.json``.
+
+``python -m training.recheck RESULTS [--envs maze,...]`` loads, for every run folder below
+``RESULTS`` that has an ``eval.json``, its ensemble and meta-policy (a legacy ``meta_policy.zip``
+included), plays the same evaluation episodes with the current code, and reports per method
+whether every episode's return is identical. Use it after a change that must not change results
+(exit status 1 on any difference).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from training.config import ExperimentConfig
+from training.pipeline import (
+    ensemble_path,
+    evaluate,
+    fixed_option,
+    greedy,
+    make_meta_env,
+    policy_path,
+    set_single_thread,
+)
+from wtp_meta.arbiter import load_meta_policy
+from wtp_reactive import load_ensemble
+from wtp_sim.records import OPTIONS
+
+
+def recheck(results: Path, envs: list[str] | None = None) -> list[tuple[str, str, int, str, bool]]:
+    """``(env, run tag, seed, method, identical)`` for every evaluated run below ``results``."""
+    rows = []
+    for config_path in sorted(results.glob("*/runs/*/seed_*/config.json")):
+        eval_path = config_path.parent / "eval.json"
+        if not eval_path.exists():
+            continue
+        saved = json.loads(config_path.read_text())
+        cfg, seed = ExperimentConfig.from_dict(saved["config"]), int(saved["seed"])
+        if envs and cfg.env not in envs:
+            continue
+        reference = json.loads(eval_path.read_text())
+        ensemble, _ = load_ensemble(ensemble_path(results, cfg, seed))
+        model = load_meta_policy(policy_path(results, cfg, seed))
+        env = make_meta_env(cfg, ensemble)
+        choices = {"meta": greedy(model), **{name: fixed_option(o) for o, name in enumerate(OPTIONS)}}
+        for method, choose in choices.items():
+            returns = evaluate(env, choose, int(reference["episodes"]), seed)["returns"]
+            rows.append((cfg.env, cfg.run_tag(), seed, method, returns == reference["methods"][method]["returns"]))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("results", type=Path)
+    parser.add_argument("--envs", default=None, help="comma-separated env names (default: all found)")
+    args = parser.parse_args(argv)
+    set_single_thread()
+    rows = recheck(args.results, args.envs.split(",") if args.envs else None)
+    print("| env | run | seed | method | every episode's return identical |")
+    print("|---|---|---|---|---|")
+    for env, tag, seed, method, same in rows:
+        print(f"| {env} | {tag} | {seed} | {method} | {'yes' if same else 'NO'} |")
+    if not rows:
+        print(f"error: no evaluated run below {args.results}", file=sys.stderr)
+        return 2
+    return 0 if all(r[-1] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
