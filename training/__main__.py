@@ -125,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
             summaries = reproduce(configs, list(range(args.seeds)), args.out, args.workers, not args.no_progress)
             print(table1(summaries))
             print(table2(summaries))
-            print(f"wrote {args.out / 'table1.md'}, {args.out / 'table2.md'} and <env>/summary.json")
+            for cfg in configs:
+                where = "<env>/summary.json, table1.md, table2.md" if cfg.is_default() else "its run folder only"
+                print(f"{cfg.env}: wrote {run_dir(args.out, cfg, 0).parent}/summary.json ({where})")
             if args.record_episodes:
                 for cfg in configs:
                     for seed in range(args.seeds):

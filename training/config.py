@@ -59,6 +59,14 @@ class ExperimentConfig:
     """Evaluation episodes per seed and method."""
     ent_coef: float = 0.0
     """PPO entropy bonus; 0.0 is SB3's default (the paper uses SB3 defaults)."""
+    gamma: float = 0.99
+    """PPO discount per meta-step; 0.99 is SB3's default."""
+    n_steps: int = 2048
+    """PPO rollout length (meta-steps per update); 2048 is SB3's default."""
+    normalize_reward: bool = False
+    """Scale PPO's rewards by a running estimate of the return's standard deviation (SB3 VecNormalize, rewards only)."""
+    net_width: int = 64
+    """Width of the two hidden layers of the policy and value networks; 64 is SB3's default."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form settings of later experiments (kept in config.json, not in the run tag)."""
 
@@ -77,6 +85,11 @@ class ExperimentConfig:
             raise ConfigError(f"timesteps must be a positive integer, got {self.timesteps!r}")
         if not (isinstance(self.ent_coef, (int, float)) and self.ent_coef >= 0.0):
             raise ConfigError(f"ent_coef must be a number >= 0, got {self.ent_coef!r}")
+        if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0):
+            raise ConfigError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        for name in ("n_steps", "net_width"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 2):
+                raise ConfigError(f"{name} must be an integer >= 2, got {getattr(self, name)!r}")
         if not (isinstance(self.episodes, int) and self.episodes > 0):
             raise ConfigError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not (isinstance(self.demo_steps, int) and self.demo_steps >= 0):
@@ -136,6 +149,14 @@ class ExperimentConfig:
             parts.append(f"latency{self.control_period:g}")
         if self.ent_coef != 0.0:
             parts.append(f"ent{self.ent_coef:g}")
+        if self.gamma != 0.99:
+            parts.append(f"gamma{self.gamma:g}")
+        if self.n_steps != 2048:
+            parts.append(f"n{self.n_steps}")
+        if self.normalize_reward:
+            parts.append("normrew")
+        if self.net_width != 64:
+            parts.append(f"w{self.net_width}")
         if self.horizons != env_class(self.env).plan_horizons:
             parts.append("k" + "-".join(map(str, self.horizons or ())))
         default = ExperimentConfig(env=self.env)

@@ -213,7 +213,17 @@ def ensure_meta_policy(
     env = make_meta_env(cfg, ensemble)
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
-    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, ent_coef=cfg.ent_coef)
+    model = PPO(
+        "MlpPolicy",
+        _training_env(env, cfg),
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        ent_coef=cfg.ent_coef,
+        gamma=cfg.gamma,
+        n_steps=cfg.n_steps,
+        policy_kwargs=None if cfg.net_width == 64 else {"net_arch": [cfg.net_width, cfg.net_width]},
+    )
     t0 = time.perf_counter()
     model.learn(total_timesteps=cfg.timesteps, callback=curve.callback())
     wall = time.perf_counter() - t0
@@ -233,6 +243,15 @@ def ensure_meta_policy(
     write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
     _write_manifest(out, cfg, seed, model_path)
     return load_meta_policy(model_path)
+
+
+def _training_env(env: MetaEnv, cfg: ExperimentConfig) -> Any:
+    """What PPO trains on: the meta-env, or (normalize_reward) SB3's VecNormalize scaling its rewards only."""
+    if not cfg.normalize_reward:
+        return env
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    return VecNormalize(DummyVecEnv([lambda: env]), norm_obs=False, norm_reward=True, gamma=cfg.gamma)
 
 
 def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Path) -> None:
@@ -331,13 +350,46 @@ def greedy(model: MetaPolicyModel) -> Callable[[np.ndarray], int]:
     return lambda observation: int(model.predict(observation, deterministic=True)[0])
 
 
+def has_oracle(cfg: ExperimentConfig) -> bool:
+    """Whether the optimal meta-policy is computable: a deterministic world and planning cost."""
+    return cfg.noise == 0.0 and cfg.planning_cost == "alpha"
+
+
+def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: list[list[int]]) -> dict[str, Any]:
+    """The optimal meta-policy (``training.oracle``) on the evaluation episodes ``[task, variant]``."""
+    from training.oracle import oracle_table
+
+    t0 = time.perf_counter()
+    table = oracle_table(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config())
+    episodes = [table[(task, variant)] for task, variant in tasks]
+    counts = np.sum([e.option_counts for e in episodes], axis=0)
+    total = max(int(counts.sum()), 1)
+    return {
+        "mean_return": float(np.mean([e.episode_return for e in episodes])),
+        "success_rate": 1.0,
+        "mean_steps": float(np.mean([e.steps for e in episodes])),
+        "option_pct": {name: 100.0 * float(c) / total for name, c in zip(OPTIONS, counts, strict=True)},
+        "returns": [round(e.episode_return, 4) for e in episodes],
+        "tasks": tasks,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+
+
 def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:
-    """Deterministic evaluation of the meta-policy and the baselines for one seed (cached in eval.json)."""
+    """Deterministic evaluation of the meta-policy, the baselines and (noise 0) the oracle for one seed.
+
+    Cached in ``eval.json``; an evaluation saved before the oracle existed gets it added.
+    """
     folder = run_dir(out, cfg, seed)
     path = folder / "eval.json"
     if path.exists():
         saved = json.loads(path.read_text())
         if saved.get("episodes") == cfg.episodes:
+            if has_oracle(cfg) and "oracle" not in saved["methods"]:
+                world = make_env(cfg.env, cfg.env_config())
+                tasks = saved["methods"]["meta"].get("tasks") or _episode_tasks(world, cfg.episodes, seed)
+                saved["methods"]["oracle"] = oracle_evaluation(cfg, ensemble, tasks)
+                write_json(path, saved)
             return saved
     env = make_meta_env(cfg, ensemble)
     t0 = time.perf_counter()
@@ -345,9 +397,20 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
     methods["meta"] = evaluate(env, greedy(model), cfg.episodes, seed)
     for option, name in enumerate(OPTIONS):
         methods[name] = evaluate(env, fixed_option(option), cfg.episodes, seed)
+    if has_oracle(cfg):
+        methods["oracle"] = oracle_evaluation(cfg, ensemble, methods["meta"]["tasks"])
     result = {"seed": seed, "episodes": cfg.episodes, "wall_time_s": time.perf_counter() - t0, "methods": methods}
     write_json(path, result)
     return result
+
+
+def _episode_tasks(env, episodes: int, seed: int) -> list[list[int]]:
+    """``[task, variant]`` of each evaluation episode (what ``evaluate`` records)."""
+    tasks = []
+    for episode in range(episodes):
+        env.reset(seed=episode_seed(seed, episode))
+        tasks.append([env.task_index, env.variant_index])
+    return tasks
 
 
 def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | None = None) -> dict[str, Any]:

@@ -21,8 +21,9 @@ from tqdm import tqdm
 
 from training.config import ExperimentConfig
 from training.pipeline import ArtefactError, ensure_demonstrations, run_dir, run_seed, set_single_thread
-from training.stats import summarise_methods, table1, table2
+from training.stats import gain_share, outlier_seeds, summarise_methods, table1, table2
 from wtp_meta.atomic import write_json, write_text
+from wtp_sim import env_names
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +63,12 @@ def reproduce(
     workers: int | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every config for every seed and write ``summary.json`` per env plus the two tables.
+    """Run every config for every seed and write ``summary.json`` per config plus the two tables.
+
+    Every config's summary and tables go into its run folder (``<env>/runs/<tag>/``). Only the
+    env's default configuration (``ExperimentConfig.is_default``: a sweep value or an ablation is
+    not) also becomes ``<env>/summary.json``, and ``table1.md`` / ``table2.md`` are rebuilt from the
+    default summaries of every env in ``out``.
 
     Args:
         configs: one experiment config per env.
@@ -113,7 +119,13 @@ def reproduce(
     bar.close()
     wall = time.perf_counter() - t0
     summaries = [_summarise(out, cfg, seeds, [results[(cfg.env, s)] for s in seeds], wall) for cfg in configs]
-    _write_tables(out, summaries)
+    for cfg, summary in zip(configs, summaries, strict=True):
+        if cfg.is_default():  # Table 1 and Table 2 report the default configuration only
+            write_json(out / cfg.env / "summary.json", summary)
+        else:
+            _write_tables(run_dir(out, cfg, seeds[0]).parent, [summary])
+    if any(cfg.is_default() for cfg in configs):
+        write_tables(out)
     return summaries
 
 
@@ -126,8 +138,9 @@ def _write_tables(out: Path, summaries: list[dict[str, Any]]) -> str:
 
 
 def write_tables(out: Path, envs: list[str] | None = None) -> str:
-    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out``."""
-    names = envs or sorted(p.parent.name for p in out.glob("*/summary.json"))
+    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out`` (the
+    default configuration of every env reproduced there, in registry order)."""
+    names = envs or [name for name in env_names() if (out / name / "summary.json").is_file()]
     paths = [out / name / "summary.json" for name in names]
     missing = [str(p) for p in paths if not p.is_file()]
     if missing or not paths:
@@ -143,7 +156,7 @@ def _summarise(
     def per_split(key: str) -> dict[str, float | None]:
         return {split: _mean_or_none([r["ensemble"].get(split, {}).get(key) for r in runs]) for split in splits}
 
-    summary = {
+    summary: dict[str, Any] = {
         "env": cfg.env,
         "config": {
             "alpha": cfg.alpha,
@@ -159,6 +172,7 @@ def _summarise(
         "seeds": list(seeds),
         "episodes_per_seed": cfg.episodes,
         "methods": summarise_methods([r["evaluation"] for r in runs]),
+        "gain_share": None,
         "uncertainty": {
             **per_split("mean_uncertainty"),
             "states": per_split("states"),
@@ -169,12 +183,14 @@ def _summarise(
             ],
         },
         "wall_time_s": wall,
+        "outlier_seeds": [],
         "seed_wall_time_s": {str(r["seed"]): r["wall_time_s"] for r in runs},
         "stage_time_s": _stage_times(out, cfg, runs),
         "machine": machine_description(),
         "run_dir": str(run_dir(out, cfg, seeds[0]).parent),
     }
-    write_json(out / cfg.env / "summary.json", summary)
+    summary["gain_share"] = gain_share(summary["methods"])
+    summary["outlier_seeds"] = outlier_seeds(seeds, summary["methods"]["meta"]["per_seed_mean"])
     write_json(run_dir(out, cfg, seeds[0]).parent / "summary.json", summary)
     return summary
 

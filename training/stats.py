@@ -55,6 +55,49 @@ def summarise_methods(evaluations: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return methods
 
 
+FIXED = OPTIONS
+"""The fixed-option baselines (always reactive / short / medium / long)."""
+
+
+def gain_share(methods: dict[str, Any]) -> dict[str, Any] | None:
+    """The share of the achievable gain the meta-policy gets: ``(meta - best fixed) / (oracle - best fixed)``.
+
+    From the means over seeds, with the best fixed baseline by mean; also per seed (each seed's
+    own best fixed baseline). None without an oracle; the share itself is None when the oracle
+    is no better than the best fixed baseline (nothing to gain).
+    """
+    if "oracle" not in methods:
+        return None
+    best = max(FIXED, key=lambda n: methods[n]["mean"])
+    room = methods["oracle"]["mean"] - methods[best]["mean"]
+    per_seed = []
+    for i, meta in enumerate(methods["meta"]["per_seed_mean"]):
+        best_i = max(methods[n]["per_seed_mean"][i] for n in FIXED)
+        room_i = methods["oracle"]["per_seed_mean"][i] - best_i
+        per_seed.append((meta - best_i) / room_i if room_i > 1e-9 else None)
+    return {
+        "share": (methods["meta"]["mean"] - methods[best]["mean"]) / room if room > 1e-9 else None,
+        "best_fixed": best,
+        "room": room,
+        "per_seed": per_seed,
+    }
+
+
+def outlier_seeds(seeds: Sequence[int], means: Sequence[float]) -> list[int]:
+    """Seeds whose mean lies far from the other seeds': more than ``max(3 x 1.4826 MAD, 10% of |median|)``
+    from the median of the others (the MAD of the others; at least 4 seeds)."""
+    if len(means) < 4:
+        return []
+    out = []
+    for i, value in enumerate(means):
+        others = np.delete(np.asarray(means, dtype=np.float64), i)
+        median = float(np.median(others))
+        spread = 1.4826 * float(np.median(np.abs(others - median)))
+        if abs(value - median) > max(3.0 * spread, 0.1 * abs(median)):
+            out.append(int(seeds[i]))
+    return out
+
+
 def bold_set(methods: dict[str, Any], names: Sequence[str]) -> set[str]:
     """The best method by mean return plus every method whose CI overlaps the best one's."""
     best = max(names, key=lambda n: methods[n]["mean"])
@@ -74,18 +117,29 @@ def title(env: str) -> str:
 
 
 def table1(summaries: Sequence[dict[str, Any]]) -> str:
-    """Paper Table 1: mean episode return per method, CI margins in brackets, bold = overlaps best."""
+    """Paper Table 1: mean episode return per method, CI margins in brackets, bold = overlaps best.
+
+    Two columns beyond the paper: the optimal meta-policy (Oracle, a bound, not a competitor, so
+    never bold) and the share of the achievable gain the meta-policy gets.
+    """
     names = ("meta", *OPTIONS)
-    header = "| Environment | Meta-policy | Reactive | Short | Medium | Long |"
-    lines = [header, "|" + "---|" * 6]
+    header = "| Environment | Meta-policy | Reactive | Short | Medium | Long | Oracle | Gain share |"
+    lines = [header, "|" + "---|" * 8]
     for s in summaries:
-        bold = bold_set(s["methods"], names)
-        cells = [_cell(s["methods"][n]["mean"], s["methods"][n]["ci95"], n in bold) for n in names]
+        methods = s["methods"]
+        bold = bold_set(methods, names)
+        cells = [_cell(methods[n]["mean"], methods[n]["ci95"], n in bold) for n in names]
+        cells.append(_cell(methods["oracle"]["mean"], methods["oracle"]["ci95"], False) if "oracle" in methods else "n/a")
+        share = (s.get("gain_share") or {}).get("share")
+        cells.append("n/a" if share is None else f"{100 * share:.0f}%")
         lines.append(f"| {title(s['env'])} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
         _footer(
-            summaries, "Average episode return (time to plan and act). [lower, upper] are the 95% bootstrap CI margins."
+            summaries,
+            "Average episode return (time to plan and act). [lower, upper] are the 95% bootstrap CI margins. Oracle: "
+            "the optimal meta-policy given the trained ensemble and the planner, computed exactly per task start "
+            "(training/oracle.py; noise 0 only). Gain share: (meta - best fixed) / (oracle - best fixed).",
         )
     )
     lines += [
@@ -122,9 +176,15 @@ def _footer(summaries: Sequence[dict[str, Any]], what: str) -> str:
     parts = []
     for s in summaries:
         c = s["config"]
-        parts.append(
+        text = (
             f"{s['env']}: seeds {s['seeds']}, {s['episodes_per_seed']} episodes/seed, {c['timesteps']} PPO steps, "
             f"alpha {c['alpha']}, noise {c['noise']}, ID fraction {c['id_fraction']}, ablation {c['ablation']}"
         )
+        meta = s["methods"]["meta"]["per_seed_mean"]
+        for seed in outlier_seeds(s["seeds"], meta):
+            value = meta[list(s["seeds"]).index(seed)]
+            others = [m for k, m in zip(s["seeds"], meta, strict=True) if k != seed]
+            text += f"; seed {seed}'s meta-policy lies far outside the others ({value:.1f} vs median {float(np.median(others)):.1f})"
+        parts.append(text)
     machine = summaries[0].get("machine", "") if summaries else ""
     return f"{what}\n\n" + "\n".join(f"- {p}" for p in parts) + (f"\n- machine: {machine}" if machine else "")

@@ -218,7 +218,7 @@ def test_minigrid_rules_that_are_easy_to_get_wrong(env: DoorKeyEnv) -> None:
         assert scan_state(minigrid) == model.transition(state, action), (state, action)
 
 
-@pytest.mark.parametrize("task", [0, 1, 2, 3])
+@pytest.mark.parametrize("task", range(20))
 def test_heuristic_is_admissible_and_consistent_on_every_reachable_state(env: DoorKeyEnv, task: int) -> None:
     model = env.model_for(task, 0)
     goal = env.tasks[task].goal
@@ -323,3 +323,11 @@ def test_gymnasium_api_and_render() -> None:
     assert isinstance(env.action_space, gym.spaces.Discrete) and env.action_space.n == 6
     with pytest.raises(ValueError, match="integer in \\[0, 5\\]"):
         env.step(6)
+
+
+def test_the_fixed_planning_baselines_reach_the_goal_on_every_task() -> None:
+    """With the key-aware heuristic no depth-limited plan stops beside the locked door without the key."""
+    from training.baseline_report import report
+
+    failed = [(r.task, r.option, r.end_state) for r in report("doorkey") if not r.success]
+    assert failed == []

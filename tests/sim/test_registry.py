@@ -138,6 +138,21 @@ def test_the_planning_model_is_the_env_s_own_step(name):
     assert checked > 0 or not env.discrete
 
 
+@pytest.mark.parametrize("name", ENVS)
+def test_transition_is_the_env_s_own_step_for_any_action(name):
+    env = make_env(name)
+    for episode in range(6):
+        env.reset(seed=episode, options={"task": episode % len(env.tasks)})
+        for _ in range(30):
+            state, action = env.state, env.validate_action(env.random_action())
+            expected = env.transition(env.task_index, env.variant_index, state, action)
+            terminated = env.step(action)[2]
+            assert env.state == expected, (name, state, action)
+            assert terminated == env.is_goal_state(env.task_index, env.variant_index, env.state)
+            if terminated:
+                break
+
+
 @pytest.mark.parametrize("name", GRID_ENVS)
 def test_grid_model_matches_env_on_random_actions_including_no_ops(name):
     env = make_env(name)

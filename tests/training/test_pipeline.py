@@ -29,10 +29,12 @@ def tiny_results(tmp_path_factory):
 
 def test_summary_has_the_documented_schema(tiny_results):
     out, cfg, summary = tiny_results
-    saved = json.loads((out / "maze" / "summary.json").read_text())
+    assert not (out / "maze" / "summary.json").exists() and not (out / "table1.md").exists()  # not the default config
+    run = out / "maze" / "runs" / cfg.run_tag()
+    saved = json.loads((run / "summary.json").read_text())
     assert saved["env"] == "maze" and saved["seeds"] == [0, 1] and saved["episodes_per_seed"] == 4
     assert set(saved["config"]) >= {"alpha", "noise", "id_fraction", "history", "timesteps", "ablation"}
-    assert set(saved["methods"]) == {"meta", "reactive", "short", "medium", "long"}
+    assert set(saved["methods"]) == {"meta", "reactive", "short", "medium", "long", "oracle"}
     for method in saved["methods"].values():
         assert len(method["per_seed_mean"]) == 2
         lo, hi = method["ci95"]
@@ -43,8 +45,12 @@ def test_summary_has_the_documented_schema(tiny_results):
     for split in ("in_distribution", "in_distribution_seen", "in_distribution_unseen", "out_of_distribution"):
         assert split in saved["uncertainty"]
     assert saved["wall_time_s"] > 0
-    assert (out / "table1.md").read_text().count("| Maze |") == 1
-    assert (out / "table2.md").exists()
+    share = saved["gain_share"]
+    assert set(share) == {"share", "best_fixed", "room", "per_seed"} and len(share["per_seed"]) == 2
+    oracle = saved["methods"]["oracle"]
+    assert all(oracle["mean"] >= saved["methods"][m]["mean"] - 1e-9 for m in ("meta", "reactive", "short", "medium", "long"))
+    assert (run / "table1.md").read_text().count("| Maze |") == 1
+    assert (run / "table2.md").exists()
 
 
 def test_every_model_has_its_config_and_seed_beside_it(tiny_results):
@@ -154,6 +160,20 @@ def test_evaluate_command_prints_all_methods(tiny_results, capsys):
     args = ["evaluate", "--env", "maze", "--episodes", "2", "--ensemble", str(ensemble), "--meta-policy", str(policy)]
     assert main(args) == 0
     assert set(json.loads(capsys.readouterr().out)) == {"meta", "reactive", "short", "medium", "long"}
+
+
+def test_a_default_config_reproduce_writes_the_env_summary_and_rebuilds_the_tables(tiny_results, tmp_path):
+    import shutil
+
+    from training.reproduce import write_tables
+
+    out, cfg, _ = tiny_results
+    results = tmp_path / "results"
+    shutil.copytree(out, results)
+    run = results / "maze" / "runs" / cfg.run_tag()
+    shutil.copy(run / "summary.json", results / "maze" / "summary.json")  # as a default-config run would
+    text = write_tables(results)
+    assert "| Maze |" in text and (results / "table1.md").exists() and "Oracle" in (results / "table1.md").read_text()
 
 
 def test_config_round_trip_and_unknown_keys():

@@ -285,6 +285,18 @@ class TaskEnv(gym.Env, Generic[S]):
         """The exact world model (a ``SearchProblem``) of the current task (grid envs)."""
         return self.model_for(self.task_index, self.variant_index)
 
+    def transition(self, task: int, variant: int, state: S, action: Action) -> S:
+        """The exact successor of ``state`` under ``action`` without noise (no stepping of the env).
+
+        Default: the grid world model's ``transition``. The oracle and the tests use it; it must
+        equal what :meth:`step` does (a registry test holds it to that).
+        """
+        return self.model_for(task, variant).transition(state, action)
+
+    def is_goal_state(self, task: int, variant: int, state: S) -> bool:
+        """Whether ``state`` completes the task (default: the grid world model's ``is_goal``)."""
+        return bool(self.model_for(task, variant).is_goal(state))
+
     def planning_problem(self, task: int, variant: int, state: S) -> PlanningProblem:
         """What the planner searches from ``state`` (default: the task's world model, actions as they are)."""
         return PlanningProblem(self.model_for(task, variant), state)

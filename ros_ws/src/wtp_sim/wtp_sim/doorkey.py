@@ -30,11 +30,15 @@ Spec
   cell in front only if that cell is empty (not a wall, the goal or the door, even an open
   one); toggle unlocks a locked door (it opens) when the key is carried, flips an unlocked
   door open <-> closed (whether or not the key is carried), and does nothing elsewhere.
-  Heuristic (admissible and consistent for unit costs): in the doorway or right of the wall,
-  the Manhattan distance to the goal; left of the wall, the Manhattan distance to the door
-  plus the door's Manhattan distance to the goal (every path crosses the door cell), plus
-  the non-move actions still needed: locked and key not carried 2 (pickup, toggle), locked
-  and carried 1, closed 1, open 0.
+  Heuristic (admissible and consistent for unit costs; a test checks both on every reachable
+  state of every task against an exact reverse search): in the doorway or right of the wall,
+  the Manhattan distance to the goal. Left of the wall every path goes through the door's left
+  neighbour L, steps forward into the doorway and on to the goal, so the bound is
+  ``|agent - L| + [door not open] + 1 + |door - goal|``; while the door is locked and the key
+  lies on the floor, the agent must first reach a cell next to the key and pick it up, then walk
+  from there to L and toggle: ``(|agent - key| - 1) + 1 + max(|key - L| - 1, 0) + 1 + 1 +
+  |door - goal|``. (Until 2026-12-13 the bound ignored the key: depth-limited plans walked to
+  the locked door and stopped there, and always-short failed 11 of the 20 tasks.)
 """
 
 from __future__ import annotations
@@ -101,6 +105,7 @@ class DoorKeyModel:
         # Cells the key cannot be dropped on: MiniGrid drops only onto an empty cell.
         self.no_drop = self.walls | {task.door, task.goal}
         self._door_to_goal = abs(task.door[0] - task.goal[0]) + abs(task.door[1] - task.goal[1])
+        self._door_left = (task.door[0] - 1, task.door[1])
 
     def transition(self, state: DoorKeyState, action: int) -> DoorKeyState:
         """The state after ``action`` (any of the 6, no-ops included), as MiniGrid 3.2.0 steps."""
@@ -143,18 +148,22 @@ class DoorKeyModel:
         return (state[0], state[1]) == self.goal
 
     def heuristic(self, state: DoorKeyState) -> float:
-        """Staged lower bound on the steps to the goal (module docstring)."""
-        x, y, _, carrying, _, door = state
+        """Staged lower bound on the steps to the goal, key included (module docstring)."""
+        x, y, _, carrying, key, door = state
         gx, gy = self.goal
         if x >= self.door[0]:
             return float(abs(x - gx) + abs(y - gy))
-        # Left of the wall every path passes through the door cell and needs the door open.
-        to_door = (self.door[0] - x) + abs(y - self.door[1])
-        if door == DOOR_LOCKED:
-            stage = 1 if carrying else 2
-        else:
-            stage = 1 if door == DOOR_CLOSED else 0
-        return float(to_door + self._door_to_goal + stage)
+        # Left of the wall every path ends: at the door's left neighbour L, (toggle,) forward into
+        # the doorway, then to the goal; a locked door first needs the key, picked up from a cell
+        # next to it.
+        lx, ly = self._door_left
+        to_goal = 1 + self._door_to_goal
+        if door == DOOR_LOCKED and not carrying and key is not None:
+            to_key = abs(x - key[0]) + abs(y - key[1]) - 1  # to a cell next to the key (never on it)
+            key_to_door = max(abs(key[0] - lx) + abs(key[1] - ly) - 1, 0)
+            return float(max(to_key, 0) + 1 + key_to_door + 1 + to_goal)
+        to_door = abs(x - lx) + abs(y - ly)
+        return float(to_door + (0 if door == DOOR_OPEN else 1) + to_goal)
 
 
 class DoorKeyEnv(TaskEnv[DoorKeyState]):

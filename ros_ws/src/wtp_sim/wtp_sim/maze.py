@@ -51,6 +51,12 @@ class MazeModel:
         self.walls = walls
         self.goal = goal
 
+    def transition(self, state: Cell, action: int) -> Cell:
+        """The cell after ``action`` (the same cell when a wall is in the way)."""
+        dr, dc = MOVES[action]
+        target = (state[0] + dr, state[1] + dc)
+        return state if self.walls[target[0]][target[1]] else target
+
     def successors(self, state: Cell) -> list[tuple[int, Cell]]:
         r, c = state
         out = []

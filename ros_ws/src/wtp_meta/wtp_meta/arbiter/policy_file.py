@@ -81,14 +81,14 @@ class MetaPolicyModel:
         return action, None
 
 
-def _build_policy(observation_size: int, options: int) -> Any:
+def _build_policy(observation_size: int, options: int, net_arch: list[int] | None) -> Any:
     from stable_baselines3.common.policies import ActorCriticPolicy
 
     from wtp_meta.mdp.observation import DISTANCE_CLIP
 
     space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(observation_size,), dtype=np.float32)
     with torch.random.fork_rng(devices=[]):  # the initial weights are overwritten: leave torch's RNG alone
-        return ActorCriticPolicy(space, gym.spaces.Discrete(options), lambda _: 0.0)
+        return ActorCriticPolicy(space, gym.spaces.Discrete(options), lambda _: 0.0, net_arch=net_arch)
 
 
 def save_meta_policy(policy: Any, path: str | os.PathLike, metadata: Mapping[str, Any] | None = None) -> None:
@@ -97,10 +97,14 @@ def save_meta_policy(policy: Any, path: str | os.PathLike, metadata: Mapping[str
     ``metadata`` must be JSON-serialisable (it is stored as JSON text).
     """
     observation_size = int(policy.observation_space.shape[0])
+    net_arch = policy.net_arch
+    if isinstance(net_arch, dict):  # SB3's default form: the same layers for policy and value
+        net_arch = net_arch["pi"] if net_arch.get("pi") == net_arch.get("vf") else None
     payload = {
         "format": FILE_FORMAT,
         "observation_size": observation_size,
         "options": int(policy.action_space.n),
+        "net_arch": [int(w) for w in net_arch] if net_arch is not None else None,
         "state_dict": {k: v.detach().cpu() for k, v in policy.state_dict().items()},
         "metadata_json": json.dumps(dict(metadata or {}), sort_keys=True),
     }
@@ -129,7 +133,9 @@ def load_meta_policy(path: str | os.PathLike) -> MetaPolicyModel:
         raise MetaPolicyFileError(f"{path} is not a wtp meta-policy (expected format {FILE_FORMAT!r})")
     try:
         metadata = json.loads(payload.get("metadata_json", "{}"))
-        return _restore(payload["state_dict"], int(payload["observation_size"]), int(payload["options"]), metadata)
+        net_arch = payload.get("net_arch")
+        widths = None if net_arch is None else [int(w) for w in net_arch]
+        return _restore(payload["state_dict"], int(payload["observation_size"]), int(payload["options"]), metadata, widths)
     except MetaPolicyFileError:
         raise
     except Exception as exc:
@@ -142,12 +148,14 @@ def _is_torch_zip(path: Path) -> bool:
         return any(name.endswith("/data.pkl") for name in archive.namelist())
 
 
-def _restore(state_dict: Mapping[str, Any], observation_size: int, options: int, metadata: Any) -> MetaPolicyModel:
+def _restore(
+    state_dict: Mapping[str, Any], observation_size: int, options: int, metadata: Any, net_arch: list[int] | None = None
+) -> MetaPolicyModel:
     if options != len(OPTIONS):
         raise MetaPolicyFileError(f"a meta-policy chooses among {len(OPTIONS)} options, this one among {options}")
     if not isinstance(metadata, dict):
         raise MetaPolicyFileError("meta-policy metadata must be a JSON object")
-    policy = _build_policy(observation_size, options)
+    policy = _build_policy(observation_size, options, net_arch)
     try:
         policy.load_state_dict(dict(state_dict))
     except (RuntimeError, KeyError, TypeError) as exc:
