@@ -64,7 +64,13 @@ class Demonstrations:
 
 
 class Expert:
-    """Optimal actions from the full A*, memoised (along the whole plan where search nodes are env states)."""
+    """Optimal actions from the full A*, memoised along the whole plan.
+
+    Every suffix of an optimal plan is optimal, so each state the plan passes through (the search
+    nodes mapped to env states, ``PlanningProblem.env_state``) gets its action remembered. For a
+    continuous env those states are exact lattice positions, which a rollout meets again only when
+    it follows the plan (float sums can differ in the last bit: then the memo just misses).
+    """
 
     def __init__(self, config: PlannerConfig = EXPERT_PLANNER) -> None:
         self.config = config
@@ -72,21 +78,22 @@ class Expert:
 
     def action(self, env: TaskEnv) -> Action | None:
         """The optimal action in the env's current state, or None if the goal is unreachable."""
-        key = (env.task_index, env.variant_index, env.state)
+        task, variant = env.task_index, env.variant_index
+        key = (task, variant, env.state)
         if key not in self._next_action:
-            result = plan_from(env, env.task_index, env.variant_index, env.state, EXPERT_HORIZON, self.config)
+            result = plan_from(env, task, variant, env.state, EXPERT_HORIZON, self.config)
             if not result.reaches_goal or not result.actions:
                 self._next_action[key] = None
                 return None
-            problem = env.planning_problem(env.task_index, env.variant_index, env.state)
-            if problem.start == env.state and problem.to_env_actions is None:
-                # Grid envs: every suffix of an optimal plan is optimal, memoise the whole path.
-                state = env.state
+            self._next_action[key] = result.actions[0]
+            problem = env.planning_problem(task, variant, env.state)
+            if problem.to_env_actions is None:  # search actions are env actions: walk the plan in the model
+                node = problem.start
                 for action in result.actions:
-                    self._next_action.setdefault((env.task_index, env.variant_index, state), action)
-                    state = _model_step(problem.problem, state, action)
-            else:
-                self._next_action[key] = result.actions[0]
+                    state = problem.env_state(node)
+                    if state is not None:
+                        self._next_action.setdefault((task, variant, state), action)
+                    node = _model_step(problem.problem, node, action)
         return self._next_action[key]
 
 

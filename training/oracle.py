@@ -14,7 +14,8 @@ any meta-policy can reach, including one that sees the whole world state (the pa
 sees only the meta-observation), so ``(meta - best fixed) / (oracle - best fixed)`` is the share
 of the achievable gain a learned meta-policy gets. With action noise (or the latency planning
 cost, whose charges are measured times) the problem is not deterministic and no oracle is
-computed. The path's world steps are checked against the env's time limit: truncation is not
+computed, nor for a continuous env, where every reactive action leads to a new state and the graph
+has no bound. The path's world steps are checked against the env's time limit: truncation is not
 modelled (it would only ever lower the optimum of a path that long).
 """
 
@@ -116,7 +117,9 @@ def _episode(goal, cost, came, steps_to, expanded, max_steps) -> OracleEpisode:
     return OracleEpisode(-cost, steps, tuple(counts), expanded)
 
 
-def oracle_table(env: TaskEnv, reactive: ReactivePolicy, config: MetaConfig, plans: PlanMemo | None = None) -> dict[tuple[int, int], OracleEpisode]:
+def oracle_table(
+    env: TaskEnv, reactive: ReactivePolicy, config: MetaConfig, plans: PlanMemo | None = None
+) -> dict[tuple[int, int], OracleEpisode]:
     """The optimal episode of every task start (every variant), by ``(task, variant)``."""
     plans = plans or PlanMemo(env)
     return {

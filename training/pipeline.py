@@ -43,7 +43,7 @@ from wtp_meta.atomic import write_json, write_with
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
 from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, ReactiveEnsemble, load_ensemble, save_ensemble
-from wtp_sim import make_env
+from wtp_sim import env_class, make_env
 from wtp_sim.records import OPTIONS
 
 log = logging.getLogger(__name__)
@@ -351,8 +351,9 @@ def greedy(model: MetaPolicyModel) -> Callable[[np.ndarray], int]:
 
 
 def has_oracle(cfg: ExperimentConfig) -> bool:
-    """Whether the optimal meta-policy is computable: a deterministic world and planning cost."""
-    return cfg.noise == 0.0 and cfg.planning_cost == "alpha"
+    """Whether the optimal meta-policy is computable: a deterministic world and planning cost, and a
+    finite state graph. A continuous env has none: every reactive action leads to a new state."""
+    return cfg.noise == 0.0 and cfg.planning_cost == "alpha" and env_class(cfg.env).integer_state
 
 
 def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: list[list[int]]) -> dict[str, Any]:

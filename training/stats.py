@@ -129,7 +129,9 @@ def table1(summaries: Sequence[dict[str, Any]]) -> str:
         methods = s["methods"]
         bold = bold_set(methods, names)
         cells = [_cell(methods[n]["mean"], methods[n]["ci95"], n in bold) for n in names]
-        cells.append(_cell(methods["oracle"]["mean"], methods["oracle"]["ci95"], False) if "oracle" in methods else "n/a")
+        cells.append(
+            _cell(methods["oracle"]["mean"], methods["oracle"]["ci95"], False) if "oracle" in methods else "n/a"
+        )
         share = (s.get("gain_share") or {}).get("share")
         cells.append("n/a" if share is None else f"{100 * share:.0f}%")
         lines.append(f"| {title(s['env'])} | " + " | ".join(cells) + " |")
@@ -157,7 +159,7 @@ def table1(summaries: Sequence[dict[str, Any]]) -> str:
 
 
 def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.4f}"
+    return "n/a" if value is None else f"{value:.3g}"
 
 
 def table2(summaries: Sequence[dict[str, Any]]) -> str:

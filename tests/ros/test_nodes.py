@@ -213,3 +213,34 @@ def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(gr
     spin_until(executor, lambda: len(received) > len(expected), timeout_s=0.3)
     got = [(m.episode, m.step, int(m.action[0]), m.uncertainty) for m in received]
     assert got == [(e, s, a, u) for e, s, a, u in expected]
+
+
+def test_navigation_nodes_refuse_bad_actions_and_positions(graph, ros_context):
+    executor, client_node, add = graph
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "navigation"})))
+    add(PlannerNode(context=ros_context, parameter_overrides=parameters_from({"env": "navigation"})))
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    step = client_node.create_client(StepSim, topics.STEP.name)
+    planner = client_node.create_client(Plan, topics.PLAN.name)
+    started = call(executor, reset, ResetSim.Request(episode=0, task=0, seed=0))
+    for actions, dim, message in [
+        ([math.nan, 0.0], 2, "2 finite numbers"),
+        ([math.inf, 0.0], 2, "2 finite numbers"),
+        ([0.01], 1, "action_dim 1"),
+        ([0.01, 0.0, 0.02], 2, "not a multiple of 2"),
+    ]:
+        answer = call(executor, step, StepSim.Request(actions=actions, action_dim=dim))
+        assert not answer.success and message in answer.message, (actions, answer.message)
+        assert list(answer.state.state) == list(started.state.state)
+    moved = call(executor, step, StepSim.Request(actions=[0.5, -0.5], action_dim=2))  # clipped to the step bound
+    assert moved.success and moved.executed == 1
+    env = make_env("navigation")
+    x0, y0, x1, y1 = env.tasks[0].boxes[0]
+    for state, message in [
+        ([0.0, 0.0, 1.5, 0.5], "outside the arena"),
+        ([0.0, 0.0, (x0 + x1) / 2, (y0 + y1) / 2], "inside"),
+    ]:
+        answer = call(executor, planner, Plan.Request(env="navigation", state=state, horizon=5))
+        assert not answer.success and message in answer.message, answer.message
+    good = call(executor, planner, Plan.Request(env="navigation", state=list(moved.state.state), horizon=5))
+    assert good.success and good.action_dim == 2 and len(good.actions) == 10

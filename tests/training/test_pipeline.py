@@ -48,7 +48,9 @@ def test_summary_has_the_documented_schema(tiny_results):
     share = saved["gain_share"]
     assert set(share) == {"share", "best_fixed", "room", "per_seed"} and len(share["per_seed"]) == 2
     oracle = saved["methods"]["oracle"]
-    assert all(oracle["mean"] >= saved["methods"][m]["mean"] - 1e-9 for m in ("meta", "reactive", "short", "medium", "long"))
+    assert all(
+        oracle["mean"] >= saved["methods"][m]["mean"] - 1e-9 for m in ("meta", "reactive", "short", "medium", "long")
+    )
     assert (run / "table1.md").read_text().count("| Maze |") == 1
     assert (run / "table2.md").exists()
 

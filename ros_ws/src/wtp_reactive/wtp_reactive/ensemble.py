@@ -66,7 +66,7 @@ class EnsembleSpec:
     """Ensemble size M."""
     hidden: int = 512
     """Width of the hidden fully-connected layers of ``vector`` and ``image``."""
-    conv_channels: tuple[int, ...] = (16, 32, 32)
+    conv_channels: tuple[int, ...] = (8, 8, 8)
     """``image_cont``: output channels of the three convolutions."""
     uncertainty_scale: float = field(default=0.0)
     """The largest possible uncertainty (``log d`` or ``sum bound^2``); 0 means: computed from the spec."""

@@ -37,6 +37,7 @@ REGISTRY: dict[str, EnvEntry] = {
     "boxpush": EnvEntry("wtp_sim.boxpush:BoxPushEnv", "wtp/BoxPush-v0"),
     "doorkey": EnvEntry("wtp_sim.doorkey:DoorKeyEnv", "wtp/DoorKey-v0"),
     "maze": EnvEntry("wtp_sim.maze:MazeEnv", "wtp/Maze-v0"),
+    "navigation": EnvEntry("wtp_sim.navigation:NavigationEnv", "wtp/Navigation-v0"),
 }
 """Short name -> entry of every environment of the suite (the one place an env is registered)."""
 

@@ -135,7 +135,9 @@ def load_meta_policy(path: str | os.PathLike) -> MetaPolicyModel:
         metadata = json.loads(payload.get("metadata_json", "{}"))
         net_arch = payload.get("net_arch")
         widths = None if net_arch is None else [int(w) for w in net_arch]
-        return _restore(payload["state_dict"], int(payload["observation_size"]), int(payload["options"]), metadata, widths)
+        return _restore(
+            payload["state_dict"], int(payload["observation_size"]), int(payload["options"]), metadata, widths
+        )
     except MetaPolicyFileError:
         raise
     except Exception as exc:

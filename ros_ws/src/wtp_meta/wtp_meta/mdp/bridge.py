@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from wtp_meta.mdp.caches import PlanCache, ReactiveCache
+from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache
 from wtp_meta.mdp.config import MetaConfig
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder
 from wtp_meta.mdp.option import (
@@ -45,8 +45,10 @@ class MetaEnv(gym.Env):
         world: the world environment.
         reactive: the reactive option (anything with ``act`` and ``uncertainty_scale``).
         config: the meta-MDP settings (None: the env's defaults).
-        plan_cache: the planner memo (pass one to share it between envs; None makes one).
-        cache_reactive: memoise the reactive policy per state (off while it keeps learning).
+        plan_cache: the planner memo (pass one to share it between envs; None: a PlanCache for an env
+            with integer states, no cache for a continuous env, whose states do not repeat).
+        cache_reactive: memoise the reactive policy per state (off while it keeps learning; a
+            continuous env is never memoised).
 
     ``on_world_step``, if set, is called after every world step (recording, visualisation, joint
     training); it must not change the world.
@@ -64,8 +66,9 @@ class MetaEnv(gym.Env):
     ) -> None:
         self.world = world
         self.config = (config or MetaConfig()).resolved(world.name)
-        self.reactive = ReactiveCache(reactive, enabled=cache_reactive)
-        self.plans = plan_cache if plan_cache is not None else PlanCache()
+        exact = world.integer_state  # continuous states repeat only at task starts: a memo would only grow
+        self.reactive = ReactiveCache(reactive, enabled=cache_reactive and exact)
+        self.plans = plan_cache if plan_cache is not None else (PlanCache() if exact else NoPlanCache())
         self.builder = MetaObservationBuilder(self.config, self.reactive.uncertainty_scale, world.distance_scale)
         self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(len(OPTIONS))

@@ -4,7 +4,11 @@ Both are keyed on the exact world state ``(task, variant, state)``: with the wor
 and the ensemble deterministic, a repeated state gets the same plan and the same reactive output,
 so memoising changes no result, only speed (``docs/design.md``). For a continuous env a state
 repeats only at the task starts, so the caches there save little; they are exact all the same.
-The reactive cache must be off while the ensemble keeps learning (joint training).
+The reactive cache must be off while the ensemble keeps learning (joint training). For a
+continuous env (Navigation, Fetch) the bridge uses no cache at all (``MetaEnv``): its states repeat
+only at the 20 task starts, so a memo would grow by one entry per meta-step for a hit rate of a
+few percent; every plan decision then searches (about 1 ms for a Navigation plan here) and every
+decision state runs the ensemble.
 """
 
 from __future__ import annotations

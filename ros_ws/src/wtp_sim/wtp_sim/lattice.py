@@ -1,0 +1,158 @@
+"""Continuous motion on a lattice: swept-segment contact with boxes, and the lattice search problem.
+
+Two pieces shared by the continuous environments (Navigation in 2-D, Fetch's gripper in 3-D):
+
+* :class:`BoxWorld`: axis-aligned box obstacles (already inflated by the agent's radius) inside an
+  axis-aligned free region. :meth:`BoxWorld.fraction` is the slab test of a straight move:
+  the fraction of the move that can be made before the moving point would enter an obstacle's
+  (open) interior or leave the free region. Boxes are open sets, so a point on a face is free and
+  may slide along it. The environments stop a move at the first contact; the planner only takes
+  moves with no contact at all.
+* :class:`LatticeProblem`: the planner's exact model of such a world, anchored at the current
+  position: nodes are integer offsets ``i`` (position ``anchor + spacing * i``), the moves are the
+  ``3^n - 1`` unit offsets (a diagonal move changes every axis by one spacing, so one step of a
+  box-bounded action), each collision-free as a swept segment, at unit cost. The goal is a
+  Chebyshev ball (a square / cube) of radius ``goal_radius`` around the goal point; the heuristic
+  ``ceil((Chebyshev distance - goal_radius) / spacing)`` is admissible and consistent, and exact
+  in free space. A node counts as a goal only ``1e-9`` inside the radius, so that a plan the lattice
+  calls a success ends inside the goal in the real env too, whatever the float rounding.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+EPSILON = 1e-9
+
+
+class BoxWorld:
+    """Box obstacles inside a box-shaped free region, for a point agent (inflate boxes by its radius first).
+
+    Args:
+        lower, upper: ``(n,)`` corners of the free region.
+        boxes_lower, boxes_upper: ``(B, n)`` corners of the obstacles.
+
+    The slab test runs in plain Python: with a handful of boxes in 2-D or 3-D it is about four
+    times faster than numpy's per-call overhead (measured: 8 moves against 4 boxes in 17 us).
+    """
+
+    def __init__(
+        self, lower: Sequence[float], upper: Sequence[float], boxes_lower: np.ndarray, boxes_upper: np.ndarray
+    ) -> None:
+        self.lower = tuple(float(v) for v in lower)
+        self.upper = tuple(float(v) for v in upper)
+        dimension = len(self.lower)
+        self.boxes = [
+            (tuple(float(v) for v in lo), tuple(float(v) for v in hi))
+            for lo, hi in zip(
+                np.asarray(boxes_lower, dtype=np.float64).reshape(-1, dimension),
+                np.asarray(boxes_upper, dtype=np.float64).reshape(-1, dimension),
+                strict=True,
+            )
+        ]
+
+    def is_free(self, point: Sequence[float]) -> bool:
+        """Whether ``point`` lies in the free region and in no obstacle's interior."""
+        p = [float(v) for v in point]
+        if any(v < lo - EPSILON or v > hi + EPSILON for v, lo, hi in zip(p, self.lower, self.upper, strict=True)):
+            return False
+        return not any(all(lo < v < hi for v, lo, hi in zip(p, blo, bhi, strict=True)) for blo, bhi in self.boxes)
+
+    def fraction(self, start: Sequence[float], delta: Sequence[float]) -> float:
+        """The fraction in [0, 1] of the move ``delta`` from ``start`` that can be made.
+
+        1 means the whole move is free. The fraction is where the segment first reaches an
+        obstacle's interior or the free region's boundary (the point may end on a face).
+        """
+        t = 1.0
+        for sa, da, lo, hi in zip(start, delta, self.lower, self.upper, strict=True):
+            if da > 0:
+                t = min(t, (hi - sa) / da)
+            elif da < 0:
+                t = min(t, (lo - sa) / da)
+        t = max(t, 0.0)
+        for blo, bhi in self.boxes:
+            enter, leave = -math.inf, math.inf
+            for sa, da, lo, hi in zip(start, delta, blo, bhi, strict=True):
+                if da == 0.0:
+                    if not lo < sa < hi:  # never inside this slab: no contact with the box
+                        break
+                    continue
+                t0, t1 = (lo - sa) / da, (hi - sa) / da
+                if t0 > t1:
+                    t0, t1 = t1, t0
+                enter, leave = max(enter, t0), min(leave, t1)
+            else:
+                if enter < leave and leave > 0.0 and enter < 1.0:
+                    t = min(t, max(enter, 0.0))
+        return t
+
+    def move(self, start: Sequence[float], delta: Sequence[float]) -> tuple[float, ...]:
+        """Where a straight move of ``delta`` from ``start`` ends: at the first contact, or at its end."""
+        t = self.fraction(start, delta)
+        if t >= 1.0:
+            return tuple(float(s) + float(d) for s, d in zip(start, delta, strict=True))
+        return tuple(float(s) + t * float(d) for s, d in zip(start, delta, strict=True))
+
+
+def unit_moves(dimension: int) -> np.ndarray:
+    """The ``3^n - 1`` offsets of a lattice node's neighbours, ``(3^n - 1, n)`` ints, in a fixed order."""
+    return np.array([m for m in itertools.product((-1, 0, 1), repeat=dimension) if any(m)], dtype=np.int64)
+
+
+class LatticeProblem:
+    """The lattice search problem of the module docstring (a ``wtp_planner.SearchProblem``).
+
+    Args:
+        world: the obstacles and the free region.
+        anchor: ``(n,)`` position of node ``(0, ..., 0)``, the planning start.
+        spacing: lattice spacing (the step bound per axis).
+        goal: ``(n,)`` goal point; ``goal_radius``: Chebyshev radius of the goal region.
+
+    Actions are the displacements ``spacing * offset`` as tuples of floats.
+    """
+
+    def __init__(
+        self, world: BoxWorld, anchor: Sequence[float], spacing: float, goal: Sequence[float], goal_radius: float
+    ) -> None:
+        self.world = world
+        self.anchor = np.asarray(anchor, dtype=np.float64)
+        self.spacing = float(spacing)
+        self.goal = np.asarray(goal, dtype=np.float64)
+        self.goal_radius = float(goal_radius)
+        self.moves = unit_moves(len(self.anchor))
+        self._anchor = tuple(float(v) for v in self.anchor)
+        self._goal = tuple(float(v) for v in self.goal)
+        self._actions = [tuple(float(v) * self.spacing for v in m) for m in self.moves]
+        self._offsets = [tuple(int(v) for v in m) for m in self.moves]
+
+    def position(self, node: tuple[int, ...]) -> tuple[float, ...]:
+        """The position of a node (computed from the anchor, not by summing moves)."""
+        return tuple(a + self.spacing * i for a, i in zip(self._anchor, node, strict=True))
+
+    def successors(self, node: tuple[int, ...]) -> list[tuple[tuple[float, ...], tuple[int, ...]]]:
+        here = self.position(node)
+        fraction = self.world.fraction
+        return [
+            (action, tuple(a + b for a, b in zip(node, offset, strict=True)))
+            for action, offset in zip(self._actions, self._offsets, strict=True)
+            if fraction(here, action) >= 1.0
+        ]
+
+    def chebyshev(self, node: tuple[int, ...]) -> float:
+        return max(abs(p - g) for p, g in zip(self.position(node), self._goal, strict=True))
+
+    def is_goal(self, node: tuple[int, ...]) -> bool:
+        return self.chebyshev(node) <= self.goal_radius - EPSILON
+
+    def heuristic(self, node: tuple[int, ...]) -> float:
+        return steps_to_goal(self.chebyshev(node) - self.goal_radius, self.spacing)
+
+
+def steps_to_goal(excess: float, spacing: float) -> float:
+    """``ceil(max(0, Chebyshev distance - goal radius) / spacing)``: the free-space step count."""
+    return float(math.ceil(excess / spacing - EPSILON)) if excess > 0 else 0.0

@@ -1,0 +1,270 @@
+"""Navigation: move a point agent through a 2-D arena of box obstacles to a goal.
+
+Why not a packaged env: gymnasium-robotics' PointMaze takes forces (the agent has momentum, so a
+lattice plan would not match its dynamics), observes a 4-vector and has cell walls;
+safety-gymnasium pins an old MuJoCo and Gymnasium. The paper's Navigation needs displacement
+actions and an image of the whole arena, which a numpy arena gives exactly and cheaply (an
+observation costs tens of microseconds; a MuJoCo render would cost milliseconds).
+
+Spec
+----
+* Arena: the unit square. The agent is a disc of radius ``AGENT_RADIUS`` = 0.015; 2-4
+  axis-aligned box obstacles per task. Collision uses the obstacles inflated by the agent's
+  radius and the square shrunk by it (:class:`wtp_sim.lattice.BoxWorld`).
+* Action space: ``Box(-d, d, (2,))``, a displacement ``(dx, dy)`` with ``d = STEP`` = 0.025
+  (the lattice spacing of the planner), clipped per axis. A move that would enter an obstacle or
+  leave the arena stops at the first contact along its segment (the slab test of
+  :meth:`BoxWorld.first_contact`; obstacles are open sets, so the agent may slide along a face).
+* Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` added to each component, then
+  clipped again (the base class's rule for ``Box`` actions). With ``d`` = 0.025 even epsilon = 0.1
+  (standard deviation 0.32) is far larger than a step: most noisy actions become a full step in a
+  random direction.
+* Observation (reactive policy): one camera ``arena``, a ``float32`` image ``(3, 32, 32)`` with
+  channels (obstacles, agent, goal) in {0, 1}: a pixel is an obstacle if its centre lies in a
+  (not inflated) box, agent if its centre is within ``max(AGENT_RADIUS, 1.5 px)`` of the agent,
+  goal if it lies in the goal square. Row = y, column = x.
+* Reward: -1 per step. Termination: the agent is in the goal square, Chebyshev distance at most
+  ``GOAL_RADIUS`` = 0.03 from the goal point. Truncation: 250 steps (the appendix's task horizon
+  is 30 as for Box Push, whose limit is 250: the same rule).
+* Distance feature: ``ceil((Chebyshev distance - GOAL_RADIUS) / d)``, the number of steps in free
+  space (no search); the planner's heuristic.
+* Planning: :class:`wtp_sim.lattice.LatticeProblem` anchored at the current position (spacing
+  ``d``, 8 moves, each collision-free as a swept segment); its actions are env actions.
+* Tasks: 2-4 boxes with sides in [0.08, 0.3] (centres uniform in [0.15, 0.85]), no two closer
+  than ``BOX_CLEARANCE`` (so obstacles stay convex: touching boxes formed U-shaped traps in which
+  depth-limited plans of every horizon oscillated until the time limit); start and goal
+  uniform in the free space, 20 to 32 steps apart in Chebyshev distance, with the straight line
+  between them blocked by an obstacle (so the reactive policy must steer around it), and a
+  lattice path from start to goal of at most 60 steps (breadth-first on the lattice).
+* State: the agent's position ``(x, y)`` (floats); valid when inside the shrunk square and in no
+  inflated obstacle.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from wtp_sim.base import EnvConfig, PlanningProblem, TaskEnv
+from wtp_sim.lattice import BoxWorld, LatticeProblem, steps_to_goal
+
+STEP = 0.025
+AGENT_RADIUS = 0.015
+GOAL_RADIUS = 0.03
+IMAGE = 32
+MIN_STEPS, MAX_STEPS = 20, 32
+MAX_PATH = 60
+BOX_CLEARANCE = 2 * AGENT_RADIUS + STEP
+"""Free gap kept between any two obstacles, so every obstacle is a convex box the agent can pass around."""
+
+Position = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class NavigationTask:
+    """One arena: obstacles as (x0, y0, x1, y1) boxes, the start and the goal point."""
+
+    boxes: tuple[tuple[float, float, float, float], ...]
+    start: Position
+    goal: Position
+    path_length: int
+    """Shortest lattice path from the start to the goal (steps)."""
+
+
+def _world(boxes: Sequence[tuple[float, float, float, float]]) -> BoxWorld:
+    lower = np.array([[b[0], b[1]] for b in boxes]) - AGENT_RADIUS
+    upper = np.array([[b[2], b[3]] for b in boxes]) + AGENT_RADIUS
+    return BoxWorld((AGENT_RADIUS, AGENT_RADIUS), (1 - AGENT_RADIUS, 1 - AGENT_RADIUS), lower, upper)
+
+
+def _pixel_centres() -> tuple[np.ndarray, np.ndarray]:
+    centres = (np.arange(IMAGE) + 0.5) / IMAGE
+    return np.meshgrid(centres, centres, indexing="xy")  # xs[row, col] = x of column, ys = y of row
+
+
+_XS, _YS = _pixel_centres()
+
+
+class NavigationEnv(TaskEnv[Position]):
+    __doc__ = __doc__
+
+    name: ClassVar[str] = "navigation"
+    title: ClassVar[str] = "Navigation"
+    plan_horizons: ClassVar[tuple[int, int, int]] = (5, 10, 15)
+    task_horizon: ClassVar[int] = 30
+    default_max_steps: ClassVar[int] = 250
+    default_timesteps: ClassVar[int] = 60_000
+    distance_scale: ClassVar[float] = 26.0
+    task_fingerprint: ClassVar[str] = "94292ea8c4b95a94"
+    camera_names: ClassVar[tuple[str, ...]] = ("arena",)
+    integer_state: ClassVar[bool] = False
+    state_size: ClassVar[int] = 2
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
+        super().__init__(config, render_mode)
+        self.action_space = gym.spaces.Box(-STEP, STEP, shape=(2,), dtype=np.float64)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(3, IMAGE, IMAGE), dtype=np.float32)
+        self._worlds = [_world(task.boxes) for task in self.tasks]
+        self._static = [self._static_channels(task) for task in self.tasks]
+        self._position: Position = (0.0, 0.0)
+
+    # -- tasks -----------------------------------------------------------------------------
+
+    @classmethod
+    def generate_tasks(cls, rng: np.random.Generator, count: int) -> list[NavigationTask]:
+        tasks: list[NavigationTask] = []
+        while len(tasks) < count:
+            boxes: list[tuple[float, float, float, float]] = []
+            for _ in range(int(rng.integers(2, 5))):
+                w, h = rng.uniform(0.08, 0.3, size=2)
+                cx, cy = rng.uniform(0.15, 0.85, size=2)
+                boxes.append((float(cx - w / 2), float(cy - h / 2), float(cx + w / 2), float(cy + h / 2)))
+            if _too_close(boxes, BOX_CLEARANCE):
+                continue  # boxes touching each other form concave traps
+            world = _world(boxes)
+            sx, sy, gx, gy = (float(v) for v in rng.uniform(0.05, 0.95, size=4))
+            start, goal = (sx, sy), (gx, gy)
+            if not (world.is_free(start) and world.is_free(goal)):
+                continue
+            steps = steps_to_goal(float(np.max(np.abs(np.subtract(start, goal)))) - GOAL_RADIUS, STEP)
+            if not MIN_STEPS <= steps <= MAX_STEPS:
+                continue
+            if world.fraction(start, (goal[0] - start[0], goal[1] - start[1])) >= 1.0:
+                continue  # nothing in the way: not a navigation task
+            length = _lattice_path_length(LatticeProblem(world, start, STEP, goal, GOAL_RADIUS), MAX_PATH)
+            if length is not None:
+                tasks.append(NavigationTask(tuple(boxes), start, goal, length))
+        return tasks
+
+    # -- the real environment ------------------------------------------------------------------
+
+    def _load(self, task: int, variant: int) -> None:
+        self._position = self.tasks[task].start
+
+    def _apply(self, action) -> None:
+        x, y = self._worlds[self.task_index].move(self._position, action)
+        self._position = (x, y)
+
+    @property
+    def state(self) -> Position:
+        return self._position
+
+    def is_success(self) -> bool:
+        return self.is_goal_state(self.task_index, self.variant_index, self.state)
+
+    def distance_to_goal(self) -> float:
+        return self._steps_left(self.task_index, self.state)
+
+    def _steps_left(self, task: int, state: Position) -> float:
+        goal = self.tasks[task].goal
+        return steps_to_goal(max(abs(state[0] - goal[0]), abs(state[1] - goal[1])) - GOAL_RADIUS, STEP)
+
+    # -- models --------------------------------------------------------------------------------
+
+    def transition(self, task: int, variant: int, state: Position, action) -> Position:
+        x, y = self._worlds[task].move(state, action)
+        return (x, y)
+
+    def is_goal_state(self, task: int, variant: int, state: Position) -> bool:
+        goal = self.tasks[task].goal
+        return max(abs(state[0] - goal[0]), abs(state[1] - goal[1])) <= GOAL_RADIUS
+
+    def planning_problem(self, task: int, variant: int, state: Position) -> PlanningProblem:
+        lattice = LatticeProblem(self._worlds[task], state, STEP, self.tasks[task].goal, GOAL_RADIUS)
+
+        def state_of(node: tuple[int, ...]) -> Position:
+            x, y = lattice.position(node)
+            return (x, y)
+
+        return PlanningProblem(lattice, (0, 0), state_of=state_of)
+
+    # -- observations ----------------------------------------------------------------------
+
+    def _static_channels(self, task: NavigationTask) -> np.ndarray:
+        image = np.zeros((3, IMAGE, IMAGE), dtype=np.float32)
+        for x0, y0, x1, y1 in task.boxes:
+            image[0][(_XS > x0) & (_XS < x1) & (_YS > y0) & (_YS < y1)] = 1.0
+        gx, gy = task.goal
+        image[2][(np.abs(_XS - gx) <= GOAL_RADIUS) & (np.abs(_YS - gy) <= GOAL_RADIUS)] = 1.0
+        return image
+
+    def observation_for(self, task: int, variant: int, state: Position) -> np.ndarray:
+        image = self._static[task].copy()
+        radius = max(AGENT_RADIUS, 1.5 / IMAGE)
+        image[1][(_XS - state[0]) ** 2 + (_YS - state[1]) ** 2 <= radius**2] = 1.0
+        return image
+
+    # -- state vectors ---------------------------------------------------------------------------
+
+    def encode_state(self, state: Position) -> list[float]:
+        return [float(state[0]), float(state[1])]
+
+    def decode_state(self, values: list) -> Position:
+        return (float(values[0]), float(values[1]))
+
+    def check_state(self, task: int, variant: int, state: Position) -> None:
+        world = self._worlds[task]
+        if not world.is_free(state):
+            raise ValueError(
+                f"navigation: position {state} is outside the arena [{AGENT_RADIUS}, {1 - AGENT_RADIUS}]^2 or inside "
+                f"an obstacle of task {task}"
+            )
+
+    # -- drawing -----------------------------------------------------------------------------
+
+    def render(self) -> np.ndarray:
+        """RGB image, 4 pixels per observation pixel: obstacles grey, goal green, agent blue."""
+        return _rgb(self.observation())
+
+    def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
+        """The start frame and the agent's positions in its pixels (x right, y down)."""
+        frame = _rgb(self.observation_for(task, variant, self.tasks[task].start))
+        size = frame.shape[0]
+        points = np.array([[s[0] * size, s[1] * size] for s in states], dtype=np.float64).reshape(-1, 2)
+        return frame, points
+
+
+def _rgb(observation: np.ndarray, scale: int = 4) -> np.ndarray:
+    obstacles, agent, goal = (observation[i] > 0.5 for i in range(3))
+    rgb = np.full((*obstacles.shape, 3), 245, dtype=np.uint8)
+    rgb[goal] = (40, 170, 60)
+    rgb[obstacles] = (90, 90, 90)
+    rgb[agent] = (40, 90, 220)
+    return np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
+
+
+def _too_close(boxes: Sequence[tuple[float, float, float, float]], gap: float) -> bool:
+    """Whether any two boxes are closer than ``gap`` (or overlap)."""
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            dx = max(b[0] - a[2], a[0] - b[2], 0.0)
+            dy = max(b[1] - a[3], a[1] - b[3], 0.0)
+            if max(dx, dy) < gap:
+                return True
+    return False
+
+
+def _lattice_path_length(lattice: LatticeProblem, limit: int) -> int | None:
+    """Breadth-first on the lattice from the anchor: the shortest path to the goal if at most ``limit``."""
+    start: tuple[int, ...] = (0, 0)
+    if lattice.is_goal(start):
+        return 0
+    seen = {start}
+    frontier: deque[tuple[int, ...]] = deque([start])
+    for depth in range(1, limit + 1):
+        nxt: deque[tuple[int, ...]] = deque()
+        for node in frontier:
+            for _, child in lattice.successors(node):
+                if child in seen:
+                    continue
+                if lattice.is_goal(child):
+                    return depth
+                seen.add(child)
+                nxt.append(child)
+        frontier = nxt
+    return None

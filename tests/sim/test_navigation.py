@@ -1,0 +1,120 @@
+"""Navigation: the arena's geometry, the lattice planner against dense sampling and free-space optima."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wtp_planner import PlanStatus, plan, plan_from
+from wtp_sim import EnvConfig, make_env
+from wtp_sim.lattice import BoxWorld, LatticeProblem, steps_to_goal
+from wtp_sim.navigation import AGENT_RADIUS, GOAL_RADIUS, STEP
+
+
+def inside_anything(world: BoxWorld, point: np.ndarray) -> bool:
+    """Independent of the slab test: a point strictly inside an obstacle or outside the free region."""
+    if np.any(point < np.asarray(world.lower) - 1e-12) or np.any(point > np.asarray(world.upper) + 1e-12):
+        return True
+    return any(np.all((np.asarray(lo) + 1e-12 < point) & (point < np.asarray(hi) - 1e-12)) for lo, hi in world.boxes)
+
+
+def segment_is_clear(world: BoxWorld, start, delta, samples: int = 200) -> bool:
+    points = np.asarray(start)[None] + np.linspace(0.0, 1.0, samples)[:, None] * np.asarray(delta)[None]
+    return not any(inside_anything(world, p) for p in points)
+
+
+def test_no_planned_move_passes_through_an_obstacle():
+    env = make_env("navigation")
+    rng = np.random.default_rng(0)
+    checked = 0
+    for task in range(len(env.tasks)):
+        env.reset(seed=task, options={"task": task})
+        world = env._worlds[task]
+        for _ in range(3):
+            for horizon in (5, 15, 10_000):
+                result = plan_from(env, task, 0, env.state, horizon)
+                position = np.asarray(env.state)
+                for action in result.actions:
+                    assert segment_is_clear(world, position, action), (task, position, action)
+                    position = position + np.asarray(action)
+                    checked += 1
+            for _ in range(int(rng.integers(1, 6))):
+                env.step(env.random_action())
+    assert checked > 500
+
+
+def test_the_slab_test_agrees_with_dense_sampling():
+    env = make_env("navigation")
+    world = env._worlds[3]
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        start = rng.uniform(0, 1, 2)
+        if not world.is_free(start):
+            continue
+        delta = rng.uniform(-0.2, 0.2, 2)
+        t = world.fraction(start, delta)
+        assert segment_is_clear(world, start, t * delta, samples=100)
+        if t < 1.0:  # just beyond the contact the segment is blocked (or leaves the arena)
+            beyond = start + min(1.0, t + 0.02) * delta
+            assert inside_anything(world, beyond) or not segment_is_clear(
+                world, start, (min(1.0, t + 0.02)) * delta, 400
+            )
+
+
+def test_a_move_into_an_obstacle_stops_on_its_inflated_face_and_may_slide_along_it():
+    env = make_env("navigation")
+    env.reset(seed=0, options={"task": 0})
+    x0, y0, x1, y1 = env.tasks[0].boxes[0]
+    face = x0 - AGENT_RADIUS
+    world = env._worlds[0]
+    y = (y0 + y1) / 2
+    start = (face - 0.01, y)
+    if not world.is_free(start):
+        pytest.skip("another obstacle overlaps this face")
+    end = world.move(start, (STEP, 0.0))
+    assert end[0] == pytest.approx(face, abs=1e-12) and end[1] == y
+    slide = world.move(end, (0.0, STEP / 2))
+    assert slide[0] == end[0] and slide[1] == pytest.approx(y + STEP / 2)
+
+
+def test_in_free_space_the_planner_returns_the_straight_line_lattice_optimum():
+    world = BoxWorld((0.0, 0.0), (1.0, 1.0), np.zeros((0, 2)), np.zeros((0, 2)))
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        start, goal = rng.uniform(0.05, 0.95, 2), rng.uniform(0.05, 0.95, 2)
+        lattice = LatticeProblem(world, start, STEP, goal, GOAL_RADIUS)
+        optimum = steps_to_goal(float(np.max(np.abs(start - goal))) - GOAL_RADIUS, STEP)
+        result = plan(lattice, (0, 0), horizon=200)
+        assert result.reaches_goal and len(result.actions) == optimum
+        end = start + np.sum(result.actions, axis=0)
+        assert np.max(np.abs(end - goal)) <= GOAL_RADIUS
+
+
+def test_an_unreachable_goal_gives_a_failed_plan_not_a_crash():
+    walls = np.array([[0.4, 0.4, 0.45, 0.6], [0.55, 0.4, 0.6, 0.6], [0.4, 0.4, 0.6, 0.45], [0.4, 0.55, 0.6, 0.6]])
+    world = BoxWorld((0.0, 0.0), (1.0, 1.0), walls[:, :2], walls[:, 2:])  # a closed box around (0.5, 0.5)
+    lattice = LatticeProblem(world, (0.1, 0.1), STEP, (0.5, 0.5), 0.01)
+    result = plan(lattice, (0, 0), horizon=10_000, max_expansions=5_000)
+    assert not result.reaches_goal and result.status in (PlanStatus.PARTIAL, PlanStatus.BUDGET)
+
+
+def test_noise_is_gaussian_with_variance_epsilon():
+    env = make_env("navigation", EnvConfig(noise=1e-6))  # standard deviation 0.001: rarely clipped
+    env.reset(seed=4, options={"task": 0})
+    deviations = []
+    for _ in range(400):
+        _, _, terminated, truncated, info = env.step((0.0, 0.0))
+        deviations.append(info["executed_action"])
+        if terminated or truncated:
+            env.reset(options={"task": 0})
+    assert np.std(np.asarray(deviations)) == pytest.approx(1e-3, rel=0.15)
+
+
+def test_observation_shows_obstacles_agent_and_goal():
+    env = make_env("navigation")
+    obs, _ = env.reset(seed=0, options={"task": 2})
+    obstacles, agent, goal = obs
+    assert obstacles.sum() > 10 and 4 <= agent.sum() <= 12 and goal.sum() >= 1
+    x, y = env.state
+    assert agent[int(y * 32), int(x * 32)] == 1.0  # row = y, column = x
+    assert not (obstacles * agent).any()
