@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wtp_planner import PlannerConfig, plan_from
+from wtp_planner import PlannerConfig, PlanStatus, plan_from
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, spec_for, train_behaviour_cloning
 from wtp_sim import TaskEnv
 from wtp_sim.records import Action
@@ -82,7 +82,9 @@ class Expert:
         key = (task, variant, env.state)
         if key not in self._next_action:
             result = plan_from(env, task, variant, env.state, EXPERT_HORIZON, self.config)
-            if not result.reaches_goal or not result.actions:
+            # A blocked plan (the env cannot execute all of it) still starts with an optimal move.
+            usable = result.reaches_goal or result.status is PlanStatus.BLOCKED
+            if not usable or not result.actions:
                 self._next_action[key] = None
                 return None
             self._next_action[key] = result.actions[0]

@@ -59,8 +59,8 @@ def member_forward(net: EnsembleNet, i: int, obs) -> torch.Tensor:
         x = torch.max_pool2d(torch.relu(torch.nn.functional.conv2d(parts["grid"], w, b)), 2).flatten(1)
     else:
         x = torch.cat([parts[n] for n, _ in spec.image_inputs], dim=1)
-        for conv, out in zip(net.convs, spec.conv_channels, strict=True):
-            w, b = conv.weight[out * i : out * (i + 1)], conv.bias[out * i : out * (i + 1)]
+        for conv in net.convs[i]:  # member i's own convolutions
+            w, b = conv.weight.contiguous(), conv.bias
             x = torch.max_pool2d(torch.relu(torch.nn.functional.conv2d(x, w, b, padding=1)), 2)
         x = torch.nn.functional.adaptive_avg_pool2d(x, 8).flatten(1)
         x = torch.cat([x, parts["vector"]], dim=1)

@@ -215,23 +215,39 @@ def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(gr
     assert got == [(e, s, a, u) for e, s, a, u in expected]
 
 
-def test_navigation_nodes_refuse_bad_actions_and_positions(graph, ros_context):
+def start_continuous_nodes(graph, ros_context, env: str):
+    """Sim and planner nodes for ``env``, clients for reset/step/plan, and the reset episode's start."""
     executor, client_node, add = graph
-    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "navigation"})))
-    add(PlannerNode(context=ros_context, parameter_overrides=parameters_from({"env": "navigation"})))
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": env})))
+    add(PlannerNode(context=ros_context, parameter_overrides=parameters_from({"env": env})))
+    clients = [
+        client_node.create_client(kind, topic.name) for kind, topic in [(StepSim, topics.STEP), (Plan, topics.PLAN)]
+    ]
     reset = client_node.create_client(ResetSim, topics.RESET.name)
-    step = client_node.create_client(StepSim, topics.STEP.name)
-    planner = client_node.create_client(Plan, topics.PLAN.name)
     started = call(executor, reset, ResetSim.Request(episode=0, task=0, seed=0))
-    for actions, dim, message in [
-        ([math.nan, 0.0], 2, "2 finite numbers"),
-        ([math.inf, 0.0], 2, "2 finite numbers"),
-        ([0.01], 1, "action_dim 1"),
-        ([0.01, 0.0, 0.02], 2, "not a multiple of 2"),
-    ]:
+    return executor, clients[0], clients[1], started
+
+
+def check_bad_actions_are_refused(executor, step, started, cases) -> None:
+    for actions, dim, message in cases:
         answer = call(executor, step, StepSim.Request(actions=actions, action_dim=dim))
         assert not answer.success and message in answer.message, (actions, answer.message)
         assert list(answer.state.state) == list(started.state.state)
+
+
+def test_navigation_nodes_refuse_bad_actions_and_positions(graph, ros_context):
+    executor, step, planner, started = start_continuous_nodes(graph, ros_context, "navigation")
+    check_bad_actions_are_refused(
+        executor,
+        step,
+        started,
+        [
+            ([math.nan, 0.0], 2, "2 finite numbers"),
+            ([math.inf, 0.0], 2, "2 finite numbers"),
+            ([0.01], 1, "action_dim 1"),
+            ([0.01, 0.0, 0.02], 2, "not a multiple of 2"),
+        ],
+    )
     moved = call(executor, step, StepSim.Request(actions=[0.5, -0.5], action_dim=2))  # clipped to the step bound
     assert moved.success and moved.executed == 1
     env = make_env("navigation")
@@ -244,3 +260,26 @@ def test_navigation_nodes_refuse_bad_actions_and_positions(graph, ros_context):
         assert not answer.success and message in answer.message, answer.message
     good = call(executor, planner, Plan.Request(env="navigation", state=list(moved.state.state), horizon=5))
     assert good.success and good.action_dim == 2 and len(good.actions) == 10
+
+
+def test_fetch_nodes_refuse_bad_joint_actions_and_states_outside_the_limits(graph, ros_context):
+    executor, step, planner, started = start_continuous_nodes(graph, ros_context, "fetch")
+    check_bad_actions_are_refused(
+        executor,
+        step,
+        started,
+        [
+            ([math.nan] + [0.0] * 6, 7, "7 finite numbers"),
+            ([0.0] * 6 + [-math.inf], 7, "7 finite numbers"),
+            ([0.01, 0.02], 2, "action_dim 2"),
+            ([0.0] * 8, 7, "not a multiple of 7"),
+        ],
+    )
+    start = list(started.state.state)
+    beyond = [*start[:3], 2.5, *start[4:]]  # shoulder_lift (state entry 1 after task, variant) beyond 1.518 rad
+    answer = call(executor, planner, Plan.Request(env="fetch", state=beyond, horizon=5))
+    assert not answer.success and "outside the joint limits" in answer.message, answer.message
+    good = call(executor, planner, Plan.Request(env="fetch", state=start, horizon=5))
+    assert good.success and good.action_dim == 7 and len(good.actions) == 35
+    moved = call(executor, step, StepSim.Request(actions=list(good.actions[:7]), action_dim=7))
+    assert moved.success and list(moved.state.state) != start

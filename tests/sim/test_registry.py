@@ -116,7 +116,7 @@ def test_the_planning_model_is_the_env_s_own_step(name):
     """Every successor the planner may take leads, in the real env, to the state the model predicts."""
     env = make_env(name)
     rng = np.random.default_rng(7)
-    checked = 0
+    checked = blocked = attempts = 0
     for episode in range(8):
         env.reset(seed=episode, options={"task": episode % len(env.tasks)})
         for _ in range(20):
@@ -125,7 +125,13 @@ def test_the_planning_model_is_the_env_s_own_step(name):
             assert successors, f"{name}: no successor from {env.state}"
             search_action, node = successors[int(rng.integers(len(successors)))]
             actions = problem.env_actions((search_action,))
-            assert actions is not None and len(actions) == 1
+            attempts += 1
+            assert actions is not None and len(actions) <= 1
+            if not actions:  # only a mapped search (Fetch: IK, arm collisions) may be unable to execute a move
+                assert problem.to_env_actions is not None, (name, search_action)
+                blocked += 1
+                env.step(env.random_action())
+                continue
             _, reward, terminated, _, _ = env.step(actions[0])
             assert reward == -1.0
             expected = problem.env_state(node)
@@ -136,6 +142,7 @@ def test_the_planning_model_is_the_env_s_own_step(name):
             if terminated:
                 break
     assert checked > 0 or not env.discrete
+    assert blocked <= 0.05 * attempts, f"{name}: {blocked} of {attempts} moves could not be executed"
 
 
 @pytest.mark.parametrize("name", ENVS)

@@ -77,6 +77,7 @@ class PlanStatus(enum.Enum):
     PARTIAL = "partial"  # space exhausted before the horizon: fewer actions toward the best node
     BUDGET = "budget"  # max_expansions hit: actions toward the best node found so far
     FAILED = "failed"  # no action improves on the start (dead end, or no successors)
+    BLOCKED = "blocked"  # the env can execute only a prefix of the found actions (wtp_planner.plan_from)
 
 
 @dataclass(frozen=True)

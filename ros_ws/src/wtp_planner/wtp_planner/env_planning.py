@@ -5,7 +5,10 @@ demonstration expert, the oracle) turns an env state into a plan of *env* action
 env for its :class:`~wtp_sim.PlanningProblem` (a grid env's world model, a continuous env's
 lattice anchored at the state), runs :func:`wtp_planner.plan` on it, and maps the found actions
 to env actions (e.g. Cartesian moves to joint actions through inverse kinematics). A mapping that
-fails makes the plan ``FAILED`` with no actions, never a partial plan that looks fine.
+fails (returns None) makes the plan ``FAILED`` with no actions; a mapping that can convert only a
+prefix (Fetch: the inverse kinematics cannot reach a lattice point within one step, or an arm
+link would hit something) makes it ``BLOCKED`` with that prefix, or ``FAILED`` if the prefix is
+empty: never a partial plan that looks fine.
 """
 
 from __future__ import annotations
@@ -44,6 +47,9 @@ def plan_from(
     result = plan(problem.problem, problem.start, horizon, config.max_expansions)
     actions = problem.env_actions(result.actions)
     elapsed = time.perf_counter() - t0
+    if not actions and result.actions:
+        actions = None
     if actions is None:
         return dataclasses.replace(result, actions=(), status=PlanStatus.FAILED, planning_time_s=elapsed)
-    return dataclasses.replace(result, actions=actions, planning_time_s=elapsed)
+    status = PlanStatus.BLOCKED if len(actions) < len(result.actions) else result.status
+    return dataclasses.replace(result, actions=actions, status=status, planning_time_s=elapsed)

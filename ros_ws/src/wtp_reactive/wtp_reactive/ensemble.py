@@ -10,8 +10,11 @@ a = length of a continuous action):
   scaled by the action bound. Several cameras of one size are stacked along the channels into the
   one CNN; a vector part of the observation joins the CNN features before the first FC layer.
 
-The members share no parameters: each layer holds an ``(M, in, out)`` weight stack (and each
-convolution is grouped by member), so all members run in the same kernels.
+The members share no parameters: each fully-connected layer holds an ``(M, in, out)`` weight
+stack, so all members run in the same kernels; the ``image`` convolution is grouped by member.
+The ``image_cont`` convolutions are one small CNN per member, run in turn in the channels-last
+memory layout: on this CPU that trains 2.7 times faster than the grouped convolution
+(benchmarks/bench_offline.py; a grouped convolution's backward pass is slow on CPU).
 
 Heads and uncertainty (the paper's two definitions):
 
@@ -154,6 +157,7 @@ class EnsembleNet(nn.Module):
         m, hidden = spec.members, spec.hidden
         self.conv: nn.Conv2d | None = None
         self.convs: nn.ModuleList | None = None
+        """``image_cont``: per member, its three convolutions."""
         images = spec.image_inputs
         vector_size = sum(shape[0] for name, shape in spec.inputs if name == VECTOR)
         if spec.architecture == "vector":
@@ -166,9 +170,12 @@ class EnsembleNet(nn.Module):
             channels = sum(shape[0] for _, shape in images)
             sizes = [channels, *spec.conv_channels]
             self.convs = nn.ModuleList(
-                nn.Conv2d(m * a, m * b, kernel_size=3, padding=1, groups=m)
-                for a, b in zip(sizes, sizes[1:], strict=False)
+                nn.ModuleList(nn.Conv2d(a, b, kernel_size=3, padding=1) for a, b in zip(sizes, sizes[1:], strict=False))
+                for _ in range(m)
             )
+            for conv in self.convs.modules():
+                if isinstance(conv, nn.Conv2d):
+                    conv.weight.data = conv.weight.data.contiguous(memory_format=torch.channels_last)
             widths = [spec.conv_channels[-1] * 64 + vector_size, 1024, 512, spec.action_dim]
         self.fc = nn.ModuleList(BatchedLinear(m, a, b) for a, b in zip(widths, widths[1:], strict=False))
         if spec.head == "regression":
@@ -200,19 +207,23 @@ class EnsembleNet(nn.Module):
 
     def _cnn(self, images: torch.Tensor, per_member: bool) -> torch.Tensor:
         m = self.spec.members
+        if self.convs is not None:  # image_cont: one CNN per member, channels last
+            features = []
+            for i, member in enumerate(self.convs):
+                assert isinstance(member, nn.ModuleList)
+                x = (images[i] if per_member else images).contiguous(memory_format=torch.channels_last)
+                for conv in member:
+                    x = torch.max_pool2d(torch.relu(conv(x)), 2)
+                features.append(nn.functional.adaptive_avg_pool2d(x, 8).flatten(1))
+            return torch.stack(features)  # (M, B, n)
         if per_member:  # member i's images go to convolution group i
             b = images.shape[1]
             x = images.transpose(0, 1).reshape(b, -1, *images.shape[3:])
         else:
             b = images.shape[0]
             x = images.repeat(1, m, 1, 1)
-        if self.conv is not None:
-            x = torch.max_pool2d(torch.relu(self.conv(x)), 2)
-        else:
-            assert self.convs is not None
-            for conv in self.convs:
-                x = torch.max_pool2d(torch.relu(conv(x)), 2)
-            x = nn.functional.adaptive_avg_pool2d(x, 8)
+        assert self.conv is not None
+        x = torch.max_pool2d(torch.relu(self.conv(x)), 2)
         return x.reshape(b, m, -1).transpose(0, 1)  # (M, B, n)
 
 

@@ -36,6 +36,7 @@ class EnvEntry:
 REGISTRY: dict[str, EnvEntry] = {
     "boxpush": EnvEntry("wtp_sim.boxpush:BoxPushEnv", "wtp/BoxPush-v0"),
     "doorkey": EnvEntry("wtp_sim.doorkey:DoorKeyEnv", "wtp/DoorKey-v0"),
+    "fetch": EnvEntry("wtp_sim.fetch:FetchEnv", "wtp/Fetch-v0"),
     "maze": EnvEntry("wtp_sim.maze:MazeEnv", "wtp/Maze-v0"),
     "navigation": EnvEntry("wtp_sim.navigation:NavigationEnv", "wtp/Navigation-v0"),
 }

@@ -186,13 +186,22 @@ class TaskEnv(gym.Env, Generic[S]):
         return self.observation(), self._info(None, self.is_success())
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        reward, terminated, truncated, info = self.advance(action)
+        return self.observation(), reward, terminated, truncated, info
+
+    def advance(self, action: Any) -> tuple[float, bool, bool, dict[str, Any]]:
+        """:meth:`step` without building the observation: ``(reward, terminated, truncated, info)``.
+
+        What the meta level uses while it executes actions: an observation is needed only at a
+        decision state, and for a camera env (Fetch) building one means rendering.
+        """
         action = self.validate_action(action)
         executed = self._perturb(action) if self.config.noise > 0.0 else action
         self._apply(executed)
         self.steps += 1
         terminated = self.is_success()
         truncated = (not terminated) and self.steps >= self.max_steps
-        return self.observation(), -1.0, terminated, truncated, self._info(executed, terminated)
+        return -1.0, terminated, truncated, self._info(executed, terminated)
 
     def _info(self, executed: Action | None, success: bool) -> dict[str, Any]:
         # Kept cheap: it is built on every world step. The distance feature is not in here

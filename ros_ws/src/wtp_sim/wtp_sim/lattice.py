@@ -12,16 +12,21 @@ Two pieces shared by the continuous environments (Navigation in 2-D, Fetch's gri
   position: nodes are integer offsets ``i`` (position ``anchor + spacing * i``), the moves are the
   ``3^n - 1`` unit offsets (a diagonal move changes every axis by one spacing, so one step of a
   box-bounded action), each collision-free as a swept segment, at unit cost. The goal is a
-  Chebyshev ball (a square / cube) of radius ``goal_radius`` around the goal point; the heuristic
-  ``ceil((Chebyshev distance - goal_radius) / spacing)`` is admissible and consistent, and exact
-  in free space. A node counts as a goal only ``1e-9`` inside the radius, so that a plan the lattice
-  calls a success ends inside the goal in the real env too, whatever the float rounding.
+  ball of radius ``goal_radius`` around the goal point, in the Chebyshev metric (a square / cube:
+  Navigation) or the Euclidean one (a sphere: Fetch's success rule). The heuristic
+  ``ceil((Chebyshev distance - goal_radius) / spacing)`` is admissible and consistent for both
+  (the Chebyshev distance from a node to any point of either ball is at least the node's
+  Chebyshev distance to the centre minus the radius, and one move changes that by at most one
+  spacing), and exact in free space for the Chebyshev ball. A node counts as a goal only ``1e-9``
+  inside the radius, so that a plan the lattice calls a success ends inside the goal in the real
+  env too, whatever the float rounding.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
@@ -41,7 +46,11 @@ class BoxWorld:
     """
 
     def __init__(
-        self, lower: Sequence[float], upper: Sequence[float], boxes_lower: np.ndarray, boxes_upper: np.ndarray
+        self,
+        lower: Sequence[float] | np.ndarray,
+        upper: Sequence[float] | np.ndarray,
+        boxes_lower: np.ndarray,
+        boxes_upper: np.ndarray,
     ) -> None:
         self.lower = tuple(float(v) for v in lower)
         self.upper = tuple(float(v) for v in upper)
@@ -55,7 +64,7 @@ class BoxWorld:
             )
         ]
 
-    def is_free(self, point: Sequence[float]) -> bool:
+    def is_free(self, point: Sequence[float] | np.ndarray) -> bool:
         """Whether ``point`` lies in the free region and in no obstacle's interior."""
         p = [float(v) for v in point]
         if any(v < lo - EPSILON or v > hi + EPSILON for v, lo, hi in zip(p, self.lower, self.upper, strict=True)):
@@ -111,19 +120,27 @@ class LatticeProblem:
         world: the obstacles and the free region.
         anchor: ``(n,)`` position of node ``(0, ..., 0)``, the planning start.
         spacing: lattice spacing (the step bound per axis).
-        goal: ``(n,)`` goal point; ``goal_radius``: Chebyshev radius of the goal region.
+        goal: ``(n,)`` goal point; ``goal_radius``: radius of the goal region.
+        euclidean_goal: the goal region is a Euclidean ball (default: a Chebyshev ball).
 
     Actions are the displacements ``spacing * offset`` as tuples of floats.
     """
 
     def __init__(
-        self, world: BoxWorld, anchor: Sequence[float], spacing: float, goal: Sequence[float], goal_radius: float
+        self,
+        world: BoxWorld,
+        anchor: Sequence[float] | np.ndarray,
+        spacing: float,
+        goal: Sequence[float] | np.ndarray,
+        goal_radius: float,
+        euclidean_goal: bool = False,
     ) -> None:
         self.world = world
         self.anchor = np.asarray(anchor, dtype=np.float64)
         self.spacing = float(spacing)
         self.goal = np.asarray(goal, dtype=np.float64)
         self.goal_radius = float(goal_radius)
+        self.euclidean_goal = bool(euclidean_goal)
         self.moves = unit_moves(len(self.anchor))
         self._anchor = tuple(float(v) for v in self.anchor)
         self._goal = tuple(float(v) for v in self.goal)
@@ -147,7 +164,11 @@ class LatticeProblem:
         return max(abs(p - g) for p, g in zip(self.position(node), self._goal, strict=True))
 
     def is_goal(self, node: tuple[int, ...]) -> bool:
-        return self.chebyshev(node) <= self.goal_radius - EPSILON
+        if self.euclidean_goal:
+            distance = math.dist(self.position(node), self._goal)
+        else:
+            distance = self.chebyshev(node)
+        return distance <= self.goal_radius - EPSILON
 
     def heuristic(self, node: tuple[int, ...]) -> float:
         return steps_to_goal(self.chebyshev(node) - self.goal_radius, self.spacing)
@@ -156,3 +177,36 @@ class LatticeProblem:
 def steps_to_goal(excess: float, spacing: float) -> float:
     """``ceil(max(0, Chebyshev distance - goal radius) / spacing)``: the free-space step count."""
     return float(math.ceil(excess / spacing - EPSILON)) if excess > 0 else 0.0
+
+
+def shortest_path(lattice: LatticeProblem, limit: int) -> list[tuple[float, ...]] | None:
+    """Breadth-first from the anchor: the moves of a shortest path to the goal, if it has at most ``limit`` steps.
+
+    Independent of the planner (task generators use it to keep solvable tasks; ties between
+    shortest paths go to the first generated move).
+    """
+    start: tuple[int, ...] = tuple(0 for _ in lattice.anchor)
+    if lattice.is_goal(start):
+        return []
+    parent: dict[tuple[int, ...], tuple[tuple[int, ...], tuple[float, ...]] | None] = {start: None}
+    frontier: deque[tuple[int, ...]] = deque([start])
+    for _ in range(limit):
+        following: deque[tuple[int, ...]] = deque()
+        for node in frontier:
+            for action, child in lattice.successors(node):
+                if child in parent:
+                    continue
+                parent[child] = (node, action)
+                if lattice.is_goal(child):
+                    return _moves_to(parent, child)
+                following.append(child)
+        frontier = following
+    return None
+
+
+def _moves_to(parent: dict, node: tuple[int, ...]) -> list[tuple[float, ...]]:
+    moves: list[tuple[float, ...]] = []
+    while parent[node] is not None:
+        node, action = parent[node]
+        moves.append(action)
+    return moves[::-1]

@@ -42,7 +42,6 @@ Spec
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
@@ -51,7 +50,7 @@ import gymnasium as gym
 import numpy as np
 
 from wtp_sim.base import EnvConfig, PlanningProblem, TaskEnv
-from wtp_sim.lattice import BoxWorld, LatticeProblem, steps_to_goal
+from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
 
 STEP = 0.025
 AGENT_RADIUS = 0.015
@@ -251,20 +250,5 @@ def _too_close(boxes: Sequence[tuple[float, float, float, float]], gap: float) -
 
 def _lattice_path_length(lattice: LatticeProblem, limit: int) -> int | None:
     """Breadth-first on the lattice from the anchor: the shortest path to the goal if at most ``limit``."""
-    start: tuple[int, ...] = (0, 0)
-    if lattice.is_goal(start):
-        return 0
-    seen = {start}
-    frontier: deque[tuple[int, ...]] = deque([start])
-    for depth in range(1, limit + 1):
-        nxt: deque[tuple[int, ...]] = deque()
-        for node in frontier:
-            for _, child in lattice.successors(node):
-                if child in seen:
-                    continue
-                if lattice.is_goal(child):
-                    return depth
-                seen.add(child)
-                nxt.append(child)
-        frontier = nxt
-    return None
+    path = shortest_path(lattice, limit)
+    return None if path is None else len(path)

@@ -114,7 +114,7 @@ class SimNode(Node):
             return response
         states = []
         for action in actions:
-            _, reward, terminated, truncated, _ = self.env.step(action)
+            reward, terminated, truncated, _ = self.env.advance(action)
             states.append(self._publish_state(reward, terminated, truncated))
             if terminated or truncated:
                 self.done = True

@@ -128,7 +128,7 @@ class MetaEnv(gym.Env):
         rewards: list[float] = []
         terminated = truncated = False
         for action in request.actions:
-            _, reward, terminated, truncated, world_info = self.world.step(action)
+            reward, terminated, truncated, world_info = self.world.advance(action)
             if self.on_world_step is not None:
                 self.on_world_step(self.world, action, world_info["executed_action"], world_info)
             rewards.append(reward)

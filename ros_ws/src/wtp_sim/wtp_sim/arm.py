@@ -1,0 +1,469 @@
+"""The Fetch arm as a kinematic MuJoCo model: the edited FetchReach model, IK, collision checks, cameras.
+
+Gymnasium-Robotics is used only to *locate* its shipped FetchReach model
+(``gymnasium_robotics/envs/assets/fetch/reach.xml``; ``importlib.util.find_spec`` finds it without
+importing the package, which would register every env and print warnings). The model is edited
+in code with ``mujoco.MjSpec``; no XML or mesh is copied into the repository.
+
+Units: metres, radians, the world frame of ``reach.xml`` (z up, table top at z = 0.40).
+A joint configuration ``q`` is ``(7,)`` float64 in the order of :data:`ARM_JOINTS`.
+
+Model edits (:func:`build_spec`)
+--------------------------------
+* The mocap weld is deactivated and the mocap body's geoms hidden (group 3); the stock red
+  ``target0`` site is removed. No actuator is added: the arm is driven *kinematically* (``qpos``
+  written, ``mj_kinematics`` run, ``mj_step`` never called). The planner's world model is then
+  exact (no servo tracking error, nothing settling, no dependence on solver warm starts) and a
+  step costs microseconds instead of the 0.5-0.7 ms of 20 physics substeps. What this gives up
+  is contact dynamics, which the task does not need: obstacles are to be avoided, not pushed, and
+  the env rejects any step that would put an arm link into something (:meth:`FetchArm.step`).
+* Collision bitmasks: arm geoms (shoulder_pan ... wrist_roll links, gripper, fingers) have
+  ``contype 1, conaffinity 0``; static geoms (obstacles, table, the robot's base/torso/head)
+  ``contype 0, conaffinity 1``; the floor neither. MuJoCo then generates only arm-vs-static
+  pairs; arm-arm self-collision is not checked.
+* ``max_boxes`` obstacle slots, one static body with one box geom each, moved and resized in
+  place per task (:meth:`FetchArm.set_task`): one compiled model and one renderer (0.2 s to
+  create) serve every task. Moving a slot also updates ``geom_rbound``, ``geom_aabb`` and the
+  body's BVH node, which MuJoCo computes at compile time (without that, contacts are silently
+  missed).
+* A goal marker (a visual-only magenta sphere site) and two fixed cameras, ``front`` (front-right,
+  elevated) and ``side`` (left side, elevated), 125 degrees apart in azimuth so that the arm never
+  hides the gripper and the goal in both. Offscreen rendering without multisampling
+  (``offsamples = 0``: about half the cost; the images are still good enough for the network,
+  docs/fetch.md), buffer size = the image size.
+
+Pitfalls (measured while building this)
+---------------------------------------
+* ``model.qpos0`` is the kinematic reference of hinge and slide joints: the start posture goes
+  into ``data.qpos``, never into ``qpos0``.
+* ``mj_kinematics`` does not place cameras and lights: :meth:`FetchArm.render` calls
+  ``mj_comPos`` and ``mj_camlight`` first.
+* EGL teardown in ``Renderer.__del__`` at interpreter exit raises; :meth:`FetchArm.close` frees it.
+* ``MUJOCO_GL`` must be set before ``mujoco`` is imported; this module defaults it to ``egl``
+  (headless).
+"""
+
+from __future__ import annotations
+
+import atexit
+import importlib.util
+import logging
+import math
+import os
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)  # "no OpenGL_accelerate": not a problem
+
+import mujoco  # noqa: E402  (after MUJOCO_GL)
+import numpy as np  # noqa: E402
+
+_ARM_LINKS = (
+    "shoulder_pan",
+    "shoulder_lift",
+    "upperarm_roll",
+    "elbow_flex",
+    "forearm_roll",
+    "wrist_flex",
+    "wrist_roll",
+)
+ARM_JOINTS: tuple[str, ...] = tuple(f"robot0:{link}_joint" for link in _ARM_LINKS)
+"""The 7 arm joints, in state order."""
+
+ROLL_RANGE = (-math.pi, math.pi)
+"""Valid range of the three unlimited roll joints (rad): covers every posture the IK uses and keeps states bounded."""
+
+START_Q = (0.0100, -0.8256, -0.0036, 1.4439, 0.0031, 0.9532, 0.0055)
+"""Start (and IK rest) posture, rad: FetchReach-v4's arm after ``reset()``, rounded to 1e-4.
+The grip site is then at about (1.342, 0.749, 0.535) with the gripper pointing down."""
+
+FIXED_QPOS = {
+    "robot0:slide0": 0.405,
+    "robot0:slide1": 0.48,
+    "robot0:slide2": 0.0,
+    "robot0:torso_lift_joint": 0.0013,
+    "robot0:head_tilt_joint": 0.06,
+}
+"""Non-arm joints, frozen at FetchReach-v4's values after a reset (every other joint stays 0)."""
+
+TABLE_TOP_Z = 0.40
+TABLE_X = (1.05, 1.55)
+TABLE_Y = (0.40, 1.10)
+GOAL_MARKER_RADIUS = 0.035
+"""Radius of the drawn goal sphere (visual only): about 20 px per 64x64 view."""
+OBSTACLE_RGBA = (0.85, 0.25, 0.10, 1.0)
+GOAL_RGBA = (0.90, 0.00, 0.90, 1.0)
+_ARM_BODIES = frozenset(f"robot0:{b}_link" for b in (*_ARM_LINKS, "gripper", "r_gripper_finger", "l_gripper_finger"))
+Vector = Sequence[float] | np.ndarray
+"""A joint configuration or a point: a sequence of floats or a numpy array."""
+_PARKED = (0.0, 0.0, -5.0)
+"""Where an unused obstacle slot waits (below the floor, hidden)."""
+
+IK_DAMPING = 0.02
+"""Damped least squares damping (m)."""
+IK_ITERATIONS = 40
+IK_TOLERANCE = 1e-3
+"""An IK solve is ``ok`` when the final position error is at most this (m)."""
+IK_MAX_JOINT_STEP = 0.2
+"""Largest joint change of one IK iteration (rad)."""
+INTERPOLATIONS = 4
+"""Configurations checked strictly between the two ends of a step (joint-space interpolation)."""
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box obstacle standing on the table: footprint centre ``(x, y)``, half sizes ``(hx, hy, hz)``."""
+
+    x: float
+    y: float
+    half: tuple[float, float, float]
+
+    @property
+    def centre(self) -> tuple[float, float, float]:
+        return (self.x, self.y, TABLE_TOP_Z + self.half[2])
+
+    @property
+    def top(self) -> float:
+        return TABLE_TOP_Z + 2 * self.half[2]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A fixed world camera looking from ``pos`` at ``lookat`` with vertical field of view ``fovy`` (degrees)."""
+
+    name: str
+    pos: tuple[float, float, float]
+    lookat: tuple[float, float, float]
+    fovy: float
+
+
+CAMERAS = (
+    Camera("front", pos=(1.85, 0.20, 1.20), lookat=(1.30, 0.75, 0.50), fovy=46.0),
+    Camera("side", pos=(1.45, 1.60, 1.25), lookat=(1.30, 0.75, 0.50), fovy=36.0),
+)
+"""The two views; each frames the workspace x 1.10-1.50, y 0.45-1.05, z 0.40-0.70."""
+
+
+def reach_xml_path() -> Path:
+    """The shipped ``fetch/reach.xml`` of gymnasium-robotics (found without importing the package)."""
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError("gymnasium-robotics is not installed: the fetch env needs its FetchReach model")
+    path = Path(next(iter(spec.submodule_search_locations))) / "envs" / "assets" / "fetch" / "reach.xml"
+    if not path.is_file():
+        raise FileNotFoundError(f"gymnasium-robotics has no FetchReach model at {path}")
+    return path
+
+
+def _look_at_quat(pos: Sequence[float], lookat: Sequence[float]) -> list[float]:
+    """Camera orientation (w, x, y, z): MuJoCo cameras look along their -z axis with +y up."""
+    forward = np.asarray(lookat, float) - np.asarray(pos, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.column_stack([right, up, -forward]).ravel())
+    return [float(v) for v in quat]
+
+
+def build_spec(max_boxes: int, image_size: int, cameras: Sequence[Camera] = CAMERAS) -> mujoco.MjSpec:
+    """The edited FetchReach spec (module docstring), with every obstacle slot parked."""
+    spec = mujoco.MjSpec.from_file(str(reach_xml_path()))
+    for equality in spec.equalities:
+        equality.active = False
+    for site in list(spec.sites):
+        if site.name == "target0":
+            spec.delete(site)
+    for geom in spec.geoms:
+        body = geom.parent.name
+        if body == "robot0:mocap":
+            geom.group = 3
+            geom.contype = geom.conaffinity = 0
+        elif body in _ARM_BODIES:
+            geom.contype, geom.conaffinity = 1, 0
+        elif body.startswith("robot0:") or body == "table0":
+            geom.contype, geom.conaffinity = 0, 1
+        else:  # the floor
+            geom.contype = geom.conaffinity = 0
+    for i in range(max_boxes):
+        body = spec.worldbody.add_body(name=f"obstacle{i}", pos=list(_PARKED))
+        body.add_geom(
+            name=f"obstacle{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.01, 0.01, 0.01],
+            rgba=list(OBSTACLE_RGBA),
+            contype=0,
+            conaffinity=1,
+            group=3,
+        )
+    spec.worldbody.add_site(
+        name="goal",
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[GOAL_MARKER_RADIUS, 0, 0],
+        pos=[1.3, 0.75, 0.5],
+        rgba=list(GOAL_RGBA),
+    )
+    for camera in cameras:
+        spec.worldbody.add_camera(
+            name=f"wtp_{camera.name}",
+            pos=list(camera.pos),
+            quat=_look_at_quat(camera.pos, camera.lookat),
+            fovy=camera.fovy,
+        )
+    spec.visual.quality.offsamples = 0
+    spec.visual.global_.offwidth = spec.visual.global_.offheight = image_size
+    return spec
+
+
+_OPEN_ARMS: weakref.WeakSet[FetchArm] = weakref.WeakSet()
+_EXIT_HOOK = False
+
+
+def _close_renderers() -> None:
+    """Free every renderer before the interpreter tears EGL down (its ``__del__`` would raise)."""
+    for arm in list(_OPEN_ARMS):
+        arm.close()
+
+
+def _track(arm: FetchArm) -> None:
+    """Remember an arm with a renderer; the exit hook is registered after MuJoCo's EGL module (so it runs first)."""
+    global _EXIT_HOOK
+    _OPEN_ARMS.add(arm)
+    if not _EXIT_HOOK:
+        atexit.register(_close_renderers)
+        _EXIT_HOOK = True
+
+
+class FetchArm:
+    """Kinematic access to the edited model: forward and inverse kinematics, the step rule, collisions, images.
+
+    Args:
+        max_boxes: obstacle slots (the most boxes a task has).
+        image_size: side of the square camera images (px).
+        action_bound: ``(7,)`` largest joint change of one step (rad); it also bounds each IK step.
+        grip_step: largest grip-site displacement of one step per Cartesian axis (m).
+
+    Every method that takes ``q`` leaves the shared ``MjData`` at that configuration.
+    """
+
+    def __init__(self, max_boxes: int, image_size: int, action_bound: Sequence[float], grip_step: float) -> None:
+        self.model = build_spec(max_boxes, image_size).compile()
+        self.data = mujoco.MjData(self.model)
+        model = self.model
+        joints = [model.joint(name).id for name in ARM_JOINTS]
+        self.qadr = model.jnt_qposadr[joints].copy()
+        self.dadr = model.jnt_dofadr[joints].copy()
+        low, high = model.jnt_range[joints, 0].copy(), model.jnt_range[joints, 1].copy()
+        unlimited = model.jnt_limited[joints] == 0
+        low[unlimited], high[unlimited] = ROLL_RANGE
+        self.q_low, self.q_high = low, high
+        self.action_bound = np.asarray(action_bound, dtype=np.float64)
+        self.grip_step = float(grip_step)
+        self.rest_q = np.asarray(START_Q, dtype=np.float64)
+        self.grip_id = model.site("robot0:grip").id
+        self.goal_id = model.site("goal").id
+        self.slots = [model.body(f"obstacle{i}").id for i in range(max_boxes)]
+        self.camera_ids = {c.name: model.camera(f"wtp_{c.name}").id for c in CAMERAS}
+        self.image_size = int(image_size)
+        for name, value in FIXED_QPOS.items():
+            self.data.qpos[model.joint(name).qposadr[0]] = value
+        self._jacobian = np.zeros((3, model.nv))
+        self._renderer: mujoco.Renderer | None = None
+        self.set_q(self.rest_q)
+
+    # -- task -----------------------------------------------------------------------------
+
+    def set_task(self, boxes: Sequence[Box], goal: Vector) -> None:
+        """Put the task's boxes into the slots (unused slots parked and hidden) and the goal marker."""
+        model = self.model
+        if len(boxes) > len(self.slots):
+            raise ValueError(f"{len(boxes)} boxes but the arm model has {len(self.slots)} slots")
+        for k, body in enumerate(self.slots):
+            active = k < len(boxes)
+            half = np.asarray(boxes[k].half if active else (0.01, 0.01, 0.01), dtype=np.float64)
+            geom = model.body_geomadr[body]
+            model.body_pos[body] = boxes[k].centre if active else _PARKED
+            model.geom_size[geom] = half
+            model.geom_rbound[geom] = float(np.linalg.norm(half))
+            model.geom_aabb[geom] = model.bvh_aabb[model.body_bvhadr[body]] = np.concatenate([np.zeros(3), half])
+            model.geom_group[geom] = 0 if active else 3
+        model.site_pos[self.goal_id] = goal
+
+    # -- kinematics -----------------------------------------------------------------------
+
+    def set_q(self, q: Vector) -> None:
+        """Write the arm configuration and run forward kinematics."""
+        self.data.qpos[self.qadr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+
+    def grip(self, q: Vector) -> np.ndarray:
+        """Grip-site position ``(3,)`` at ``q``."""
+        self.set_q(q)
+        return self.data.site_xpos[self.grip_id].copy()
+
+    def within_limits(self, q: Vector) -> bool:
+        values = np.asarray(q, dtype=np.float64)
+        return bool(np.all(values >= self.q_low - 1e-12) and np.all(values <= self.q_high + 1e-12))
+
+    def ik(self, q: Vector, target: Vector, bounded: bool = True, pull: bool = True) -> tuple[np.ndarray, float, bool]:
+        """A configuration that puts the grip site at ``target``, starting from ``q``.
+
+        Damped least squares on ``mj_jacSite`` (the 7 arm columns, damping :data:`IK_DAMPING`)
+        plus a pull toward :attr:`rest_q` through the exact null-space projector, iterated until
+        the error is below 1e-5 m and the null-space motion below 1e-6 rad: the answer then
+        depends on the target, not on ``q`` (path independence; the tests hold it to 1e-5 rad).
+        Joint limits by an active set: a joint whose step would cross a limit is put on it and
+        frozen for the iteration while the others are re-solved. With ``bounded`` the limits
+        also include ``q +- action_bound``, so that the answer is one env step away: from a
+        posture off the rest manifold (after reactive steps) the pull then brings the arm back
+        over several steps instead of in one jump; on the manifold it changes nothing. Without
+        ``pull`` the null-space term is off (the smallest-motion solution; for a step whose pulled
+        solution does not fit in the bound).
+
+        Returns:
+            ``(q_new, error_m, ok)``; ``ok`` when the error is at most :data:`IK_TOLERANCE`
+            (otherwise the target is out of reach: ``q_new`` is the closest configuration found).
+        """
+        model, data = self.model, self.data
+        q0 = np.clip(np.asarray(q, dtype=np.float64), self.q_low, self.q_high)
+        low, high = self.q_low, self.q_high
+        if bounded:
+            low, high = np.maximum(low, q0 - self.action_bound), np.minimum(high, q0 + self.action_bound)
+        goal = np.asarray(target, dtype=np.float64)
+        eye7, eye3, lam2 = np.eye(7), np.eye(3), IK_DAMPING**2
+        current = q0.copy()
+        error = math.inf
+        for iteration in range(IK_ITERATIONS + 1):
+            data.qpos[self.qadr] = current
+            mujoco.mj_kinematics(model, data)
+            e = goal - data.site_xpos[self.grip_id]
+            error = float(np.linalg.norm(e))
+            if iteration == IK_ITERATIONS:
+                break
+            mujoco.mj_comPos(model, data)
+            mujoco.mj_jacSite(model, data, self._jacobian, None, self.grip_id)
+            jac0 = self._jacobian[:, self.dadr]
+            free, fixed = np.ones(7, dtype=bool), np.zeros(7)
+            null = np.zeros(7)
+            step = np.zeros(7)
+            for _ in range(4):
+                jac = jac0 * free
+                jjt = jac @ jac.T
+                dq = jac.T @ np.linalg.solve(jjt + lam2 * eye3, e - jac0 @ fixed)
+                pinv = jac.T @ np.linalg.inv(jjt + 1e-12 * eye3)
+                null = (eye7 - pinv @ jac) @ (free * (self.rest_q - current)) if pull else np.zeros(7)
+                step = dq + null + fixed
+                scale = float(np.max(np.abs(step))) / IK_MAX_JOINT_STEP
+                if scale > 1.0:
+                    step = step / scale
+                below, above = current + step < low, current + step > high
+                if not (below | above).any():
+                    break
+                fixed[below], fixed[above] = (low - current)[below], (high - current)[above]
+                free &= ~(below | above)
+            if error < 1e-5 and float(np.max(np.abs(null))) < 1e-6:
+                break
+            current = np.clip(current + step, low, high)
+        return current, error, error <= IK_TOLERANCE
+
+    # -- the step rule ----------------------------------------------------------------------
+
+    def capped(self, q: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """``q + delta`` within the joint limits, scaled down so that the grip moves at most ``grip_step`` per axis.
+
+        A step whose grip displacement exceeds the cap (plus 0.1 mm, so that exact lattice steps
+        with their IK error pass unchanged) is scaled along its own direction by secant steps
+        (at most 4 forward-kinematics calls); it then moves the grip at most about ``grip_step``.
+        """
+        q_new = np.clip(q + delta, self.q_low, self.q_high)
+        start = self.grip(q)
+        scale = 1.0
+        for _ in range(4):
+            moved = float(np.max(np.abs(self.grip(q_new) - start)))
+            if moved <= self.grip_step + 1e-4:
+                break
+            scale *= self.grip_step / moved
+            q_new = np.clip(q + scale * delta, self.q_low, self.q_high)
+        return q_new
+
+    def collides(self, q: Vector) -> bool:
+        """Whether an arm link (gripper and fingers included) penetrates an obstacle, the table or the robot body."""
+        self.set_q(q)
+        mujoco.mj_collision(self.model, self.data)
+        count = self.data.ncon
+        return bool(count and np.any(self.data.contact.dist[:count] < 0.0))
+
+    def sweep_collides(self, q: np.ndarray, q_new: np.ndarray) -> bool:
+        """Whether the end of a step or one of :data:`INTERPOLATIONS` joint-space points before it collides."""
+        if self.collides(q_new):
+            return True
+        for i in range(1, INTERPOLATIONS + 1):
+            if self.collides(q + (q_new - q) * (i / (INTERPOLATIONS + 1))):
+                return True
+        return False
+
+    def step(self, q: Vector, delta: Vector) -> tuple[tuple[float, ...], bool]:
+        """The env's step rule: the configuration after the joint change ``delta`` (already within the bound).
+
+        ``capped`` first; a step that would put an arm link into anything along the way is
+        rejected and the arm stays where it is (the step still costs its time). Returns the new
+        configuration and whether the step was rejected.
+        """
+        start = np.asarray(q, dtype=np.float64)
+        q_new = self.capped(start, np.asarray(delta, dtype=np.float64))
+        if self.sweep_collides(start, q_new):
+            return tuple(float(v) for v in start), True
+        return tuple(float(v) for v in q_new), False
+
+    def contacts(self, q: Vector) -> list[tuple[str, str, float]]:
+        """Penetrating contacts at ``q`` as ``(arm geom, static geom, distance)`` (diagnostics, tests)."""
+        self.set_q(q)
+        mujoco.mj_collision(self.model, self.data)
+        out = []
+        for contact in self.data.contact[: self.data.ncon]:
+            if contact.dist < 0.0:
+                out.append(
+                    (self.model.geom(contact.geom1).name, self.model.geom(contact.geom2).name, float(contact.dist))
+                )
+        return out
+
+    # -- images -------------------------------------------------------------------------------
+
+    def render(self, q: Vector) -> dict[str, np.ndarray]:
+        """One ``(3, H, W)`` uint8 image per camera at ``q`` (the renderer is created on first use)."""
+        self.set_q(q)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            _track(self)
+        images = {}
+        for name, camera in self.camera_ids.items():
+            self._renderer.update_scene(self.data, camera=camera)
+            images[name] = np.ascontiguousarray(self._renderer.render().transpose(2, 0, 1))
+        return images
+
+    def project(self, camera: str, point: Vector) -> tuple[float, float]:
+        """Pixel coordinates ``(x right, y down)`` of a world point in ``camera``'s image (pinhole model)."""
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        cid = self.camera_ids[camera]
+        position = self.data.cam_xpos[cid]
+        rotation = self.data.cam_xmat[cid].reshape(3, 3)  # columns: camera x (right), y (up), z (backward)
+        local = rotation.T @ (np.asarray(point, dtype=np.float64) - position)
+        focal = (self.image_size / 2) / math.tan(math.radians(float(self.model.cam_fovy[cid])) / 2)
+        depth = max(-float(local[2]), 1e-9)
+        return (
+            self.image_size / 2 + focal * float(local[0]) / depth,
+            self.image_size / 2 - focal * float(local[1]) / depth,
+        )
+
+    def close(self) -> None:
+        """Free the GL context (before interpreter exit: EGL teardown in ``__del__`` raises)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
