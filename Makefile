@@ -3,10 +3,10 @@
 PY := .venv/bin/python
 SEEDS ?= 5
 EPISODES ?= 300
-ENVS ?= boxpush,doorkey,maze
+ENVS ?= boxpush,doorkey,fetch,maze,navigation
 OUT ?= results
 
-.PHONY: setup demo test reproduce bench bringup lint typecheck
+.PHONY: setup setup-ray demo test test-ray reproduce experiments bench bringup lint typecheck
 
 setup:
 	@scripts/setup.sh
@@ -27,9 +27,20 @@ test: setup
 	scripts/ros_env.sh $(PY) -m mypy
 	scripts/ros_env.sh $(PY) -m pytest
 
-# The paper's Table 1 and Table 2 rows for the discrete envs (resumable; ~see README for timing).
+# The paper's Table 1 and Table 2, all five envs (resumable; see README for timing).
 reproduce: setup
 	$(PY) -m training reproduce --envs $(ENVS) --seeds $(SEEDS) --episodes $(EPISODES) --out $(OUT)
+
+# The experiments of the paper's section 5 (EXPERIMENT=alpha, ablations, ...; resumable; docs/experiments.md).
+experiments: setup
+	$(PY) -m training experiment run $(or $(EXPERIMENT),ablations) --seeds $(SEEDS) --out $(OUT) $(if $(EXP_ENVS),--envs $(EXP_ENVS),)
+
+# Optional: the Ray executor of the experiment runner, and its test against a local Ray instance.
+setup-ray: setup
+	$(PY) -m pip install -q -r requirements-ray.txt
+
+test-ray: setup-ray
+	scripts/ros_env.sh $(PY) -m pytest tests/training/test_runner.py
 
 bench: setup
 	$(PY) benchmarks/bench_offline.py --reproduction $(OUT)

@@ -1,8 +1,8 @@
-"""Offline speed figures: meta-env steps/s per fixed option, planner throughput and latency per horizon.
+"""Offline speed figures: meta-env steps/s per fixed option, world steps and observations, IK, planner latency.
 
 Usage::
 
-    python benchmarks/bench_offline.py [--envs boxpush,doorkey,maze] [--seconds 5]
+    python benchmarks/bench_offline.py [--envs boxpush,doorkey,fetch,maze,navigation] [--seconds 5]
     python benchmarks/bench_offline.py --reproduction results   # also report the reproduction wall time
 
 The meta-env figures use an untrained (seeded) ensemble: its outputs do not change the cost of a
@@ -78,6 +78,76 @@ def planner_figures(name: str, walks: int = 20, walk_length: int = 10) -> dict[i
     return out
 
 
+def world_figures(name: str, steps: int = 2000) -> dict[str, float]:
+    """World steps per second without and with building the observation, and the observation's own cost."""
+    env = make_env(name)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    actions = [env.random_action() for _ in range(steps)]
+    t0 = time.perf_counter()
+    for action in actions:
+        _, terminated, truncated, _ = env.advance(action)
+        if terminated or truncated:
+            env.reset(seed=int(rng.integers(1 << 30)))
+    without = steps / (time.perf_counter() - t0)
+    timed = min(steps, 300)
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for action in actions[:timed]:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset(seed=int(rng.integers(1 << 30)))
+    with_observation = timed / (time.perf_counter() - t0)
+    times = []
+    for task in range(min(len(env.tasks), 10)):
+        env.reset(seed=task, options={"task": task})
+        for _ in range(10):
+            env.advance(env.random_action())
+            t0 = time.perf_counter()
+            env.observation_for(env.task_index, env.variant_index, env.state)
+            times.append(time.perf_counter() - t0)
+    close = getattr(env, "close", None)
+    if close is not None:
+        close()
+    return {
+        "steps_per_s": without,
+        "steps_per_s_with_observation": with_observation,
+        "observation_p50_ms": 1e3 * float(np.percentile(times, 50)),
+        "observation_p95_ms": 1e3 * float(np.percentile(times, 95)),
+    }
+
+
+def ik_figures(targets: int = 100) -> dict[str, float]:
+    """Fetch's inverse kinematics: cold solves from the start posture and warm 5 cm steps (time and error)."""
+    from wtp_sim.arm import START_Q, FetchArm
+    from wtp_sim.fetch import ACTION_BOUND, MAX_BOXES, STEP, WORKSPACE
+
+    arm = FetchArm(MAX_BOXES, 64, ACTION_BOUND, STEP)
+    rng = np.random.default_rng(0)
+    (x0, y0, z0), (x1, y1, z1) = WORKSPACE
+    cold, warm, errors, failures = [], [], [], 0
+    for _ in range(targets):
+        target = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(z0, z1)])
+        t0 = time.perf_counter()
+        q, error, ok = arm.ik(START_Q, target, bounded=False)
+        cold.append(time.perf_counter() - t0)
+        errors.append(error)
+        failures += int(not ok)
+        step = target + rng.choice([-STEP, 0.0, STEP], size=3)
+        t0 = time.perf_counter()
+        _, error, ok = arm.ik(q, step)
+        warm.append(time.perf_counter() - t0)
+        errors.append(error)
+        failures += int(not ok)
+    return {
+        "cold_p50_ms": 1e3 * float(np.percentile(cold, 50)),
+        "cold_max_ms": 1e3 * float(np.max(cold)),
+        "warm_p50_ms": 1e3 * float(np.percentile(warm, 50)),
+        "max_error_m": float(np.max(errors)),
+        "failures": float(failures),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", default=",".join(env_names()), help="comma-separated env names (default: all)")
@@ -100,6 +170,22 @@ def main() -> None:
             cells.append(f"{meta_steps_per_second(name, option, args.seconds, True):.0f}")
             cells.append(f"{meta_steps_per_second(name, option, args.seconds, False):.0f}")
         print(f"| {name} | " + " | ".join(cells) + " |")
+    print("\n## World steps (random actions) and observations\n")
+    print("| env | steps/s (no observation) | steps/s (with observation) | observation p50 ms | observation p95 ms |")
+    print("|---|---|---|---|---|")
+    for name in envs:
+        w = world_figures(name)
+        print(
+            f"| {name} | {w['steps_per_s']:.0f} | {w['steps_per_s_with_observation']:.0f} | "
+            f"{w['observation_p50_ms']:.3f} | {w['observation_p95_ms']:.3f} |"
+        )
+    if "fetch" in envs:
+        ik = ik_figures()
+        print(
+            f"\nFetch IK (100 workspace targets): cold solve from the start posture p50 {ik['cold_p50_ms']:.2f} ms "
+            f"(max {ik['cold_max_ms']:.2f} ms), warm 5 cm step p50 {ik['warm_p50_ms']:.2f} ms, largest error "
+            f"{ik['max_error_m']:.1e} m, {ik['failures']:.0f} failures"
+        )
     print("\n## Planner (cold, from task starts and random-walk states)\n")
     print("| env | horizon | mean latency ms | p50 ms | p95 ms | p99 ms | nodes expanded / s | mean nodes |")
     print("|---|---|---|---|---|---|---|---|")

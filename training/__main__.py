@@ -1,4 +1,4 @@
-"""Command line: ``python -m training {reproduce,train,evaluate,tables} ...`` (``--help`` on each).
+"""Command line: ``python -m training {reproduce,train,evaluate,tables,runs,experiment} ...`` (``--help`` on each).
 
 Every bad input (unknown env, out-of-range setting, missing or corrupt file) ends with a
 one-line ``error: ...`` naming what was wrong and what is valid, and exit status 2.
@@ -12,6 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
+from training import experiments
 from training.config import ConfigError, ExperimentConfig
 from training.pipeline import (
     ArtefactError,
@@ -26,7 +27,8 @@ from training.pipeline import (
     set_single_thread,
 )
 from training.reproduce import reproduce, write_tables
-from training.stats import table1, table2
+from training.runner import EXECUTORS, StoppedError
+from training.stats import runs_table, table1, table2
 from wtp_meta.arbiter import MetaPolicyFileError, load_meta_policy
 from wtp_meta.mdp import MetaConfigError
 from wtp_meta.recording import EpisodeRecorder, RecordingError
@@ -69,6 +71,13 @@ def _config(args: argparse.Namespace, env: str) -> ExperimentConfig:
     return options.from_arguments(ExperimentConfig, args, env=env)
 
 
+def _add_executor_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--executor", choices=EXECUTORS, default="local", help="local process pool, or a Ray cluster (optional extra)"
+    )
+    parser.add_argument("--address", default=None, help="with --executor ray: the cluster address (default: local)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = options.Parser(prog="python -m training", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=options.Parser)
@@ -79,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     rep.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
     rep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_executor_args(rep)
     rep.add_argument(
         "--record-episodes",
         type=int,
@@ -99,6 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
     tab = sub.add_parser("tables", help="rebuild table1.md and table2.md from the <env>/summary.json files")
     tab.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     tab.add_argument("--envs", type=_env_list, default=None, help="comma-separated env names (default: all found)")
+
+    runs = sub.add_parser("runs", help="one row per run folder of an env (every setting tried): meta vs best fixed")
+    runs.add_argument("--out", type=Path, default=Path("results"), help="results folder")
+    runs.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
+
+    experiments.add_parser(sub)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved meta-policy against the fixed baselines")
     ev.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
@@ -122,7 +138,15 @@ def main(argv: list[str] | None = None) -> int:
             if args.record_episodes < 0:
                 raise ConfigError(f"--record-episodes must be >= 0, got {args.record_episodes}")
             configs = [_config(args, env) for env in args.envs]
-            summaries = reproduce(configs, list(range(args.seeds)), args.out, args.workers, not args.no_progress)
+            summaries = reproduce(
+                configs,
+                list(range(args.seeds)),
+                args.out,
+                args.workers,
+                not args.no_progress,
+                args.executor,
+                args.address,
+            )
             print(table1(summaries))
             print(table2(summaries))
             for cfg in configs:
@@ -141,6 +165,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"artefacts of {cfg.env} seed {args.seed}: {run_dir(args.out, cfg, args.seed)}")
         elif args.command == "tables":
             print(write_tables(args.out, args.envs))
+        elif args.command == "experiment":
+            print(experiments.main(args, _env_list))
+        elif args.command == "runs":
+            paths = sorted((args.out / args.env / "runs").glob("*/summary.json"))
+            if not paths:
+                raise ConfigError(f"no run folder with a summary.json under {args.out / args.env / 'runs'}")
+            print(runs_table([json.loads(p.read_text()) for p in paths]))
         elif args.command == "evaluate":
             set_single_thread()
             cfg = _config(args, args.env)
@@ -166,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except StoppedError:
+        return 130  # the runner said what it kept and discarded
     except KeyboardInterrupt:
         print("interrupted: finished stages are kept; rerun the same command to continue", file=sys.stderr)
         return 130

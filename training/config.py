@@ -67,6 +67,10 @@ class ExperimentConfig:
     """Scale PPO's rewards by a running estimate of the return's standard deviation (SB3 VecNormalize, rewards only)."""
     net_width: int = 64
     """Width of the two hidden layers of the policy and value networks; 64 is SB3's default."""
+    joint_training: bool = False
+    """Keep behaviour-cloning the ensemble on the planner's state-action pairs during PPO (buffer 10,000; every 2,048 steps 3 epochs, batch 64, lr 1e-4)."""
+    worsen: float = 0.0
+    """Degrade the ensemble by Gaussian weight noise of this many weight standard deviations and fine-tune the converged default meta-policy on it for timesteps steps (0: off)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form settings of later experiments (kept in config.json, not in the run tag)."""
 
@@ -87,6 +91,10 @@ class ExperimentConfig:
             raise ConfigError(f"ent_coef must be a number >= 0, got {self.ent_coef!r}")
         if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma <= 1.0):
             raise ConfigError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        if not (isinstance(self.worsen, (int, float)) and 0.0 <= self.worsen <= 10.0):
+            raise ConfigError(f"worsen must be a number in [0, 10] (weight standard deviations), got {self.worsen!r}")
+        if self.worsen > 0.0 and self.joint_training:
+            raise ConfigError("worsen and joint_training are separate experiments: set one of them")
         for name in ("n_steps", "net_width"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 2):
                 raise ConfigError(f"{name} must be an integer >= 2, got {getattr(self, name)!r}")
@@ -157,6 +165,10 @@ class ExperimentConfig:
             parts.append("normrew")
         if self.net_width != 64:
             parts.append(f"w{self.net_width}")
+        if self.joint_training:
+            parts.append("joint")
+        if self.worsen > 0.0:
+            parts.append(f"worsen{self.worsen:g}")
         if self.horizons != env_class(self.env).plan_horizons:
             parts.append("k" + "-".join(map(str, self.horizons or ())))
         default = ExperimentConfig(env=self.env)

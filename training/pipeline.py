@@ -41,8 +41,8 @@ from training.demonstrations import (
 from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, save_meta_policy
 from wtp_meta.atomic import write_json, write_with
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
-from wtp_meta.mdp import MetaEnv
-from wtp_reactive import BCConfig, ReactiveEnsemble, load_ensemble, save_ensemble
+from wtp_meta.mdp import MetaEnv, NoPlanCache
+from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, load_ensemble, save_ensemble
 from wtp_sim import env_class, make_env
 from wtp_sim.records import OPTIONS
 
@@ -161,6 +161,46 @@ def run_dir(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
     return out / cfg.env / "runs" / cfg.run_tag() / f"seed_{seed}"
 
 
+RUN_ENSEMBLE = "ensemble.pt"
+"""A run's own ensemble, when the meta-policy acts with one other than the pretrained (joint training, worsening)."""
+
+
+def run_ensemble_path(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
+    """The ensemble the run's meta-policy acts with."""
+    if cfg.joint_training or cfg.worsen > 0.0:
+        return run_dir(out, cfg, seed) / RUN_ENSEMBLE
+    return ensemble_path(out, cfg, seed)
+
+
+def base_config(cfg: ExperimentConfig) -> ExperimentConfig:
+    """A worsening run's converged starting point: the same settings without worsening, at the env's budget
+    (or at ``extra["base_timesteps"]``, for tests)."""
+    extra = {k: v for k, v in cfg.extra.items() if k != "base_timesteps"}
+    return cfg.replace(worsen=0.0, timesteps=cfg.extra.get("base_timesteps"), extra=extra)
+
+
+def run_ensemble(out: Path, cfg: ExperimentConfig, seed: int, pretrained: ReactiveEnsemble) -> ReactiveEnsemble:
+    """The ensemble the run acts with: the pretrained one, the joint-trained one once saved, or the degraded one."""
+    path = run_ensemble_path(out, cfg, seed)
+    if path == ensemble_path(out, cfg, seed):
+        return pretrained
+    if path.exists():
+        return load_ensemble(path)[0]
+    if cfg.worsen > 0.0:
+        from training.joint import degrade
+
+        net = degrade(pretrained.net, cfg.worsen, seed)
+        save_ensemble(net, path, metadata={"env": cfg.env, "seed": seed, "worsen": cfg.worsen})
+        return ReactiveEnsemble(net)
+    return ReactiveEnsemble(_copy_net(pretrained.net))  # joint training changes its own copy
+
+
+def _copy_net(net: EnsembleNet) -> EnsembleNet:
+    copy = EnsembleNet(net.spec)
+    copy.load_state_dict(net.state_dict())
+    return copy.eval()
+
+
 def make_meta_env(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, **kwargs: Any) -> MetaEnv:
     """The meta-MDP of ``cfg`` around a fresh world env."""
     return MetaEnv(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config(), **kwargs)
@@ -210,7 +250,21 @@ def ensure_meta_policy(
         return load_meta_policy(model_path)
     (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
     assert cfg.timesteps is not None  # resolved by ExperimentConfig
-    env = make_meta_env(cfg, ensemble)
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from training.joint import JointTrainer
+
+    warm_start = None
+    if cfg.worsen > 0.0:  # the converged default policy (trained first if missing) meets a degraded ensemble
+        base = base_config(cfg)
+        warm_start = ensure_meta_policy(out, base, seed, ensemble)
+        ensemble = run_ensemble(out, cfg, seed, ensemble)
+    trainer = None
+    if cfg.joint_training:  # the ensemble changes: nothing may memoise it
+        env = make_meta_env(cfg, ensemble, plan_cache=NoPlanCache(), cache_reactive=False)
+        trainer = JointTrainer(ensemble, env, seed)
+    else:
+        env = make_meta_env(cfg, ensemble)
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
     model = PPO(
@@ -224,9 +278,14 @@ def ensure_meta_policy(
         n_steps=cfg.n_steps,
         policy_kwargs=None if cfg.net_width == 64 else {"net_arch": [cfg.net_width, cfg.net_width]},
     )
+    if warm_start is not None:
+        model.policy.load_state_dict(warm_start.policy.state_dict())
+    callbacks = [curve.callback()] + ([trainer.callback()] if trainer is not None else [])
     t0 = time.perf_counter()
-    model.learn(total_timesteps=cfg.timesteps, callback=curve.callback())
+    model.learn(total_timesteps=cfg.timesteps, callback=CallbackList(callbacks))
     wall = time.perf_counter() - t0
+    if trainer is not None:  # the ensemble as joint training left it: what the policy is evaluated with
+        save_ensemble(ensemble.net, folder / RUN_ENSEMBLE, metadata={"env": cfg.env, "seed": seed, "joint": True})
     model_path = folder / POLICY_FILE
     save_meta_policy(model.policy, model_path, {"env": cfg.env, "seed": seed, "timesteps": cfg.timesteps})
     write_json(
@@ -237,6 +296,7 @@ def ensure_meta_policy(
             "wall_time_s": wall,
             "steps_per_s": cfg.timesteps / wall,
             "plan_cache": {"hits": env.plans.hits, "misses": env.plans.misses},
+            "joint_updates": trainer.updates if trainer is not None else 0,
             "episodes": curve.records,
         },
     )
@@ -260,7 +320,7 @@ def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Pat
     manifest = Manifest(
         env=cfg.env,
         seed=seed,
-        ensemble=os.path.relpath(ensemble_path(out, cfg, seed), folder),
+        ensemble=os.path.relpath(run_ensemble_path(out, cfg, seed), folder),
         meta_policy=os.path.relpath(model_path, folder),
         meta_config=dataclasses.asdict(cfg.meta_config()),
         env_config={"noise": cfg.noise, "id_fraction": cfg.id_fraction},
@@ -274,13 +334,14 @@ def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Pat
 
 
 class _EpisodeLog:
-    """Collects (timestep, episode return, success) of every training episode; reports progress."""
+    """Collects, per training episode, ``[timestep, return, success, reactive %, mean uncertainty]``; reports progress."""
 
     REPORT_EVERY = 1024
 
     def __init__(self, progress: Progress | None = None) -> None:
         self.records: list[list[float]] = []
         self.progress = progress
+        self._uncertainty: list[float] = []
 
     def callback(self):
         from stable_baselines3.common.callbacks import BaseCallback
@@ -290,11 +351,22 @@ class _EpisodeLog:
         class _Callback(BaseCallback):
             def _on_step(self) -> bool:
                 for info in self.locals["infos"]:
+                    decision = info.get("decision")
+                    if decision is not None:
+                        log_ref._uncertainty.append(decision.uncertainty)
                     summary = info.get("episode_summary")
                     if summary is not None:
+                        decisions = max(summary.meta_steps, 1)
                         log_ref.records.append(
-                            [self.num_timesteps, round(summary.episode_return, 3), int(summary.success)]
+                            [
+                                self.num_timesteps,
+                                round(summary.episode_return, 3),
+                                int(summary.success),
+                                round(100.0 * summary.option_counts[0] / decisions, 2),
+                                float(np.mean(log_ref._uncertainty)) if log_ref._uncertainty else 0.0,
+                            ]
                         )
+                        log_ref._uncertainty = []
                 if log_ref.progress is not None and self.num_timesteps % log_ref.REPORT_EVERY == 0:
                     log_ref.progress(log_ref.REPORT_EVERY)
                 return True
@@ -418,9 +490,13 @@ def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | N
     """All stages for one seed; returns the evaluation and the ensemble report."""
     set_single_thread()
     t0 = time.perf_counter()
-    ensemble, report = ensure_ensemble(out, cfg, seed)
-    model = ensure_meta_policy(out, cfg, seed, ensemble, progress)
+    pretrained, report = ensure_ensemble(out, cfg, seed)
+    acting = run_ensemble(out, cfg, seed, pretrained) if cfg.joint_training else pretrained
+    model = ensure_meta_policy(out, cfg, seed, acting, progress)
+    ensemble = run_ensemble(out, cfg, seed, pretrained)
     evaluation = ensure_evaluation(out, cfg, seed, ensemble, model)
+    if cfg.worsen > 0.0:
+        evaluation = _add_worsening_baselines(out, cfg, seed, pretrained, ensemble, evaluation)
     return {
         "env": cfg.env,
         "seed": seed,
@@ -428,6 +504,26 @@ def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | N
         "ensemble": report,
         "wall_time_s": time.perf_counter() - t0,
     }
+
+
+def _add_worsening_baselines(
+    out: Path,
+    cfg: ExperimentConfig,
+    seed: int,
+    pretrained: ReactiveEnsemble,
+    degraded: ReactiveEnsemble,
+    evaluation: dict[str, Any],
+) -> dict[str, Any]:
+    """The converged policy before fine-tuning, with the degraded ensemble (``meta_before``) and the pretrained one."""
+    if "meta_before" in evaluation["methods"]:
+        return evaluation
+    base = load_meta_policy(policy_path(out, base_config(cfg), seed))
+    evaluation["methods"]["meta_before"] = evaluate(make_meta_env(cfg, degraded), greedy(base), cfg.episodes, seed)
+    evaluation["methods"]["meta_undegraded"] = evaluate(
+        make_meta_env(cfg, pretrained), greedy(base), cfg.episodes, seed
+    )
+    write_json(run_dir(out, cfg, seed) / "eval.json", evaluation)
+    return evaluation
 
 
 # -- recordings -------------------------------------------------------------------------------

@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
 import os
 import platform
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +19,7 @@ from tqdm import tqdm
 
 from training.config import ExperimentConfig
 from training.pipeline import ArtefactError, ensure_demonstrations, run_dir, run_seed, set_single_thread
+from training.runner import Job, run_jobs
 from training.stats import gain_share, outlier_seeds, summarise_methods, table1, table2
 from wtp_meta.atomic import write_json, write_text
 from wtp_sim import env_names
@@ -35,7 +34,7 @@ def machine_description() -> str:
     )
 
 
-def _demos_job(out: str, cfg: ExperimentConfig) -> str:
+def _demos_job(out: str, cfg: ExperimentConfig, ticks=None) -> str:
     set_single_thread()
     ensure_demonstrations(Path(out), cfg)
     return cfg.env
@@ -62,6 +61,8 @@ def reproduce(
     out: Path,
     workers: int | None = None,
     progress: bool = True,
+    executor: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run every config for every seed and write ``summary.json`` per config plus the two tables.
 
@@ -76,47 +77,39 @@ def reproduce(
         out: results folder.
         workers: parallel processes (default: the machine's cores; 1 runs in this process).
         progress: show a progress bar (in PPO timesteps over all jobs).
+        executor, address: ``local`` process pool or ``ray`` (:mod:`training.runner`).
 
     Returns:
         The summaries, in the order of ``configs``.
+
+    Raises:
+        training.runner.StoppedError: SIGTERM/SIGINT; finished seeds and stages are kept.
     """
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     workers = max(1, workers or os.cpu_count() or 1)
     total = sum(cfg.timesteps or 0 for cfg in configs) * len(seeds)
-    bar = tqdm(total=total, desc="reproduce", unit="step", unit_scale=True, disable=not progress, dynamic_ncols=True)
     results: dict[tuple[str, int], dict[str, Any]] = {}
     jobs = [(cfg, seed) for cfg in configs for seed in seeds]
-    if workers == 1:
+    if workers == 1 and executor == "local":
+        bar = tqdm(
+            total=total, desc="reproduce", unit="step", unit_scale=True, disable=not progress, dynamic_ncols=True
+        )
         for cfg in configs:
             bar.set_postfix_str(f"{cfg.env}: demonstrations")
             _demos_job(str(out), cfg)
         for cfg, seed in jobs:
             bar.set_postfix_str(f"{cfg.env} seed {seed}")
             results[(cfg.env, seed)] = run_seed(out, cfg, seed, bar.update)
+        bar.close()
     else:
-        context = multiprocessing.get_context("spawn")  # no torch/OpenMP state inherited through fork
-        with context.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            bar.set_postfix_str("demonstrations")
-            for demos in [pool.submit(_demos_job, str(out), cfg) for cfg in configs]:
-                demos.result()
-            queue = manager.Queue()
-            pending: dict[Future, tuple[str, int]] = {
-                pool.submit(_seed_job, str(out), cfg, seed, queue): (cfg.env, seed) for cfg, seed in jobs
-            }
-            finished = 0
-            while pending:
-                done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    label, steps = queue.get()
-                    bar.set_postfix_str(f"{finished}/{len(jobs)} seeds done; training {label}")
-                    bar.update(steps)
-                for future in done:
-                    key = pending.pop(future)
-                    results[key] = future.result()
-                    finished += 1
-                    bar.set_postfix_str(f"{finished}/{len(jobs)} seeds done ({key[0]} seed {key[1]} evaluated)")
-    bar.close()
+        demos = [Job(f"{cfg.env} demonstrations", _demos_job, (str(out), cfg)) for cfg in configs]
+        run_jobs(demos, workers, executor, address, progress=False)
+        seed_jobs = [Job(f"{cfg.env} seed {seed}", _seed_job, (str(out), cfg, seed)) for cfg, seed in jobs]
+        units = ("step", total) if executor == "local" else None
+        done = run_jobs(seed_jobs, workers, executor, address, progress, "reproduce", units=units)
+        for (cfg, seed), job in zip(jobs, seed_jobs, strict=True):
+            results[(cfg.env, seed)] = done[job.label]
     wall = time.perf_counter() - t0
     summaries = [_summarise(out, cfg, seeds, [results[(cfg.env, s)] for s in seeds], wall) for cfg in configs]
     for cfg, summary in zip(configs, summaries, strict=True):

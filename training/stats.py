@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -190,3 +191,29 @@ def _footer(summaries: Sequence[dict[str, Any]], what: str) -> str:
         parts.append(text)
     machine = summaries[0].get("machine", "") if summaries else ""
     return f"{what}\n\n" + "\n".join(f"- {p}" for p in parts) + (f"\n- machine: {machine}" if machine else "")
+
+
+def runs_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """One row per run folder of an env: how a setting changed the meta-policy against the best fixed option."""
+    lines = [
+        "| run | seeds | meta | best fixed | oracle | meta reactive % | meta vs best fixed |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in summaries:
+        methods = s["methods"]
+        best = max(OPTIONS, key=lambda n: methods[n]["mean"])
+        meta, fixed = methods["meta"], methods[best]
+        if meta["ci95"][0] > fixed["ci95"][1]:
+            verdict = "better, CIs apart"
+        elif meta["ci95"][1] < fixed["ci95"][0]:
+            verdict = "worse, CIs apart"
+        else:
+            verdict = "CIs overlap"
+        oracle = methods.get("oracle")
+        lines.append(
+            f"| {Path(s.get('run_dir', '')).name or s['env']} | {len(s['seeds'])} | {_cell(meta['mean'], meta['ci95'], False)} | "
+            f"{best} {_cell(fixed['mean'], fixed['ci95'], False)} | "
+            f"{_cell(oracle['mean'], oracle['ci95'], False) if oracle else 'n/a'} | "
+            f"{meta['option_pct']['reactive']:.1f} | {verdict} |"
+        )
+    return "\n".join(lines)

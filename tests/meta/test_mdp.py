@@ -80,7 +80,7 @@ def test_a_reactive_option_executes_the_reactive_action_once_for_minus_one():
 def test_a_plan_option_charges_alpha_k_then_one_per_executed_step():
     outcome = PlanOutcome((1, 1, 2, 0), 0.001, nodes_expanded=9, status="horizon")
     record, seen = scripted(2, outcome, rewards=(-1.0, -1.0, -1.0, -1.0))
-    assert seen == [RequestPlan(4), ExecuteActions((1, 1, 2, 0))]
+    assert seen == [RequestPlan(4), ExecuteActions((1, 1, 2, 0), planned=True)]
     assert record.cost == -0.5 * 4 - 4 and record.steps_executed == 4 and record.plan is outcome
     assert (record.nodes_expanded, record.plan_status, record.planning_time_s) == (9, "horizon", 0.001)
 

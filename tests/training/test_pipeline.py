@@ -14,6 +14,7 @@ from training.__main__ import main
 from training.config import ConfigError, ExperimentConfig
 from training.reproduce import reproduce
 from training.stats import bold_set, bootstrap_ci, table1, table2
+from wtp_sim import env_names
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {"timesteps": 300, "episodes": 4, "demo_steps": 300, "bc_epochs": 2}
@@ -109,7 +110,7 @@ def test_tables_mark_the_best_and_overlapping_entries(tiny_results):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["reproduce", "--envs", "mars"], "unknown env 'mars'; valid envs: boxpush, doorkey, maze"),
+        (["reproduce", "--envs", "mars"], "unknown env 'mars'; valid envs: " + ", ".join(env_names())),
         (["reproduce", "--alpha", "-1"], "alpha must be a finite number >= 0"),
         (["reproduce", "--horizons", "0,4,6"], "horizons must be three positive integers"),
         (["reproduce", "--id-fraction", "1.5"], "id_fraction must be in [0, 1]"),

@@ -188,7 +188,7 @@ class BoxPushEnv(TaskEnv[BoxState]):
     plan_horizons: ClassVar[tuple[int, int, int]] = (5, 10, 15)
     task_horizon: ClassVar[int] = 30
     default_max_steps: ClassVar[int] = 250
-    default_timesteps: ClassVar[int] = 60_000
+    default_timesteps: ClassVar[int] = 400_000
     distance_scale: ClassVar[float] = 20.0
     task_fingerprint: ClassVar[str] = "eac0ba1fc91614d7"
 

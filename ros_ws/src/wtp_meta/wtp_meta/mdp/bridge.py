@@ -36,6 +36,8 @@ from wtp_sim.records import OPTIONS, Action, PlanOutcome, ReactiveOutput
 
 WorldStepHook = Callable[[TaskEnv, Action, Action, dict[str, Any]], None]
 """``hook(world, action, executed_action, world_info)`` after every world step."""
+PlannedStepHook = Callable[[TaskEnv, Action], None]
+"""``hook(world, action)`` before each world step of a plan (the state the planner chose ``action`` for)."""
 
 
 class MetaEnv(gym.Env):
@@ -50,8 +52,9 @@ class MetaEnv(gym.Env):
         cache_reactive: memoise the reactive policy per state (off while it keeps learning; a
             continuous env is never memoised).
 
-    ``on_world_step``, if set, is called after every world step (recording, visualisation, joint
-    training); it must not change the world.
+    ``on_world_step``, if set, is called after every world step (recording, visualisation);
+    ``before_planned_step`` before each step of a plan (joint training collects the planner's
+    state-action pairs with it). Neither may change the world.
     """
 
     metadata = {"render_modes": []}
@@ -73,6 +76,7 @@ class MetaEnv(gym.Env):
         self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(len(OPTIONS))
         self.on_world_step: WorldStepHook | None = None
+        self.before_planned_step: PlannedStepHook | None = None
         self.episode = 0
         """Number of the current episode: ``reset(options={"episode": n})`` sets it (default 0)."""
         self.reactive_output = ReactiveOutput(0, 0.0)
@@ -128,6 +132,8 @@ class MetaEnv(gym.Env):
         rewards: list[float] = []
         terminated = truncated = False
         for action in request.actions:
+            if request.planned and self.before_planned_step is not None:
+                self.before_planned_step(self.world, action)
             reward, terminated, truncated, world_info = self.world.advance(action)
             if self.on_world_step is not None:
                 self.on_world_step(self.world, action, world_info["executed_action"], world_info)

@@ -57,6 +57,8 @@ class ExecuteActions:
     """Execute these world actions in order, stopping when the episode ends; answered with an Execution."""
 
     actions: tuple[Action, ...]
+    planned: bool = False
+    """The actions are a plan's (not the reactive action, nor a fallback to it)."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,7 @@ def run_option(
             actions = outcome.actions
         else:
             reason = fallback_reason(outcome)
-    execution = yield ExecuteActions(actions)
+    execution = yield ExecuteActions(actions, planned=outcome is not None and bool(outcome.actions))
     assert isinstance(execution, Execution), f"ExecuteActions must be answered with an Execution, got {execution!r}"
     for reward in execution.rewards:
         cost += reward

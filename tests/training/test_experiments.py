@@ -1,0 +1,165 @@
+"""The experiment grids: what they share, what they write, joint training and the worsened ensemble."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from training.config import ConfigError, ExperimentConfig
+from training.experiments import EXPERIMENTS, Experiment, grid, report, run_experiment, table3
+from training.joint import JointTrainer, degrade
+from training.pipeline import make_meta_env, run_dir, run_seed
+from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+from wtp_sim import make_env
+from wtp_sim.records import OPTIONS
+
+TINY = {"timesteps": 512, "episodes": 3, "demo_steps": 300, "bc_epochs": 1}
+
+
+def test_every_experiment_of_the_paper_is_declared_and_picks_up_every_registered_env():
+    assert set(EXPERIMENTS) >= {"ablations", "id_fraction", "alpha", "noise", "joint_training"}
+    assert EXPERIMENTS["id_fraction"].values == (0.25, 0.5, 0.75, 1.0)
+    assert EXPERIMENTS["alpha"].values == (0.1, 0.25, 0.5, 1.0)
+    assert EXPERIMENTS["noise"].values == (0.0, 0.1, 0.2, 0.3)
+    from wtp_sim import env_names
+
+    assert EXPERIMENTS["alpha"].env_list() == env_names()
+
+
+def test_runs_that_differ_in_meta_settings_share_demonstrations_and_ensembles():
+    runs = grid(EXPERIMENTS["alpha"], ["maze"], 2, TINY)
+    assert len(runs) == 8 and len({cfg.run_tag() for cfg, _ in runs}) == 4
+    assert len({cfg.ensemble_tag(seed) for cfg, seed in runs}) == 2  # one per seed, whatever alpha
+    noise = grid(EXPERIMENTS["noise"], ["maze"], 1, TINY)
+    assert len({cfg.demo_tag() for cfg, _ in noise}) == 1
+    id_fraction = grid(EXPERIMENTS["id_fraction"], ["maze"], 1, TINY)
+    assert len({cfg.demo_tag() for cfg, _ in id_fraction}) == 4  # new demonstrations per ID fraction
+    default = grid(EXPERIMENTS["alpha"], ["maze"], 1, {})
+    assert [cfg.is_default() for cfg, _ in default] == [False, False, True, False]  # alpha 0.5 is Table 1's run
+
+
+def synthetic_eval(seed: int, meta_return: float, reactive: float) -> dict:
+    def method(ret: float, pct: dict) -> dict:
+        return {"mean_return": ret, "success_rate": 1.0, "mean_steps": 10.0, "option_pct": pct}
+
+    shares = {"reactive": reactive, "short": 0.0, "medium": 0.0, "long": 100.0 - reactive}
+    methods = {"meta": method(meta_return, shares)}
+    methods.update({o: method(-30.0 - i, {p: 100.0 * (p == o) for p in OPTIONS}) for i, o in enumerate(OPTIONS)})
+    return {"seed": seed, "episodes": 3, "methods": methods}
+
+
+def write_evals(out: Path, experiment: Experiment, env: str, results: dict) -> None:
+    for value, per_seed in results.items():
+        cfg = experiment.config(env, value, TINY)
+        for seed, (ret, reactive) in enumerate(per_seed):
+            folder = run_dir(out, cfg, seed)
+            folder.mkdir(parents=True)
+            (folder / "eval.json").write_text(json.dumps(synthetic_eval(seed, ret, reactive)))
+
+
+def test_a_sweep_report_has_the_documented_layout_and_counts_the_seeds_it_rests_on(tmp_path):
+    experiment = EXPERIMENTS["alpha"]
+    write_evals(tmp_path, experiment, "maze", {0.1: [(-20, 10), (-22, 20)], 0.5: [(-15, 50)]})
+    line = report(experiment, tmp_path, ["maze"], 2, TINY)
+    assert "sweeps/alpha.json" in line and (tmp_path / "figures" / "sweep_alpha.png").stat().st_size > 0
+    data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
+    assert data["parameter"] == "alpha" and data["values"] == [0.1, 0.25, 0.5, 1.0]
+    point = data["envs"]["maze"]["0.1"]
+    assert set(point) >= {"option_pct", "option_pct_ci95", "mean_return", "ci95", "seeds"}
+    assert point["seeds"] == [0, 1] and point["mean_return"] == pytest.approx(-21.0)
+    assert point["option_pct"]["reactive"] == pytest.approx(15.0)
+    assert data["envs"]["maze"]["0.5"]["seeds"] == [0] and "0.25" not in data["envs"]["maze"]
+    assert data["average"]["0.1"]["envs"] == ["maze"]
+    index = (tmp_path / "README.md").read_text()
+    assert "experiment run alpha --seeds 2" in index and "sweeps/alpha.json" in index
+
+
+def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
+    experiment = EXPERIMENTS["ablations"]
+    rows = {"none": [(-20, 50), (-21, 50)], "history": [(-40, 50), (-42, 50)], "distance": [(-20.5, 50), (-21, 50)]}
+    write_evals(tmp_path, experiment, "maze", rows)
+    write_evals(tmp_path, experiment, "boxpush", rows)
+    report(experiment, tmp_path, ["maze", "boxpush"], 2, TINY)
+    data = json.loads((tmp_path / "ablations.json").read_text())
+    assert set(data["envs"]["maze"]) == {"none", "history", "distance"}
+    assert set(data["envs"]["maze"]["none"]) >= {"mean", "ci95", "per_seed_mean", "option_pct"}
+    text = table3(data)
+    average = [line for line in text.splitlines() if line.startswith("| Average")]
+    assert average and "**-20.5**" in average[0] and "-41.0" in average[0] and "**-41.0**" not in average[0]
+    latex = (tmp_path / "table3.tex").read_text()
+    assert "\\toprule" in latex and "\\textbf{-20.5}" in latex
+
+
+def test_unknown_experiment_and_bad_seeds_are_refused():
+    from training.__main__ import main
+
+    assert main(["experiment", "run", "alphaa", "--out", "/nonexistent"]) == 2
+    assert main(["experiment", "run", "alpha", "--seeds", "0"]) == 2
+    with pytest.raises(ConfigError, match="worsen must be"):
+        ExperimentConfig(env="maze", worsen=-1.0)
+
+
+def test_a_tiny_sweep_runs_end_to_end_and_resumes_without_recomputing(tmp_path):
+    experiment = Experiment("alpha", "tiny alpha sweep", "alpha", (0.25, 1.0), envs=("maze",), seeds=1)
+    run_experiment(experiment, tmp_path, overrides=TINY, workers=2, progress=False)
+    data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
+    assert set(data["envs"]["maze"]) == {"0.25", "1.0"}
+    ensembles = list((tmp_path / "maze" / "ensembles").glob("*.pt"))
+    assert len(ensembles) == 1  # both alpha values used the same ensemble
+    stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("eval.json")}
+    run_experiment(experiment, tmp_path, overrides=TINY, workers=2, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("eval.json")} == stamps
+
+
+def test_joint_training_collects_only_planned_pairs_and_changes_the_ensemble():
+    world = make_env("maze")
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
+    cfg = ExperimentConfig(env="maze", joint_training=True)
+    from wtp_meta.mdp import NoPlanCache
+
+    env = make_meta_env(cfg, ensemble, plan_cache=NoPlanCache(), cache_reactive=False)
+    trainer = JointTrainer(ensemble, env, seed=0)
+    env.reset(seed=0)
+    env.step(0)  # reactive: nothing collected
+    assert len(trainer.buffer) == 0
+    for _ in range(40):
+        _, _, terminated, truncated, info = env.step(3)  # long plans
+        if terminated or truncated:
+            env.reset(seed=1)
+    planned = len(trainer.buffer)
+    assert planned >= 64
+    before = [p.detach().clone() for p in ensemble.net.parameters()]
+    assert trainer.update()
+    assert any(not torch.equal(a, b) for a, b in zip(before, ensemble.net.parameters(), strict=True))
+    obs, action = trainer.buffer[0]
+    assert set(obs) == set(world.observation_shapes()) and isinstance(action, int)
+
+
+def test_degrade_is_seeded_and_grows_with_the_level():
+    world = make_env("maze")
+    net = EnsembleNet(spec_for(world.observation_shapes(), world.action_space))
+    a, b = degrade(net, 1.0, seed=3), degrade(net, 1.0, seed=3)
+    assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters(), strict=True))
+
+    def distance(level: float) -> float:
+        other = degrade(net, level, seed=3)
+        with torch.no_grad():
+            return float(sum((x - y).abs().sum() for x, y in zip(net.parameters(), other.parameters(), strict=True)))
+
+    assert 0 < distance(0.5) < distance(2.0)
+
+
+def test_a_worsening_run_fine_tunes_the_converged_policy_and_reports_before_and_after(tmp_path):
+    cfg = ExperimentConfig(env="maze", worsen=1.0, extra={"base_timesteps": 512}, **TINY)
+    result = run_seed(tmp_path, cfg, 0)
+    methods = result["evaluation"]["methods"]
+    assert {"meta", "meta_before", "meta_undegraded"} <= set(methods)
+    assert (run_dir(tmp_path, cfg, 0) / "ensemble.pt").exists()
+    base = cfg.replace(worsen=0.0, timesteps=512, extra={})
+    assert (run_dir(tmp_path, base, 0) / "meta_policy.pt").exists()  # the converged starting point
+    assert np.isfinite(methods["meta"]["mean_return"])
