@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from wtp_meta.arbiter import episode_seed, load_meta_policy
+from wtp_meta.atomic import write_json
 from wtp_meta.bringup import command as bringup
 from wtp_meta.bringup.artefacts import Artefacts, choose_run, untrained_artefacts
 from wtp_meta.bringup.processes import run_processes
@@ -102,7 +103,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--artefacts", type=Path, default=None, help="results folder of 'training reproduce'")
     parser.add_argument("--no-processes", action="store_true", help="skip the multi-process graph")
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write per env {composed_vs_offline, processes_vs_offline, plan_overhead_p50_ms} to FILE",
+    )
     args = parser.parse_args(argv)
+    summary: dict[str, dict[str, float | None]] = {}
     torch.set_num_threads(1)
     domain = 1 + os.getpid() % 100
     os.environ.update(bringup.graph_environment(domain))
@@ -153,6 +162,17 @@ def main(argv: list[str] | None = None) -> int:
             )
             if name.startswith("graph"):
                 rate_rows.append(f"| {env_name} | {name} | {rate:.1f} | {statistics.mean(w['returns']):.2f} |")
+        overheads = [1e3 * (d["round_trip_s"] - d["planning_time_s"]) for d in decisions]
+        processes_way = ways.get("graph (processes)")
+        composed_way = ways["graph (composed)"]
+        summary[env_name] = {
+            "composed_vs_offline": (composed_way["wall_s"] / composed_way["meta_steps"]) / uncached,
+            "processes_vs_offline": (processes_way["wall_s"] / processes_way["meta_steps"]) / uncached
+            if processes_way
+            else None,
+            "plan_overhead_p50_ms": percentile(overheads, 50) if overheads else None,
+            "same_returns": float(agree),
+        }
         for option, horizon in zip(OPTIONS[1:], config.horizons, strict=True):
             rows = [d for d in decisions if d["horizon"] == horizon]
             rt = [1e3 * d["round_trip_s"] for d in rows]
@@ -178,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     print("| env | graph | episodes/min | mean return |")
     print("|---|---|---|---|")
     print("\n".join(rate_rows))
+    if args.json is not None:
+        write_json(args.json, {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "envs": summary})
+        print(f"\nwrote {args.json}")
     return 0
 
 

@@ -19,13 +19,13 @@ from conftest import DOMAIN_ID
 from ros_helpers import offline_episode
 
 from wtp_meta.arbiter import load_meta_policy
+from wtp_meta.bringup import processes
 from wtp_meta.bringup.processes import NODE_MODULES
 from wtp_meta.mdp import MetaConfig
 from wtp_reactive import load_ensemble
 
 ROOT = Path(__file__).resolve().parents[2]
 PROCESS_TIMEOUT_S = 120.0
-MODULES = tuple(NODE_MODULES.values())
 
 
 # -- the real command, several processes ------------------------------------------------------------
@@ -39,18 +39,7 @@ def ros_environment() -> dict[str, str]:
 
 def node_processes(domain_id: int) -> list[int]:
     """Pids of node processes (of this project) running in ``domain_id``."""
-    pids = []
-    for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
-            continue
-        try:
-            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
-            environ = (proc / "environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if any(m in cmdline for m in MODULES) and f"ROS_DOMAIN_ID={domain_id}".encode() in environ:
-            pids.append(int(proc.name))
-    return pids
+    return sorted(processes.node_processes(domain_id))
 
 
 @pytest.mark.ros
@@ -100,3 +89,76 @@ def test_ctrl_c_stops_every_child(artefacts):
     assert not node_processes(domain), "bringup left node processes behind after Ctrl-C"
     text = "".join(lines)
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
+
+
+def start_bringup(files, domain: int, episodes: int, env: dict[str, str]) -> tuple[subprocess.Popen, list[str]]:
+    command = [sys.executable, "-m", "wtp_meta.bringup", "--env", "maze", "--episodes", str(episodes)]
+    command += ["--mode", "processes", "--ensemble", str(files.ensemble), "--meta-policy", str(files.meta_policy)]
+    command += ["--domain-id", str(domain), "--run-timeout", "110"]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+    return proc, lines
+
+
+def wait_for_line(proc: subprocess.Popen, lines: list[str], text: str) -> None:
+    deadline = time.monotonic() + PROCESS_TIMEOUT_S
+    while not any(text in line for line in lines) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert any(text in line for line in lines), "".join(lines)[-3000:]
+
+
+def module_pid(domain: int, module: str) -> int:
+    for pid in node_processes(domain):
+        if module in Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"):
+            return pid
+    raise AssertionError(f"no {module} process in domain {domain}")
+
+
+@pytest.mark.ros
+def test_a_killed_planner_is_respawned_the_run_completes_and_plans_again(artefacts):
+    env = ros_environment()
+    files = artefacts("maze")
+    domain = 100 - DOMAIN_ID % 50 - 2
+    proc, lines = start_bringup(files, domain, 25, env)
+    try:
+        wait_for_line(proc, lines, "episode 1:")
+        os.kill(module_pid(domain, NODE_MODULES["planner"]), signal.SIGKILL)
+        assert proc.wait(timeout=PROCESS_TIMEOUT_S) == 0, "".join(lines)[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    text = "".join(lines)
+    assert "respawning it (1 of 3)" in text, text[-3000:]
+    rows = [
+        line.split("|") for line in text.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()
+    ]
+    assert len(rows) == 25, text[-3000:]
+    header = [h.strip() for h in next(line for line in text.splitlines() if line.startswith("| episode")).split("|")]
+    column = {name: i for i, name in enumerate(header)}
+    last = rows[-1]
+    plans = sum(int(last[column[o]]) for o in ("short", "medium", "long"))
+    assert plans > 0 and int(last[column["fallbacks"]]) == 0, "the respawned planner is not used again"
+    assert all(row[column["complete"]].strip() == "yes" for row in rows)
+    assert not node_processes(domain)
+
+
+@pytest.mark.ros
+def test_a_sigkilled_bringup_leaves_no_node_alive(artefacts):
+    env = ros_environment()
+    files = artefacts("maze")
+    domain = 100 - DOMAIN_ID % 50 - 3
+    proc, lines = start_bringup(files, domain, 1000, env)
+    try:
+        wait_for_line(proc, lines, "episode 0:")
+        assert len(node_processes(domain)) == 4
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 10
+    while node_processes(domain) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not node_processes(domain), "nodes outlived their SIGKILLed supervisor"

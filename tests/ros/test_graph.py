@@ -7,6 +7,7 @@ published MetaDecision and EpisodeSummary messages.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -27,7 +28,8 @@ from wtp_meta.arbiter import load_meta_policy  # noqa: E402
 from wtp_meta.arbiter_node import parameters_from  # noqa: E402
 from wtp_meta.bringup.composed_node import run_composed  # noqa: E402
 from wtp_meta.mdp import MetaConfig  # noqa: E402
-from wtp_msgs.msg import EpisodeSummary, MetaDecision  # noqa: E402
+from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction  # noqa: E402
+from wtp_msgs.srv import ResetSim  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
 from wtp_sim import env_class, env_names, topics  # noqa: E402
@@ -243,3 +245,44 @@ def test_latency_mode_charges_server_planning_time(artefacts, ros_context):
     for record, msg in zip(run.decisions, listener.decisions, strict=True):
         assert abs(seconds(msg.planning_time) - record.planning_time_s) < 1e-9 and msg.cost == record.cost
     check_messages_add_up(listener)
+
+
+class Intruder(Node):
+    """Another client on the graph: a NaN reactive action and a reset without the run's token, mid-run."""
+
+    def __init__(self, context) -> None:
+        super().__init__("test_intruder", context=context)
+        self.action_pub = self.create_publisher(
+            ReactiveAction, topics.REACTIVE_ACTION.name, QoSProfile(**topics.REACTIVE_ACTION.qos.rclpy_kwargs())
+        )
+        self.reset = self.create_client(ResetSim, topics.RESET.name)
+        self.reset_answers: list = []
+        qos = QoSProfile(**topics.DECISION.qos.rclpy_kwargs())
+        self.create_subscription(MetaDecision, topics.DECISION.name, self._on_decision, qos)
+
+    def _on_decision(self, decision: MetaDecision) -> None:
+        if decision.meta_step == 1:  # once, mid-episode
+            self.action_pub.publish(
+                ReactiveAction(episode=decision.episode, step=99, action=[math.nan], uncertainty=0.1)
+            )
+            self.action_pub.publish(ReactiveAction(episode=7, step=0, action=[1.0], uncertainty=0.1))
+            future = self.reset.call_async(ResetSim.Request(episode=0, task=3, seed=1))
+            future.add_done_callback(lambda f: self.reset_answers.append(f.result()))
+
+
+def test_a_nan_reactive_message_and_a_foreign_reset_leave_the_run_unaffected(artefacts, ros_context):
+    files = artefacts("maze")
+    task, seed, actions, offline, _ = pick_episode("maze", files)
+    params = graph_parameters("maze", files, task, seed)
+    params["sim"]["run_token"] = params["arbiter"]["run_token"] = "run-under-test"
+    intruder = Intruder(ros_context)
+    try:
+        run, _ = run_graph(ros_context, params, extra_nodes=[intruder])
+    finally:
+        intruder.destroy_node()
+    (episode,) = run.episodes
+    assert episode.complete and episode.episode_return == offline.episode_return
+    assert [a for d in run.decisions for a in d.actions] == actions
+    assert run.ignored_messages >= 2  # the NaN action and the foreign episode's action
+    assert intruder.reset_answers and not intruder.reset_answers[0].success
+    assert "token" in intruder.reset_answers[0].message

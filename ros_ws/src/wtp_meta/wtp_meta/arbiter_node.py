@@ -35,6 +35,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
@@ -62,7 +63,7 @@ from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import make_env, messages, options, topics
 from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
-from wtp_sim.shutdown import stop_on_signals
+from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
 DRAIN_TIMEOUT_S = 1.0
 """At an episode's end, how long to wait for the observation messages still in flight to be recorded."""
@@ -150,7 +151,7 @@ class ArbiterNode(Node):
                 episodes.append(record)
                 if not record.complete:
                     await self._wait_for_graph(cfg.startup_timeout, f"after episode {episode} was cut short")
-            run = ArbiterRun(episodes, list(self.arbiter.decisions))
+            run = ArbiterRun(episodes, list(self.arbiter.decisions), self.ignored_messages)
             if cfg.summary_path:
                 write_json(cfg.summary_path, run.to_dict())
             self.finished.set_result(run)
@@ -493,9 +494,10 @@ def main(args: list[str] | None = None) -> int:
         except (RuntimeError, ValueError) as exc:  # bad parameter or model file: one clear line
             logger.fatal(str(exc))
             return 2
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin_until_future_complete(node.finished)
+        finished = node.finished
+        spin_until_stopped(executor, stop, lambda: rclpy.ok() and not finished.done())
         if node.finished.done() and node.finished.exception() is not None:
             status = 1
     except ExternalShutdownException:

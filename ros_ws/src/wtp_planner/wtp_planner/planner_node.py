@@ -22,6 +22,7 @@ import time
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -30,7 +31,7 @@ from wtp_planner import PlannerConfig, PlannerInputError, plan_from
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_sim import make_env, messages, options, topics
 from wtp_sim.records import PlanOutcome
-from wtp_sim.shutdown import stop_on_signals
+from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
 
 class PlannerNode(Node):
@@ -88,9 +89,9 @@ def main(args: list[str] | None = None) -> int:
         except ValueError as exc:
             logger.fatal(str(exc))
             return 2
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        spin_until_stopped(executor, stop, rclpy.ok)
     except ExternalShutdownException:
         pass
     except Exception:

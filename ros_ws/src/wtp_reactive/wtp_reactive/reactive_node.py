@@ -22,6 +22,7 @@ import rclpy
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
@@ -32,7 +33,7 @@ from wtp_reactive import ModelFileError, load_ensemble
 from wtp_reactive.assembly import AssembledObservation, ObservationAssembler
 from wtp_reactive.node_config import ReactiveNodeConfig
 from wtp_sim import env_class, messages, options, topics
-from wtp_sim.shutdown import stop_on_signals
+from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
 
 class ReactiveNode(Node):
@@ -124,9 +125,9 @@ def main(args: list[str] | None = None) -> int:
         except (ModelFileError, ValueError) as exc:
             logger.fatal(str(exc))
             return 2
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        spin_until_stopped(executor, stop, rclpy.ok)
     except ExternalShutdownException:
         pass
     except Exception:

@@ -30,6 +30,7 @@ import sys
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
@@ -39,7 +40,7 @@ from wtp_msgs.msg import Observation, WorldState
 from wtp_msgs.srv import ResetSim, StepSim
 from wtp_sim import EnvConfig, make_env, messages, options, topics
 from wtp_sim.node_config import SimNodeConfig
-from wtp_sim.shutdown import stop_on_signals
+from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
 
 class SimNode(Node):
@@ -156,9 +157,9 @@ def main(args: list[str] | None = None) -> int:
         except ValueError as exc:
             logger.fatal(str(exc))
             return 2
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        spin_until_stopped(executor, stop, rclpy.ok)
     except ExternalShutdownException:
         pass
     except Exception:

@@ -195,10 +195,13 @@ class ArbiterRun:
 
     episodes: list[EpisodeRecord]
     decisions: list[DecisionRecord]
+    ignored_messages: int = 0
+    """Incoming messages the arbiter refused as invalid or foreign (the ROS arbiter counts them)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: the episode records and, per decision, what the benchmark and replay need."""
         return {
+            "ignored_messages": self.ignored_messages,
             "episodes": [e.to_dict() for e in self.episodes],
             "decisions": [
                 {

@@ -13,12 +13,14 @@ from typing import Any
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from wtp_meta.arbiter import ArbiterRun
 from wtp_meta.arbiter_node import ArbiterNode, parameters_from
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
+from wtp_sim.shutdown import executor_kind
 from wtp_sim.sim_node import SimNode
 
 NODE_CLASSES: dict[str, Callable[..., Node]] = {
@@ -66,7 +68,7 @@ def run_composed(
         context = Context()
         rclpy.init(context=context, domain_id=domain_id)
     nodes: list[Node] = []
-    executor = SingleThreadedExecutor(context=context)
+    executor = _make_executor(context)
     try:
         for role, cls in NODE_CLASSES.items():
             if role in parameters:
@@ -90,3 +92,10 @@ def run_composed(
         executor.shutdown()
         if own_context:
             rclpy.try_shutdown(context=context)
+
+
+def _make_executor(context: Context) -> Any:
+    """The composed graph's executor (:func:`wtp_sim.shutdown.executor_kind`)."""
+    if executor_kind() == "events":
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)

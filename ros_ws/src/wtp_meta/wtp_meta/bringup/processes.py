@@ -5,7 +5,7 @@ environment). The children:
 
 * start in their own session, so a Ctrl-C at the terminal reaches only the supervisor, which
   then stops each child once (SIGINT, then SIGTERM, then SIGKILL after a grace period);
-* die with the supervisor: each asks the kernel for SIGTERM when its parent dies
+* die with the supervisor: each asks the kernel for SIGKILL when its parent dies
   (``prctl(PR_SET_PDEATHSIG)``), so even a SIGKILLed supervisor leaves no node behind;
 * are respawned when one of the serving nodes (sim, planner, reactive) exits while the run goes
   on, at most ``respawn_limit`` times per node, with a log line each time (the arbiter falls
@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 log = logging.getLogger("wtp_meta.bringup")
@@ -48,8 +49,31 @@ class GraphError(RuntimeError):
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
+    # SIGKILL, not SIGTERM: a supervisor that died without stopping its children has nobody left
+    # to report to, and a node blocked in rcl when the signal arrives (its Python handler cannot
+    # run) once outlived a SIGTERM here. Bags are written atomically: a killed node loses only the
+    # open episode's.
     libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+
+
+def node_processes(domain_id: int) -> dict[int, str]:
+    """Pid -> role of this project's node processes running on ROS domain ``domain_id`` (read from /proc)."""
+    found: dict[int, str] = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmdline = (proc / "cmdline").read_bytes().decode(errors="replace")
+            environ = (proc / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if f"ROS_DOMAIN_ID={domain_id}".encode() not in environ:
+            continue
+        for role, module in NODE_MODULES.items():
+            if f"-m {module} " in f"{cmdline.replace(chr(0), ' ')} ":
+                found[int(proc.name)] = role
+    return found
 
 
 def ros_args(parameters: Mapping[str, Any]) -> list[str]:

@@ -1,0 +1,140 @@
+"""Soak the multi-process graph: N episodes through bringup, each node's memory at warm-up and at the end.
+
+Usage (the ROS environment is needed; a command, not a test)::
+
+    scripts/ros_env.sh .venv/bin/python benchmarks/soak_ros.py --env maze --episodes 1000 [--record]
+        [--artefacts results] [--warm-up 50]
+
+It starts ``python -m wtp_meta.bringup --mode processes`` on a private ROS domain, follows its
+"episode N:" lines, and samples the resident set size (``VmRSS``) of every node process of that
+domain: once ``--warm-up`` episodes have finished and at the last episode. It prints per node the
+RSS at warm-up, at the end and the growth, the episodes per minute after warm-up, and, with
+``--record``, checks every bag with the replay checker (returns recomputed from the bags). A node
+that grows more than ``--limit-mb`` after warm-up makes the exit status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from wtp_meta.bringup.processes import NODE_MODULES, node_processes
+
+ROOT = Path(__file__).resolve().parents[1]
+EPISODE_LINE = re.compile(r"episode \d+: task \d+, return")
+"""The arbiter's log line at the end of every episode."""
+
+
+def node_pids(domain: int) -> dict[str, int]:
+    """Role -> pid of this project's node processes running in ``domain``."""
+    return {role: pid for pid, role in node_processes(domain).items()}
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="maze")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--warm-up", type=int, default=50, help="episodes before the first memory sample")
+    parser.add_argument("--artefacts", type=Path, default=None, help="results folder (default: untrained models)")
+    parser.add_argument("--record", action="store_true", help="record every episode and check the bags at the end")
+    parser.add_argument("--limit-mb", type=float, default=5.0, help="largest acceptable growth after warm-up")
+    args = parser.parse_args(argv)
+    if not 0 < args.warm_up < args.episodes:
+        parser.error("--warm-up must be between 0 and --episodes")
+    domain = 60 + os.getpid() % 40  # away from the tests (1-100 by pid) as far as the valid range allows
+    work = Path(tempfile.mkdtemp(prefix="wtp_soak_"))
+    command = [sys.executable, "-m", "wtp_meta.bringup", "--env", args.env, "--episodes", str(args.episodes)]
+    command += ["--mode", "processes", "--domain-id", str(domain), "--log-level", "info"]  # info: the episode lines
+    command += ["--run-timeout", str(max(600, 3 * args.episodes))]
+    if args.artefacts is not None:
+        command += ["--artefacts", str(args.artefacts)]
+    else:
+        from wtp_meta.bringup.artefacts import untrained_artefacts
+
+        files = untrained_artefacts(work, args.env, seed=3)
+        command += ["--ensemble", str(files.ensemble), "--meta-policy", str(files.meta_policy)]
+    bags = work / "bags"
+    if args.record:
+        command += ["--record-dir", str(bags)]
+    print(f"soak: {' '.join(command[1:])}", flush=True)
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    done = {"episodes": 0}
+    output: list[str] = []
+
+    def follow() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            output.append(line)
+            if EPISODE_LINE.search(line):
+                done["episodes"] += 1
+
+    reader = threading.Thread(target=follow, daemon=True)
+    reader.start()
+    warm: dict[str, float | None] = {}
+    last: dict[str, float | None] = {}
+    warm_time = 0.0
+    try:
+        while proc.poll() is None:
+            pids = node_pids(domain)
+            if not warm and done["episodes"] >= args.warm_up and pids:
+                warm = {role: rss_mb(pid) for role, pid in pids.items()}
+                warm_time = time.monotonic()
+                warm_episodes = done["episodes"]
+            for role, pid in pids.items():  # the last sample of each node while it ran
+                value = rss_mb(pid)
+                if value is not None and done["episodes"] < args.episodes:
+                    last[role] = value
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        proc.terminate()
+    proc.wait()
+    reader.join(timeout=10)
+    end_time = time.monotonic()
+    if proc.returncode != 0:
+        print("".join(output[-40:]))
+        print(f"soak: bringup exited with status {proc.returncode}")
+        return 1
+    print(f"\n{done['episodes']} episodes of {args.env}; memory (VmRSS, MB) per node:\n")
+    print("| node | after warm-up | end | growth |")
+    print("|---|---|---|---|")
+    worst = 0.0
+    for role in NODE_MODULES:
+        a, b = warm.get(role), last.get(role)
+        growth = (b - a) if a is not None and b is not None else float("nan")
+        worst = max(worst, growth if growth == growth else 0.0)
+        print(
+            f"| {role} | {a if a is not None else float('nan'):.1f} | {b if b is not None else float('nan'):.1f} | {growth:+.1f} |"
+        )
+    if warm:
+        rate = 60.0 * (done["episodes"] - warm_episodes) / max(end_time - warm_time, 1e-9)
+        print(f"\nepisodes per minute after warm-up: {rate:.1f}")
+    status = 0 if worst <= args.limit_mb else 1
+    print(
+        f"largest growth after warm-up: {worst:+.1f} MB (limit {args.limit_mb} MB): {'ok' if status == 0 else 'TOO MUCH'}"
+    )
+    if args.record:
+        check = subprocess.run([sys.executable, "-m", "wtp_meta.replay", str(bags)], capture_output=True, text=True)
+        print(check.stdout.strip().splitlines()[-1] if check.stdout.strip() else check.stderr.strip()[-500:])
+        status = status or check.returncode
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
