@@ -2,8 +2,9 @@
 
 ``python -m training experiment run NAME [--envs ...] [--seeds N] [--workers N] [--executor ray --address A]``
 runs one experiment's grid; ``python -m training experiment report NAME`` (also run at the end of
-``run``) aggregates whatever has finished so far; ``python -m training experiment list`` names
-them all. ``NAME`` is one of :data:`EXPERIMENTS`.
+``run``) aggregates whatever has finished so far; ``python -m training experiment estimate NAME
+--seeds 30 --cores 64`` projects its compute from the default runs' stage times;
+``python -m training experiment list`` names them all. ``NAME`` is one of :data:`EXPERIMENTS`.
 
 An experiment is envs x seeds x values of one :class:`~training.config.ExperimentConfig` field;
 every run is ``training.pipeline.run_seed`` of one ``(config, seed)``, so it reuses the stages of
@@ -696,13 +697,76 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
     write_text(out / "README.md", "\n".join(lines) + "\n")
 
 
+# -- projected cost ---------------------------------------------------------------------------------
+
+
+def estimate(
+    experiment: Experiment,
+    out: Path,
+    envs: Sequence[str] | None,
+    seeds: int,
+    cores: int,
+    overrides: dict[str, Any] | None = None,
+) -> str:
+    """The experiment's compute, projected from the stage times of the default runs in ``out/<env>/summary.json``.
+
+    A run costs its PPO time (scaled by its budget against the default one) plus an evaluation;
+    a run whose ensemble is new (a new ID fraction, or a new seed) also costs a behaviour cloning.
+    Runs already finished in ``out`` count as free. Wall time assumes ``cores`` busy workers.
+    """
+    lines = [
+        f"{experiment.name}: {seeds} seeds on {cores} cores, projected from the default runs in {out}",
+        "",
+        "| env | runs | left | core-hours left | wall hours left |",
+        "|---|---|---|---|---|",
+    ]
+    total = 0.0
+    for env in experiment.env_list(envs):
+        path = out / env / "summary.json"
+        if not path.exists():
+            lines.append(f"| {env} | | | no default run in {out} to project from | |")
+            continue
+        summary = json.loads(path.read_text())
+        stages = summary["stage_time_s"]
+        mean = {name: float(np.mean([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
+        default_steps = summary["config"]["timesteps"]
+        runs = grid(experiment, [env], seeds, overrides)
+        seen_ensembles = set()
+        left = 0
+        seconds = 0.0
+        for cfg, seed in runs:
+            if (run_dir(out, cfg, seed) / "eval.json").exists():
+                continue
+            left += 1
+            seconds += mean["ppo"] * (cfg.timesteps or default_steps) / default_steps + mean["evaluation"]
+            if cfg.worsen > 0.0:
+                seconds += mean["evaluation"] * 2 / 5  # the two extra evaluations of the meta-policy
+            key = cfg.ensemble_tag(seed)
+            if key not in seen_ensembles and not ensemble_exists(out, cfg, seed):
+                seconds += mean["behaviour_cloning"]
+            seen_ensembles.add(key)
+        total += seconds
+        lines.append(f"| {env} | {len(runs)} | {left} | {seconds / 3600:.1f} | {seconds / 3600 / cores:.1f} |")
+    lines.append(f"| all | | | {total / 3600:.1f} | {total / 3600 / cores:.1f} |")
+    return "\n".join(lines)
+
+
+STAGES = ("behaviour_cloning", "ppo", "evaluation")
+
+
+def ensemble_exists(out: Path, cfg: ExperimentConfig, seed: int) -> bool:
+    from training.pipeline import ensemble_path
+
+    return ensemble_path(out, cfg, seed).exists()
+
+
 # -- command line ----------------------------------------------------------------------------------
 
 
 def add_parser(sub: Any) -> None:
     """The ``experiment`` subcommand of ``python -m training``."""
     parser = sub.add_parser("experiment", help="the paper's experiments: run a grid, report it, or list them")
-    parser.add_argument("action", choices=("run", "report", "list", "environments"))
+    parser.add_argument("action", choices=("run", "report", "estimate", "list", "environments"))
     parser.add_argument("name", nargs="?", default=None, help=f"one of {', '.join(EXPERIMENTS)}")
     parser.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     parser.add_argument("--envs", default=None, help="comma-separated env names (default: the experiment's)")
@@ -712,6 +776,7 @@ def add_parser(sub: Any) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--executor", choices=EXECUTORS, default="local", help="local process pool or a Ray cluster")
     parser.add_argument("--address", default=None, help="with --executor ray: the cluster address (default: local)")
+    parser.add_argument("--cores", type=int, default=None, help="estimate: cores to project for (default: this machine's)")
 
 
 def command_line_overrides(args: argparse.Namespace, experiment: Experiment) -> dict[str, Any]:
@@ -742,6 +807,9 @@ def main(args: argparse.Namespace, env_list: Any) -> str:
     overrides = command_line_overrides(args, experiment)
     if args.action == "report":
         return report(experiment, args.out, envs, args.seeds, overrides)
+    if args.action == "estimate":
+        cores = args.cores or os.cpu_count() or 1
+        return estimate(experiment, args.out, envs, args.seeds or experiment.seeds, cores, overrides)
     os.environ.setdefault("MUJOCO_GL", "egl")
     return run_experiment(
         experiment,
