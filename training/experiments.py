@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from training.claims import claims
 from training.config import ConfigError, ExperimentConfig
 from training.pipeline import ensure_demonstrations, run_dir, run_seed, set_single_thread
 from training.reproduce import machine_description
@@ -694,6 +695,7 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
             f"{entry['episodes_per_seed']} | {'n/a' if wall is None else f'{wall / 60:.0f} min'} | "
             f"{entry['made']}, {entry['machine']} |"
         )
+    lines += ["", "## The paper's claims, checked on these runs (training/claims.py)", ""] + claims(out)
     write_text(out / "README.md", "\n".join(lines) + "\n")
 
 
@@ -776,7 +778,9 @@ def add_parser(sub: Any) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--executor", choices=EXECUTORS, default="local", help="local process pool or a Ray cluster")
     parser.add_argument("--address", default=None, help="with --executor ray: the cluster address (default: local)")
-    parser.add_argument("--cores", type=int, default=None, help="estimate: cores to project for (default: this machine's)")
+    parser.add_argument(
+        "--cores", type=int, default=None, help="estimate: cores to project for (default: this machine's)"
+    )
 
 
 def command_line_overrides(args: argparse.Namespace, experiment: Experiment) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from training.demonstrations import (
 from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, save_meta_policy
 from wtp_meta.atomic import write_json, write_with
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
-from wtp_meta.mdp import MetaEnv, NoPlanCache
+from wtp_meta.mdp import MetaEnv, NoPlanCache, PlanCache
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, load_ensemble, save_ensemble
 from wtp_sim import env_class, make_env
 from wtp_sim.records import OPTIONS
@@ -448,6 +448,23 @@ def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: 
     }
 
 
+CONTINUOUS_EVALUATION_MEMO = 50_000
+"""Entries of each memo when a continuous env is evaluated (a few MB: plans and reactive outputs)."""
+
+
+def evaluation_caches(cfg: ExperimentConfig) -> dict[str, Any]:
+    """The bridge's memos for a deterministic evaluation of ``cfg`` (``MetaEnv`` arguments).
+
+    An env with integer states memoises by default. A continuous env without noise repeats its
+    episodes exactly (deterministic world, planner, ensemble and policy), so both memos are
+    turned on, bounded; with noise its states never repeat and nothing is memoised. Exact either
+    way: a hit returns what the call would compute (``wtp_meta.mdp.caches``).
+    """
+    if env_class(cfg.env).integer_state or cfg.noise != 0.0:
+        return {}
+    return {"plan_cache": PlanCache(max_entries=CONTINUOUS_EVALUATION_MEMO), "cache_reactive": True}
+
+
 def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:
     """Deterministic evaluation of the meta-policy, the baselines and (noise 0) the oracle for one seed.
 
@@ -464,7 +481,7 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
                 saved["methods"]["oracle"] = oracle_evaluation(cfg, ensemble, tasks)
                 write_json(path, saved)
             return saved
-    env = make_meta_env(cfg, ensemble)
+    env = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))
     t0 = time.perf_counter()
     methods: dict[str, Any] = {}
     methods["meta"] = evaluate(env, greedy(model), cfg.episodes, seed)

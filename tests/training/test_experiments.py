@@ -94,6 +94,28 @@ def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
     assert "\\toprule" in latex and "\\textbf{-20.5}" in latex
 
 
+def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
+    from training.claims import alpha_claim, claims
+
+    rising = {0.1: [(-20, 10)], 0.25: [(-20, 30)], 0.5: [(-20, 50)], 1.0: [(-20, 70)]}
+    write_evals(tmp_path / "up", EXPERIMENTS["alpha"], "maze", rising)
+    report(EXPERIMENTS["alpha"], tmp_path / "up", ["maze"], 1, TINY)
+    line = alpha_claim(tmp_path / "up")
+    assert "**holds**" in line and "0.1: 10.0%" in line and "1.0: 70.0%" in line and "1 seeds" in line
+    falling = {0.1: [(-20, 70)], 0.25: [(-20, 30)], 0.5: [(-20, 50)], 1.0: [(-20, 10)]}
+    write_evals(tmp_path / "down", EXPERIMENTS["alpha"], "maze", falling)
+    report(EXPERIMENTS["alpha"], tmp_path / "down", ["maze"], 1, TINY)
+    assert "**does not hold**" in alpha_claim(tmp_path / "down")
+    ablations = {"none": [(-20, 50)], "history": [(-30, 50)], "uncertainty": [(-25, 50)]}
+    ablations.update({"distance": [(-21, 50)], "previous_action": [(-20, 50)]})
+    write_evals(tmp_path / "abl", EXPERIMENTS["ablations"], "maze", ablations)
+    report(EXPERIMENTS["ablations"], tmp_path / "abl", ["maze"], 1, TINY)
+    lines = claims(tmp_path / "abl")
+    assert any("history or uncertainty" in x and "**holds**" in x and "w/o history +10.00" in x for x in lines)
+    assert any("ID fraction" in x and "not run yet" in x for x in lines)
+    assert "w/o history +10.00" in (tmp_path / "abl" / "README.md").read_text()
+
+
 def test_unknown_experiment_and_bad_seeds_are_refused():
     from training.__main__ import main
 

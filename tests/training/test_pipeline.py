@@ -194,3 +194,28 @@ def test_recheck_replays_the_saved_evaluations_exactly(tiny_results):
     out, _, _ = tiny_results
     rows = recheck(out)
     assert len(rows) == 2 * 5 and all(same for *_, same in rows)
+
+
+@pytest.mark.parametrize("env_name", ["navigation", "fetch"])
+def test_a_continuous_env_is_evaluated_with_memos_that_change_no_return(env_name):
+    import torch
+
+    from training.pipeline import evaluate, evaluation_caches, fixed_option, make_meta_env
+    from wtp_meta.mdp import NoPlanCache
+    from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+    from wtp_sim import make_env
+
+    world = make_env(env_name)
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
+    cfg = ExperimentConfig(env=env_name)
+    memo = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))
+    cold = make_meta_env(cfg, ensemble, plan_cache=NoPlanCache(), cache_reactive=False)
+    for option in (0, 1):  # reactive episodes hit the time limit often; short plans
+        memoised = evaluate(memo, fixed_option(option), 6, seed=0)
+        computed = evaluate(cold, fixed_option(option), 6, seed=0)
+        assert memoised["returns"] == computed["returns"] and memoised["tasks"] == computed["tasks"]
+    again = evaluate(memo, fixed_option(1), 6, seed=0)  # the same episodes again: every plan memoised
+    assert again["returns"] == computed["returns"] and memo.plans.hits > 0
+    assert evaluation_caches(ExperimentConfig(env=env_name, noise=0.1)) == {}  # noisy states never repeat
+    assert evaluation_caches(ExperimentConfig(env="maze")) == {}  # grid envs memoise by default

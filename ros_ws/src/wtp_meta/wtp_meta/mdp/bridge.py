@@ -49,8 +49,10 @@ class MetaEnv(gym.Env):
         config: the meta-MDP settings (None: the env's defaults).
         plan_cache: the planner memo (pass one to share it between envs; None: a PlanCache for an env
             with integer states, no cache for a continuous env, whose states do not repeat).
-        cache_reactive: memoise the reactive policy per state (off while it keeps learning; a
-            continuous env is never memoised).
+        cache_reactive: memoise the reactive policy per state (off while it keeps learning; None:
+            on for an env with integer states, off for a continuous one). A continuous env's states
+            repeat whenever its episodes do (deterministic evaluation without noise), so evaluation
+            turns both memos on there (``training.pipeline.evaluation_caches``).
 
     ``on_world_step``, if set, is called after every world step (recording, visualisation);
     ``before_planned_step`` before each step of a plan (joint training collects the planner's
@@ -65,12 +67,12 @@ class MetaEnv(gym.Env):
         reactive: ReactivePolicy,
         config: MetaConfig | None = None,
         plan_cache: PlanCache | None = None,
-        cache_reactive: bool = True,
+        cache_reactive: bool | None = None,
     ) -> None:
         self.world = world
         self.config = (config or MetaConfig()).resolved(world.name)
-        exact = world.integer_state  # continuous states repeat only at task starts: a memo would only grow
-        self.reactive = ReactiveCache(reactive, enabled=cache_reactive and exact)
+        exact = world.integer_state  # in training, continuous states repeat only at task starts
+        self.reactive = ReactiveCache(reactive, enabled=exact if cache_reactive is None else cache_reactive)
         self.plans = plan_cache if plan_cache is not None else (PlanCache() if exact else NoPlanCache())
         self.builder = MetaObservationBuilder(self.config, self.reactive.uncertainty_scale, world.distance_scale)
         self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)

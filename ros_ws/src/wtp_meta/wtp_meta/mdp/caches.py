@@ -2,13 +2,14 @@
 
 Both are keyed on the exact world state ``(task, variant, state)``: with the world, the planner
 and the ensemble deterministic, a repeated state gets the same plan and the same reactive output,
-so memoising changes no result, only speed (``docs/design.md``). For a continuous env a state
-repeats only at the task starts, so the caches there save little; they are exact all the same.
-The reactive cache must be off while the ensemble keeps learning (joint training). For a
-continuous env (Navigation, Fetch) the bridge uses no cache at all (``MetaEnv``): its states repeat
-only at the 20 task starts, so a memo would grow by one entry per meta-step for a hit rate of a
-few percent; every plan decision then searches (about 1 ms for a Navigation plan here) and every
-decision state runs the ensemble.
+so memoising changes no result, only speed (``docs/design.md``). The reactive cache must be
+off while the ensemble keeps learning (joint training). In training a continuous env's
+(Navigation, Fetch) states repeat only at the 20 task starts, so there the bridge memoises
+nothing by default (``MetaEnv``): a memo would grow by one entry per meta-step for a hit rate of
+a few percent. A deterministic evaluation without noise repeats whole episodes (every episode of
+a task is the same), so evaluation memoises continuous envs too, with a bounded cache
+(``training.pipeline.evaluation_caches``): the same returns, a fraction of the searches and
+renders.
 """
 
 from __future__ import annotations
