@@ -219,3 +219,18 @@ def test_a_continuous_env_is_evaluated_with_memos_that_change_no_return(env_name
     assert again["returns"] == computed["returns"] and memo.plans.hits > 0
     assert evaluation_caches(ExperimentConfig(env=env_name, noise=0.1)) == {}  # noisy states never repeat
     assert evaluation_caches(ExperimentConfig(env="maze")) == {}  # grid envs memoise by default
+
+
+def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(tiny_results, tmp_path, capsys):
+    from training.policy_report import main as report_main
+
+    out, cfg, _ = tiny_results
+    run = out / "maze" / "runs" / cfg.run_tag() / "seed_0"
+    assert report_main(["--run", str(run), "--episodes", "4"]) == 0
+    text = capsys.readouterr().out
+    rows = [line for line in text.splitlines() if line.startswith("| greedy") or line.startswith("| sampled")]
+    assert len(rows) == 2 and all(len(r.split("|")) == 9 for r in rows)
+    saved = json.loads((run / "eval.json").read_text())["methods"]["meta"]["mean_return"]
+    assert float(rows[0].split("|")[2]) == pytest.approx(saved, abs=0.005)  # greedy = the saved evaluation
+    assert "reaches the goal in every episode" in text or "hit the" in text
+    assert report_main(["--run", str(tmp_path)]) == 2 and "config.json not found" in capsys.readouterr().err

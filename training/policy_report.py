@@ -1,0 +1,128 @@
+"""How a trained meta-policy fails: greedy against sampled choices, and where the greedy one gets stuck.
+
+``python -m training.policy_report --env navigation --run results/navigation/runs/<tag>/seed_0
+[--episodes 300]`` plays the run's evaluation episodes (``episode_seed(seed, i)``, as ``reproduce``)
+twice with the run's ensemble and meta-policy: choosing the most probable option (the paper's
+deterministic evaluation, what Table 1 reports) and sampling the option from the policy's
+distribution (seeded; what PPO trained on). For every task on which the greedy policy times out
+it prints how many episodes did, whether the meta-observation stopped changing (the same
+meta-observation for the last 10 decisions: a loop that a deterministic policy cannot leave) and
+the policy's option probabilities there.
+
+This is a diagnostic, not an evaluation: Table 1 stays the greedy one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from training.config import ExperimentConfig
+from training.pipeline import ensemble_path, evaluate, evaluation_caches, make_meta_env, set_single_thread
+from wtp_meta.arbiter import episode_seed, load_meta_policy
+from wtp_reactive import load_ensemble
+from wtp_sim.records import OPTIONS
+
+STUCK_WINDOW = 10
+
+
+def option_probabilities(model: Any, observation: np.ndarray) -> np.ndarray:
+    """The meta-policy's distribution over the options at ``observation``."""
+    with torch.no_grad():
+        tensor, _ = model.policy.obs_to_tensor(observation)
+        probabilities = model.policy.get_distribution(tensor).distribution.probs[0].numpy().astype(float)
+    return probabilities / probabilities.sum()  # float32 probabilities, renormalised in float64
+
+
+def sampled(model: Any, seed: int) -> Callable[[np.ndarray], int]:
+    rng = np.random.default_rng(seed)
+    return lambda observation: int(rng.choice(len(OPTIONS), p=option_probabilities(model, observation)))
+
+
+def greedy_failures(env: Any, model: Any, episodes: int, seed: int, limit: float) -> dict[int, dict[str, Any]]:
+    """Per task: greedy episodes that time out, whether they loop, the probabilities at their last decision."""
+    found: dict[int, dict[str, Any]] = {}
+    for episode in range(episodes):
+        observation, info = env.reset(seed=episode_seed(seed, episode), options={"episode": episode})
+        task, history = info["task"], []
+        while True:
+            probabilities = option_probabilities(model, observation)
+            history.append(observation.copy())
+            observation, _, terminated, truncated, info = env.step(int(np.argmax(probabilities)))
+            if terminated or truncated:
+                break
+        summary = info["episode_summary"]
+        if summary.success or summary.steps < limit:
+            continue
+        tail = history[-STUCK_WINDOW:]
+        entry = found.setdefault(task, {"timeouts": 0, "looping": 0, "probabilities": probabilities})
+        entry["timeouts"] += 1
+        entry["looping"] += int(all(np.array_equal(tail[0], h) for h in tail))
+    return found
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, required=True, help="a run folder: <out>/<env>/runs/<tag>/seed_<s>")
+    parser.add_argument("--episodes", type=int, default=300)
+    args = parser.parse_args(argv)
+    set_single_thread()
+    config_path = args.run / "config.json"
+    if not config_path.exists():
+        print(
+            f"error: {config_path} not found: --run must be a trained run folder (<out>/<env>/runs/<tag>/seed_<s>)",
+            file=sys.stderr,
+        )
+        return 2
+    saved = json.loads(config_path.read_text())
+    cfg, seed = ExperimentConfig.from_dict(saved["config"]), int(saved["seed"])
+    out = args.run.parents[3]
+    own = args.run / "ensemble.pt"  # joint training leaves the ensemble it trained in the run folder
+    ensemble, _ = load_ensemble(own if own.exists() else ensemble_path(out, cfg, seed))
+    model = load_meta_policy(args.run / "meta_policy.pt")
+    env = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))
+    print(
+        f"| {cfg.env} seed {seed}, {args.episodes} episodes | mean return | success | "
+        + " | ".join(f"{o} %" for o in OPTIONS)
+        + " |"
+    )
+    print("|---|---|---|" + "---|" * len(OPTIONS))
+    ways = {
+        "greedy (Table 1)": lambda o: int(np.argmax(option_probabilities(model, o))),
+        "sampled": sampled(model, seed),
+    }
+    tasks: Counter[int] = Counter()
+    for name, choose in ways.items():
+        result = evaluate(env, choose, args.episodes, seed)
+        tasks = Counter(t for t, _ in result["tasks"])
+        shares = " | ".join(f"{result['option_pct'][o]:.1f}" for o in OPTIONS)
+        print(f"| {name} | {result['mean_return']:.2f} | {result['success_rate']:.2f} | {shares} |")
+    limit = env.world.max_steps
+    failures = greedy_failures(env, model, args.episodes, seed, limit)
+    print()
+    if not failures:
+        print("The greedy policy reaches the goal in every episode.")
+        return 0
+    print(f"Greedy episodes that hit the {limit}-step limit, per task:")
+    print()
+    print(
+        "| task | timeouts / episodes | looping (same meta-observation for the last 10 decisions) | "
+        "option probabilities at the last decision |"
+    )
+    print("|---|---|---|---|")
+    for task, entry in sorted(failures.items()):
+        probabilities = ", ".join(f"{o} {p:.2f}" for o, p in zip(OPTIONS, entry["probabilities"], strict=True))
+        print(f"| {task} | {entry['timeouts']} / {tasks[task]} | {entry['looping']} | {probabilities} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
