@@ -283,3 +283,21 @@ def test_fetch_nodes_refuse_bad_joint_actions_and_states_outside_the_limits(grap
     assert good.success and good.action_dim == 7 and len(good.actions) == 35
     moved = call(executor, step, StepSim.Request(actions=list(good.actions[:7]), action_dim=7))
     assert moved.success and list(moved.state.state) != start
+
+
+def test_timers_made_per_call_leave_nothing_behind_in_their_callback_group(ros_context):
+    """The arbiter makes a timeout timer per call; rclpy alone would keep each one's weakref forever."""
+    from wtp_meta.arbiter_node import destroy_timer
+
+    node = Node("timer_probe", context=ros_context)
+    try:
+        group = node.default_callback_group
+        before = len(group.entities)
+        for _ in range(200):
+            destroy_timer(node, node.create_timer(10.0, lambda: None))
+        assert len(group.entities) == before
+        leaky = node.create_timer(10.0, lambda: None)
+        node.destroy_timer(leaky)
+        assert len(group.entities) == before + 1  # what destroy_timer alone leaves (rclpy 7.1.6)
+    finally:
+        node.destroy_node()

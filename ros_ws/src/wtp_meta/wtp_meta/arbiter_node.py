@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,18 @@ class _LostError(Exception):
 
 def _qos(topic: topics.Topic) -> QoSProfile:
     return QoSProfile(**topic.qos.rclpy_kwargs())
+
+
+def destroy_timer(node: Node, timer: Any) -> None:
+    """``node.destroy_timer(timer)``, and forget it in its callback group too.
+
+    rclpy 7.1.6's ``destroy_timer`` leaves the timer's weakref in its callback group's entity set,
+    which then grows by one entry per timer ever made: with a timer per call, about 4 KB per maze
+    episode (a soak of 1,000 episodes grew the arbiter by 5.4 MB). The entry is removed while the
+    timer is still alive (a weakref compares equal to another of the same live object).
+    """
+    node.destroy_timer(timer)
+    timer.callback_group.entities.discard(weakref.ref(timer))
 
 
 class ArbiterNode(Node):
@@ -324,7 +337,7 @@ class ArbiterNode(Node):
         try:
             await future
         finally:
-            self.destroy_timer(timer)
+            destroy_timer(self, timer)
         return future.done()
 
     async def _sleep(self, seconds: float) -> None:
