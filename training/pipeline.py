@@ -264,7 +264,7 @@ def ensure_meta_policy(
         env = make_meta_env(cfg, ensemble, plan_cache=NoPlanCache(), cache_reactive=False)
         trainer = JointTrainer(ensemble, env, seed)
     else:
-        env = make_meta_env(cfg, ensemble)
+        env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
     model = PPO(
@@ -448,21 +448,24 @@ def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: 
     }
 
 
-CONTINUOUS_EVALUATION_MEMO = 50_000
-"""Entries of each memo when a continuous env is evaluated (a few MB: plans and reactive outputs)."""
+CONTINUOUS_MEMO = 50_000
+"""Entries of each memo for a continuous env (plans and reactive outputs: tens of MB at most)."""
 
 
-def evaluation_caches(cfg: ExperimentConfig) -> dict[str, Any]:
-    """The bridge's memos for a deterministic evaluation of ``cfg`` (``MetaEnv`` arguments).
+def memo_caches(cfg: ExperimentConfig) -> dict[str, Any]:
+    """The bridge's memos for training and evaluating ``cfg`` (``MetaEnv`` arguments).
 
-    An env with integer states memoises by default. A continuous env without noise repeats its
-    episodes exactly (deterministic world, planner, ensemble and policy), so both memos are
-    turned on, bounded; with noise its states never repeat and nothing is memoised. Exact either
-    way: a hit returns what the call would compute (``wtp_meta.mdp.caches``).
+    An env with integer states memoises by default. A continuous env without noise is
+    deterministic too (world, planner, ensemble), so a state reached again by the same options
+    gets the same plan and reactive output: every episode of a task starts alike, and once the
+    meta-policy settles, whole episodes repeat (a deterministic evaluation repeats all of them).
+    Measured on a trained Fetch policy, sampled as PPO samples it: 78% of plans memoised. Both
+    memos are turned on, bounded; with noise the states never repeat and nothing is memoised.
+    Exact either way: a hit returns what the call would compute (``wtp_meta.mdp.caches``).
     """
     if env_class(cfg.env).integer_state or cfg.noise != 0.0:
         return {}
-    return {"plan_cache": PlanCache(max_entries=CONTINUOUS_EVALUATION_MEMO), "cache_reactive": True}
+    return {"plan_cache": PlanCache(max_entries=CONTINUOUS_MEMO), "cache_reactive": True}
 
 
 def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:
@@ -481,7 +484,7 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
                 saved["methods"]["oracle"] = oracle_evaluation(cfg, ensemble, tasks)
                 write_json(path, saved)
             return saved
-    env = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))
+    env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
     t0 = time.perf_counter()
     methods: dict[str, Any] = {}
     methods["meta"] = evaluate(env, greedy(model), cfg.episodes, seed)

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from training.config import ExperimentConfig
-from training.pipeline import ensemble_path, evaluate, evaluation_caches, make_meta_env, set_single_thread
+from training.pipeline import ensemble_path, evaluate, make_meta_env, memo_caches, set_single_thread
 from wtp_meta.arbiter import episode_seed, load_meta_policy
 from wtp_reactive import load_ensemble
 from wtp_sim.records import OPTIONS
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     own = args.run / "ensemble.pt"  # joint training leaves the ensemble it trained in the run folder
     ensemble, _ = load_ensemble(own if own.exists() else ensemble_path(out, cfg, seed))
     model = load_meta_policy(args.run / "meta_policy.pt")
-    env = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))
+    env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
     print(
         f"| {cfg.env} seed {seed}, {args.episodes} episodes | mean return | success | "
         + " | ".join(f"{o} %" for o in OPTIONS)

@@ -18,10 +18,10 @@ from training.config import ExperimentConfig
 from training.pipeline import (
     ensemble_path,
     evaluate,
-    evaluation_caches,
     fixed_option,
     greedy,
     make_meta_env,
+    memo_caches,
     policy_path,
     set_single_thread,
 )
@@ -44,7 +44,7 @@ def recheck(results: Path, envs: list[str] | None = None) -> list[tuple[str, str
         reference = json.loads(eval_path.read_text())
         ensemble, _ = load_ensemble(ensemble_path(results, cfg, seed))
         model = load_meta_policy(policy_path(results, cfg, seed))
-        env = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))  # as ensure_evaluation runs it
+        env = make_meta_env(cfg, ensemble, **memo_caches(cfg))  # as ensure_evaluation runs it
         choices = {"meta": greedy(model), **{name: fixed_option(o) for o, name in enumerate(OPTIONS)}}
         for method, choose in choices.items():
             returns = evaluate(env, choose, int(reference["episodes"]), seed)["returns"]

@@ -197,10 +197,10 @@ def test_recheck_replays_the_saved_evaluations_exactly(tiny_results):
 
 
 @pytest.mark.parametrize("env_name", ["navigation", "fetch"])
-def test_a_continuous_env_is_evaluated_with_memos_that_change_no_return(env_name):
+def test_a_continuous_env_is_trained_and_evaluated_with_memos_that_change_no_reward(env_name):
     import torch
 
-    from training.pipeline import evaluate, evaluation_caches, fixed_option, make_meta_env
+    from training.pipeline import evaluate, fixed_option, make_meta_env, memo_caches
     from wtp_meta.mdp import NoPlanCache
     from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
     from wtp_sim import make_env
@@ -209,16 +209,26 @@ def test_a_continuous_env_is_evaluated_with_memos_that_change_no_return(env_name
     torch.manual_seed(0)
     ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
     cfg = ExperimentConfig(env=env_name)
-    memo = make_meta_env(cfg, ensemble, **evaluation_caches(cfg))
+    memo = make_meta_env(cfg, ensemble, **memo_caches(cfg))
     cold = make_meta_env(cfg, ensemble, plan_cache=NoPlanCache(), cache_reactive=False)
     for option in (0, 1):  # reactive episodes hit the time limit often; short plans
         memoised = evaluate(memo, fixed_option(option), 6, seed=0)
         computed = evaluate(cold, fixed_option(option), 6, seed=0)
         assert memoised["returns"] == computed["returns"] and memoised["tasks"] == computed["tasks"]
+    rng = np.random.default_rng(0)
+    options = [int(o) for o in rng.integers(0, 4, size=60)]  # as PPO would sample them
+    for env in (memo, cold):
+        env.reset(seed=5)
+    for option in options * 2:  # a second pass repeats the first episode's states: memo hits
+        a, b = memo.step(option), cold.step(option)
+        assert a[1] == b[1] and a[2:4] == b[2:4] and np.array_equal(a[0], b[0])
+        if a[2] or a[3]:
+            for env in (memo, cold):
+                env.reset(seed=5)
     again = evaluate(memo, fixed_option(1), 6, seed=0)  # the same episodes again: every plan memoised
     assert again["returns"] == computed["returns"] and memo.plans.hits > 0
-    assert evaluation_caches(ExperimentConfig(env=env_name, noise=0.1)) == {}  # noisy states never repeat
-    assert evaluation_caches(ExperimentConfig(env="maze")) == {}  # grid envs memoise by default
+    assert memo_caches(ExperimentConfig(env=env_name, noise=0.1)) == {}  # noisy states never repeat
+    assert memo_caches(ExperimentConfig(env="maze")) == {}  # grid envs memoise by default
 
 
 def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(tiny_results, tmp_path, capsys):

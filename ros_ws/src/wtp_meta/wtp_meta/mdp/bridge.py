@@ -48,11 +48,11 @@ class MetaEnv(gym.Env):
         reactive: the reactive option (anything with ``act`` and ``uncertainty_scale``).
         config: the meta-MDP settings (None: the env's defaults).
         plan_cache: the planner memo (pass one to share it between envs; None: a PlanCache for an env
-            with integer states, no cache for a continuous env, whose states do not repeat).
+            with integer states, no cache for a continuous env).
         cache_reactive: memoise the reactive policy per state (off while it keeps learning; None:
-            on for an env with integer states, off for a continuous one). A continuous env's states
-            repeat whenever its episodes do (deterministic evaluation without noise), so evaluation
-            turns both memos on there (``training.pipeline.evaluation_caches``).
+            on for an env with integer states, off for a continuous one). A continuous env without
+            noise repeats states whenever the same options are taken, so training and evaluation
+            turn both memos on there (``training.pipeline.memo_caches``).
 
     ``on_world_step``, if set, is called after every world step (recording, visualisation);
     ``before_planned_step`` before each step of a plan (joint training collects the planner's

@@ -3,13 +3,12 @@
 Both are keyed on the exact world state ``(task, variant, state)``: with the world, the planner
 and the ensemble deterministic, a repeated state gets the same plan and the same reactive output,
 so memoising changes no result, only speed (``docs/design.md``). The reactive cache must be
-off while the ensemble keeps learning (joint training). In training a continuous env's
-(Navigation, Fetch) states repeat only at the 20 task starts, so there the bridge memoises
-nothing by default (``MetaEnv``): a memo would grow by one entry per meta-step for a hit rate of
-a few percent. A deterministic evaluation without noise repeats whole episodes (every episode of
-a task is the same), so evaluation memoises continuous envs too, with a bounded cache
-(``training.pipeline.evaluation_caches``): the same returns, a fraction of the searches and
-renders.
+off while the ensemble keeps learning (joint training). A continuous env's (Navigation, Fetch)
+states are floats, so the bridge memoises nothing there by default (``MetaEnv``). Without noise
+they are deterministic all the same: a state reached again by the same options (every episode of
+a task starts alike; a settled meta-policy repeats whole episodes) gets the same plan and
+reactive output, so training and evaluation turn both memos on there, bounded
+(``training.pipeline.memo_caches``): the same returns, a fraction of the searches and renders.
 """
 
 from __future__ import annotations
