@@ -608,11 +608,12 @@ def report(
     seeds = seeds or experiment.seeds
     overrides = overrides or {}
     episodes = _episodes(overrides)
+    shown = overrides if names == experiment.env_list() else {**overrides, "envs": names}  # for the command line
     made: list[Path] = []
     if experiment.name == "ablations":
         data = ablation_results(experiment, out, names, seeds, overrides)
         write_json(out / "ablations.json", data)
-        footer = _footer(experiment, seeds, overrides, _count(data["envs"]))
+        footer = _footer(experiment, seeds, shown, _count(data["envs"]))
         write_text(
             out / "table3.md", "# Table 3: ablations (average episode return)\n\n" + table3(data) + "\n" + footer + "\n"
         )
@@ -622,7 +623,7 @@ def report(
         data = sweep_results(experiment, out, names, seeds, overrides)
         path = out / "sweeps" / f"{experiment.parameter}.json"
         write_json(path, data)
-        made += [path, sweep_figure(data, out, _footer(experiment, seeds, overrides, _count(data["envs"])))]
+        made += [path, sweep_figure(data, out, _footer(experiment, seeds, shown, _count(data["envs"])))]
     elif experiment.name == "joint_training":
         curves = [c for env in names if (c := joint_results(experiment, out, env, seeds, overrides))]
         for data in curves:
@@ -631,7 +632,7 @@ def report(
             made.append(path)
         if curves:
             counts = ", ".join(f"{c['env']} {c['seeds']}" for c in curves)
-            made.append(joint_figure(curves, out, _footer(experiment, seeds, overrides, counts)))
+            made.append(joint_figure(curves, out, _footer(experiment, seeds, shown, counts)))
     elif experiment.name == "worsening":
         results = [worsening_results(experiment, out, env, seeds, overrides) for env in names]
         for data in results:
@@ -643,11 +644,9 @@ def report(
         )
         if any(d["levels"] for d in results):
             made.append(
-                worsening_figure(
-                    [d for d in results if d["levels"]], out, _footer(experiment, seeds, overrides, counts)
-                )
+                worsening_figure([d for d in results if d["levels"]], out, _footer(experiment, seeds, shown, counts))
             )
-    update_index(out, experiment.name, made, seeds, episodes, command_of(experiment, seeds, overrides))
+    update_index(out, experiment.name, made, seeds, episodes, command_of(experiment, seeds, shown))
     return f"{experiment.name}: wrote {', '.join(str(p) for p in made) or 'nothing (no finished run yet)'}"
 
 
@@ -685,7 +684,7 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
         "whatever runs have finished). Table 1 and Table 2 come from `make reproduce` (`table1.md`, `table2.md`,",
         "`<env>/summary.json`). docs/experiments.md says what each experiment is and what it showed.",
         "",
-        "| experiment | command | files | seeds | episodes/seed | wall time | made on |",
+        "| experiment | command | files | seeds | episodes/seed | wall time of the last `run` (resumed runs: its part) | made on |",
         "|---|---|---|---|---|---|---|",
     ]
     for key, entry in sorted(index.items()):
