@@ -42,6 +42,15 @@ def _rising(values: Sequence[float]) -> bool:
     return all(b >= a for a, b in zip(values, values[1:], strict=False)) and values[-1] > values[0]
 
 
+def _trend(values: Sequence[float]) -> str:
+    """The verdict on "rises": at every step, only from the first to the last value, or not."""
+    if _rising(values):
+        return _verdict(True)
+    if values[-1] > values[0]:
+        return "**holds from the lowest to the highest value, not at every step**"
+    return _verdict(False)
+
+
 def _average_share(sweep: dict[str, Any], option: str) -> tuple[list[str], list[float], str]:
     """Values with an env-average, the average share of ``option`` at each, and what it rests on."""
     present = [str(v) for v in sweep["values"] if str(v) in sweep.get("average", {})]
@@ -87,7 +96,7 @@ def alpha_claim(out: Path) -> str:
     if isinstance(found, str):
         return found
     _, values, shares, basis = found
-    return f"- {name}: {_verdict(_rising(shares))}. Reactive share by alpha ({basis}): {_series(values, shares)}."
+    return f"- {name}: {_trend(shares)}. Reactive share by alpha ({basis}): {_series(values, shares)}."
 
 
 def noise_claim(out: Path) -> str:
