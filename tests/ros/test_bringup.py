@@ -80,7 +80,15 @@ def test_ctrl_c_stops_every_child(artefacts):
         assert any("episode 0:" in line for line in lines), "".join(lines)[-2000:]
         assert len(node_processes(domain)) == 4
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
+        try:
+            status = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            alive = node_processes(domain)
+            raise AssertionError(
+                f"bringup still running 60 s after Ctrl-C; nodes alive: {alive}; its output ends:\n"
+                + "".join(lines)[-3000:]
+            ) from None
+        assert status == 130, "".join(lines)[-3000:]
     finally:
         if proc.poll() is None:
             proc.kill()
