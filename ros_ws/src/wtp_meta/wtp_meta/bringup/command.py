@@ -31,8 +31,10 @@ import logging
 import math
 import os
 import secrets
+import signal
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,6 +221,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Ctrl-C must reach bringup whatever it inherited: a parent that ignores SIGINT (a background
+    # job of a script, or a process whose rclpy left SIGINT ignored) would otherwise pass SIG_IGN
+    # on through exec, and Python then installs no KeyboardInterrupt handler.
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
     try:
