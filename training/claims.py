@@ -105,7 +105,8 @@ def noise_claim(out: Path) -> str:
     if isinstance(found, str):
         return found
     sweep, values, long_shares, basis = found
-    drops = {o: _average_share(sweep, o)[1][0] - _average_share(sweep, o)[1][-1] for o in ("short", "medium", "long")}
+    series = {o: _average_share(sweep, o)[1] for o in ("short", "medium", "long")}
+    drops = {o: shares[0] - shares[-1] for o, shares in series.items()}
     holds = drops["long"] > 0 and drops["long"] > max(drops["short"], drops["medium"])
     change = ", ".join(f"{o} {-d:+.1f} points" for o, d in drops.items())
     return (
