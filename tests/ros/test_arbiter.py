@@ -28,7 +28,7 @@ from wtp_meta.arbiter import (
 from wtp_meta.mdp import ExecuteActions, Execution, MetaConfig, RequestPlan, drive, plan_outcome
 from wtp_planner import PlannerConfig
 from wtp_reactive import load_ensemble
-from wtp_sim import env_names, make_env
+from wtp_sim import env_names, make_env, messages
 from wtp_sim.records import EpisodeRecord, PlanOutcome
 
 ENVS = env_names()
@@ -157,6 +157,22 @@ def test_a_lost_simulator_ends_the_episode_incomplete_and_its_summary_is_still_p
             break
     assert not record.complete and not record.success and record.meta_steps == 1
     assert record.invalid_reason.startswith("the simulator did not answer") and world.published[-1] == record
+
+
+def test_a_simulator_lost_at_the_reset_gives_a_summary_that_fits_its_message(artefacts):
+    """The task of an episode whose reset went unanswered is not known: -1 in the record, UNKNOWN_TASK on the wire."""
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
+    arbiter = make_arbiter("maze", ScriptedPolicy([0]), MetaConfig.for_env("maze"), ensemble)
+    episode = arbiter.run_episode(0, None, 7)
+    request = episode.send(None)
+    assert isinstance(request, ResetWorld)
+    published = episode.throw(NodeLostError("the simulator did not answer the reset within 10 s"))
+    record = published.record
+    with pytest.raises(StopIteration):
+        episode.send(None)
+    assert not record.complete and record.task == -1 and record.seed == 7 and record.meta_steps == 0
+    fields = messages.episode_summary(record, 0)
+    assert fields["task"] == messages.UNKNOWN_TASK == 2**32 - 1  # EpisodeSummary.task is uint32
 
 
 def test_latency_mode_charges_measured_time_over_the_control_period(artefacts):

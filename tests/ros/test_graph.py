@@ -201,9 +201,12 @@ class SlowFirstPlanner(PlannerNode):
         return super()._plan(request, response)
 
 
-def test_a_planner_timeout_falls_back_then_planning_resumes(artefacts, ros_context):
-    files = artefacts("maze")
-    task, seed, *_ = pick_episode("maze", files)
+def run_with_slow_first_plan(ros_context, files, task: int, seed: int, **arbiter):
+    """The composed graph without its planner, plus a SlowFirstPlanner spun in its own thread.
+
+    Returns the run, the listener, and the CPU time of this thread (the composed graph's executor)
+    over the run.
+    """
     planner = SlowFirstPlanner(context=ros_context, parameter_overrides=parameters_from({"env": "maze"}))
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(planner)
@@ -216,18 +219,38 @@ def test_a_planner_timeout_falls_back_then_planning_resumes(artefacts, ros_conte
     thread = threading.Thread(target=spin)
     thread.start()
     try:
-        params = graph_parameters("maze", files, task, seed, planner=False, plan_timeout=0.2)
-        run, listener = run_graph(ros_context, params)
+        cpu = time.thread_time()
+        run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, planner=False, **arbiter))
+        cpu = time.thread_time() - cpu
     finally:
         stop.set()
         thread.join(timeout=10)
         executor.shutdown()
         planner.destroy_node()
     assert not thread.is_alive()
+    return run, listener, cpu
+
+
+def test_a_planner_timeout_falls_back_then_planning_resumes(artefacts, ros_context):
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    run, listener, _ = run_with_slow_first_plan(ros_context, files, task, seed, plan_timeout=0.2)
     plans = [d for d in run.decisions if d.option != 0]
     assert plans[0].fallback and plans[0].fallback_reason == "planner timed out after 0.2 s"
     assert plans[0].planning_time_s >= 0.2
     assert any(not d.fallback for d in plans[1:]), "planning should resume after the timeout"
+    check_messages_add_up(listener)
+
+
+def test_an_arbiter_waiting_for_a_plan_leaves_its_core_idle(artefacts, ros_context):
+    """The episodes' coroutine sleeps while it waits (rclpy 7.1.6's own ``await future`` polls a core)."""
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    run, listener, cpu = run_with_slow_first_plan(ros_context, files, task, seed, plan_timeout=5.0)
+    first = next(d for d in run.decisions if d.option != 0)
+    assert not first.fallback and first.round_trip_s >= SlowFirstPlanner.delay_s
+    # The whole episode costs well under 0.3 s of CPU; polling through the 1 s wait would add about 1 s.
+    assert cpu < 0.5 * SlowFirstPlanner.delay_s, f"the graph's thread used {cpu:.2f} s of CPU during the run"
     check_messages_add_up(listener)
 
 

@@ -286,7 +286,7 @@ def test_fetch_nodes_refuse_bad_joint_actions_and_states_outside_the_limits(grap
 
 
 def test_timers_made_per_call_leave_nothing_behind_in_their_callback_group(ros_context):
-    """The arbiter makes a timeout timer per call; rclpy alone would keep each one's weakref forever."""
+    """destroy_timer (used by the arbiter) forgets the timer; rclpy alone would keep its weakref forever."""
     from wtp_meta.arbiter_node import destroy_timer
 
     node = Node("timer_probe", context=ros_context)

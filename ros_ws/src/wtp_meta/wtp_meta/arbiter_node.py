@@ -8,8 +8,10 @@ calls, and publishing ``/wtp/meta/decision`` (MetaDecision) per meta-step and ``
 (EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.messages`.
 
 The episodes run as one coroutine on the node's executor: every service call is ``call_async``
-awaited, with a timer that cancels it on timeout, so no callback ever blocks and the subscriptions
-keep being served while a plan is computed.
+awaited, with a deadline after which the node's watchdog timer cancels it, so no callback ever
+blocks and the subscriptions keep being served while a plan is computed. The watchdog is one
+periodic timer (``WATCHDOG_PERIOD_S``) made at start-up: creating and destroying a timer per call
+cost about 0.1 ms a call (docs/ros.md "Executor").
 
 Faults: a planner that does not answer (unavailable, timed out) makes plan decisions fall back to
 the reactive action; the loss is logged once, later requests wait only ``lost_planner_timeout``
@@ -25,6 +27,7 @@ Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`.
 
 from __future__ import annotations
 
+import inspect
 import math
 import sys
 import time
@@ -34,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -66,8 +70,28 @@ from wtp_sim import make_env, messages, options, topics
 from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
+WATCHDOG_PERIOD_S = 0.01
+"""Period of the timer that cancels awaited futures past their deadline (the timeouts' resolution)."""
+
 DRAIN_TIMEOUT_S = 1.0
 """At an episode's end, how long to wait for the observation messages still in flight to be recorded."""
+
+
+class _Suspend:
+    """``await _Suspend(future)``: suspend the arbiter's coroutine until ``future`` is finished or cancelled.
+
+    It yields the future itself to :meth:`ArbiterNode._resume`, which continues the coroutine from
+    the future's done callback (rclpy's own ``await future`` would poll instead).
+    """
+
+    __slots__ = ("future",)
+
+    def __init__(self, future: Future) -> None:
+        self.future = future
+
+    def __await__(self):
+        if not (self.future.done() or self.future.cancelled()):
+            yield self.future
 
 
 class _LostError(Exception):
@@ -107,6 +131,7 @@ class ArbiterNode(Node):
         self.config = cfg = options.declare_parameters(self, ArbiterNodeConfig, ParameterDescriptor)
         if not cfg.meta_policy or not cfg.ensemble:
             raise ValueError("parameters meta_policy (a meta_policy.pt) and ensemble (a .pt) are required")
+        torch.set_num_threads(cfg.torch_threads)
         self.env = make_env(cfg.env)
         ensemble, _ = load_ensemble(cfg.ensemble)
         self.arbiter = Arbiter(
@@ -135,8 +160,12 @@ class ArbiterNode(Node):
         self._world: WorldSnapshot | None = None
         self._reactive: dict[int, ReactiveOutput] = {}  # step -> output, for the running episode only
         self._waiters: dict[int, Future] = {}
+        self._deadlines: dict[int, tuple[Future, float]] = {}  # id(future) -> (future, monotonic deadline)
+        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._expire)
         self.finished = Future()
         self._coroutine = self._run()
+        self._started = self._resuming = False
+        self._awaiting: Future | None = None  # the future the coroutine is suspended on (None: not started)
         self._start_timer = self.create_timer(0.0, self._start)
         meta = self.arbiter.config
         self.get_logger().info(
@@ -147,12 +176,39 @@ class ArbiterNode(Node):
     # -- the run -------------------------------------------------------------------------------
 
     def _start(self) -> None:
-        self.destroy_timer(self._start_timer)
-        # A task of its own: a coroutine callback would hold the timer's callback group until the
-        # run ends and could starve the service clients that share it.
-        executor = self.executor
-        assert executor is not None, "the arbiter node must be added to an executor"
-        executor.create_task(self._coroutine)
+        destroy_timer(self, self._start_timer)
+        if self._started:  # a zero-period timer can fire again before its destruction takes effect
+            return
+        self._started = True
+        assert self.executor is not None, "the arbiter node must be added to an executor"
+        self._resume()
+
+    def _resume(self, _future: Future | None = None) -> None:
+        """Run the episodes' coroutine up to its next wait; called again when the awaited future is done.
+
+        The coroutine is not an executor task: rclpy 7.1.6's ``Future.__await__`` yields until the
+        future is done and its EventsExecutor resumes such a task at once, so a task waiting for an
+        answer kept a core busy (100% of a core, measured; in processes mode the other nodes then
+        shared the second core). Driven by done callbacks, a waiting arbiter costs no CPU, and no
+        callback runs for the length of the run (none holds a callback group).
+        """
+        if _future is not self._awaiting:  # a late or repeated callback: not what the coroutine waits for
+            return
+        if self._resuming:  # a future completed from inside the coroutine: continue after this step
+            assert self.executor is not None
+            self.executor.create_task(self._resume, _future)
+            return
+        if inspect.getcoroutinestate(self._coroutine) == inspect.CORO_CLOSED:  # finished: nothing to continue
+            return
+        self._resuming, self._awaiting = True, None
+        try:
+            awaited = self._coroutine.send(None)
+        except StopIteration:
+            return
+        finally:
+            self._resuming = False
+        self._awaiting = awaited
+        awaited.add_done_callback(self._resume)
 
     async def _run(self) -> None:
         cfg = self.config
@@ -315,6 +371,8 @@ class ArbiterNode(Node):
     def _publish(self, record: DecisionRecord | EpisodeRecord) -> None:
         stamp = self.get_clock().now().nanoseconds
         if isinstance(record, DecisionRecord):
+            if self.recorder is None and self._decision_pub.get_subscription_count() == 0:
+                return  # volatile topic: a subscriber that is not matched now would not get it either
             msg = messages.fill(MetaDecision(), messages.meta_decision(record, stamp, self.env.action_dim))
             self._record(topics.DECISION, msg)
             self._decision_pub.publish(msg)
@@ -330,15 +388,26 @@ class ArbiterNode(Node):
     # -- waiting without blocking -------------------------------------------------------------
 
     async def _await(self, future: Future, timeout_s: float) -> bool:
-        """Whether ``future`` completed within ``timeout_s`` (a timer cancels it otherwise; nothing blocks)."""
+        """Whether ``future`` completed within ``timeout_s`` (the watchdog cancels it otherwise; nothing blocks)."""
         if future.done():
             return True
-        timer = self.create_timer(timeout_s, future.cancel)
+        key = id(future)
+        self._deadlines[key] = (future, time.monotonic() + timeout_s)
         try:
-            await future
+            await _Suspend(future)
         finally:
-            destroy_timer(self, timer)
+            self._deadlines.pop(key, None)
         return future.done()
+
+    def _expire(self) -> None:
+        """The watchdog: cancel every awaited future whose deadline has passed."""
+        if not self._deadlines:
+            return
+        now = time.monotonic()
+        for key, (future, deadline) in list(self._deadlines.items()):
+            if now >= deadline:
+                del self._deadlines[key]
+                future.cancel()
 
     async def _sleep(self, seconds: float) -> None:
         await self._await(Future(), seconds)

@@ -215,13 +215,17 @@ def meta_decision(record: DecisionRecord, stamp: int, dim: int) -> Fields:
     }
 
 
+UNKNOWN_TASK = 2**32 - 1
+"""``EpisodeSummary.task`` (uint32) of an episode lost before the simulator said its task (record task -1)."""
+
+
 def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
-    """``wtp_msgs/EpisodeSummary`` fields."""
+    """``wtp_msgs/EpisodeSummary`` fields (a task of -1, not known, becomes :data:`UNKNOWN_TASK`)."""
     return {
         "header": header(stamp),
         "env": record.env,
         "episode": record.episode,
-        "task": record.task,
+        "task": record.task if record.task >= 0 else UNKNOWN_TASK,
         "seed": int(record.seed),
         "episode_return": float(record.episode_return),
         "steps": record.steps,

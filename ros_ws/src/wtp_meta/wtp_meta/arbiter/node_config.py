@@ -53,6 +53,9 @@ class ArbiterNodeConfig:
     """Keep every decision record of the run (tests, benchmarks); off for long runs, whose memory must stay flat."""
     run_token: str = ""
     """Token of this run, sent with every simulator request (the sim node's run_token)."""
+    torch_threads: int = 1
+    """Torch threads of this process: the meta-policy's one small forward pass per decision is fastest
+    single-threaded, and idle intra-op threads spin on the cores the other nodes need."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -60,6 +63,8 @@ class ArbiterNodeConfig:
         for name in ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be a positive number of seconds, got {getattr(self, name)}")
+        if not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
+            raise ValueError(f"torch_threads must be an integer >= 1, got {self.torch_threads!r}")
         if self.planner_wait < 0:
             raise ValueError(f"planner_wait must be >= 0 seconds, got {self.planner_wait}")
 

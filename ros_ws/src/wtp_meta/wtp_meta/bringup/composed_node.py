@@ -1,4 +1,4 @@
-"""The whole graph composed in one process: the four nodes on one ``SingleThreadedExecutor``.
+"""The whole graph composed in one process: the four nodes on one executor (``wtp_sim.shutdown.executor_kind``).
 
 This is what ``bringup --mode composed`` and the in-process tests run. Nodes talk through the
 same topics and services as separate processes would (intra-process, no discovery needed). It is
@@ -7,6 +7,7 @@ the one module that imports other packages' node modules: composing them is its 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -20,7 +21,7 @@ from wtp_meta.arbiter import ArbiterRun
 from wtp_meta.arbiter_node import ArbiterNode, parameters_from
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
-from wtp_sim.shutdown import executor_kind
+from wtp_sim.shutdown import SPIN_SLICE_S, executor_kind
 from wtp_sim.sim_node import SimNode
 
 NODE_CLASSES: dict[str, Callable[..., Node]] = {
@@ -77,8 +78,14 @@ def run_composed(
             executor.add_node(node)
         arbiter = nodes[-1]
         assert isinstance(arbiter, ArbiterNode)
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
         try:
-            executor.spin_until_future_complete(arbiter.finished, timeout_sec=timeout_s)
+            # Spun as every node's main() spins (wtp_sim.shutdown.spin_until_stopped): in slices, one
+            # event at a time, so the composed graph behaves (and is tested) like the processes.
+            while not arbiter.finished.done() and context.ok():
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                executor.spin_once(timeout_sec=SPIN_SLICE_S)
         except ExternalShutdownException:  # rclpy's SIGINT handler shut the context down: Ctrl-C
             raise KeyboardInterrupt from None
         if not arbiter.finished.done():
