@@ -78,7 +78,9 @@ def test_the_command_exits_2_with_one_line(tmp_path):
     assert result.stderr.strip().splitlines()[-1] == f"error: reactive ensemble file not found: {tmp_path / 'x.pt'}"
 
 
-def make_run(root: Path, tag: str, seed: int = 0, timesteps: int = 60_000, **meta) -> Path:
+def make_run(
+    root: Path, tag: str, seed: int = 0, timesteps: int = 60_000, training=None, default=False, **meta
+) -> Path:
     folder = root / "maze" / "runs" / tag / f"seed_{seed}"
     manifest = Manifest(
         env="maze",
@@ -87,7 +89,8 @@ def make_run(root: Path, tag: str, seed: int = 0, timesteps: int = 60_000, **met
         meta_policy="meta_policy.pt",
         meta_config={**MetaConfig.for_env("maze", **meta).__dict__, "horizons": [2, 4, 6]},
         env_config={"noise": 0.0, "id_fraction": 0.5},
-        training={"timesteps": timesteps},
+        training={"timesteps": timesteps, **(training or {})},
+        default=default,
     )
     write_json(folder / MANIFEST, manifest.to_dict())
     return folder
@@ -118,6 +121,22 @@ def test_the_run_with_exactly_the_requested_settings_is_chosen_and_the_reason_gi
     (tmp_path / "maze" / "runs" / "junk" / "seed_0").mkdir(parents=True)  # a folder dropped there without a manifest
     (tmp_path / "maze" / "runs" / "junk" / "seed_0" / MANIFEST).write_text("{not json")
     assert choose_run(tmp_path, "maze", 0, MetaConfig(), EnvConfig()).meta_policy == default / "meta_policy.pt"
+
+
+def test_among_matching_runs_the_default_run_of_the_canonical_folder_is_preferred(tmp_path):
+    """A copy or an investigation below the results folder (sorted first by path) is not what bringup loads."""
+    make_run(tmp_path / "a_investigation", "entropy", training={"ent_coef": 0.05})
+    make_run(tmp_path / "a_investigation", "copy", default=True)
+    make_run(tmp_path, "entropy", training={"ent_coef": 0.05})
+    canonical = make_run(tmp_path, "reproduced", training={"ent_coef": 0.0}, default=True)
+    found = choose_run(tmp_path, "maze", 0, MetaConfig(), EnvConfig())
+    assert found.meta_policy == canonical / "meta_policy.pt"
+    assert "4 runs match" in found.source and "a_investigation" in found.source
+    # Without a default run, default PPO settings first, then the shallower folder.
+    (canonical / MANIFEST).unlink()
+    (tmp_path / "a_investigation" / "maze" / "runs" / "copy" / "seed_0" / MANIFEST).unlink()
+    plain = make_run(tmp_path / "a_investigation", "plain")
+    assert choose_run(tmp_path, "maze", 0, MetaConfig(), EnvConfig()).meta_policy == plain / "meta_policy.pt"
 
 
 def test_node_parameters_come_from_the_node_configs():

@@ -88,6 +88,20 @@ def find_runs(folder: Path, env: str) -> list[tuple[Path, Manifest]]:
     return runs
 
 
+def _preference(folder: Path, path: Path, manifest: Manifest) -> tuple[bool, bool, int, str]:
+    """Sort key among runs that all match the requested settings (smallest first).
+
+    A run of the env's default configuration first (what ``reproduce`` made), then one trained with
+    the default PPO settings (no entropy bonus), then the canonical ``<folder>/<env>/runs/`` over a
+    copy or an investigation in a folder below it, then by path.
+    """
+    try:
+        depth = len(path.relative_to(folder).parts)
+    except ValueError:
+        depth = len(path.parts)
+    return (not manifest.default, float(manifest.training.get("ent_coef", 0.0)) != 0.0, depth, str(path))
+
+
 def _settings(meta: MetaConfig, world: EnvConfig) -> dict[str, Any]:
     values = dataclasses.asdict(meta)
     values["horizons"] = list(meta.horizons or ())
@@ -131,10 +145,16 @@ def choose_run(
             diff.append(f"timesteps {manifest.training.get('timesteps')} (requested {budget})")
         return diff
 
-    exact = [(p, m) for p, m in runs if not differences(m)]
+    exact = sorted(((p, m) for p, m in runs if not differences(m)), key=lambda run: _preference(folder, *run))
     if exact:
         path, manifest = exact[0]
-        note = f" ({len(exact)} identical runs; the first by path)" if len(exact) > 1 else ""
+        note = ""
+        if len(exact) > 1:
+            note = (
+                f" ({len(exact)} runs match; preferred: the env's default configuration, then default PPO "
+                f"settings, then {folder}/{env}/runs over folders below it, then the first by path; "
+                f"also matching: {', '.join(str(p.parent) for p, _ in exact[1:4])}{' ...' if len(exact) > 4 else ''})"
+            )
         return _artefacts(path, manifest, f"{path.parent}: exact match of the requested settings{note}")
     cost_only = [
         (p, m) for p, m in runs if all(d.startswith(("planning_cost", "control_period")) for d in differences(m))
