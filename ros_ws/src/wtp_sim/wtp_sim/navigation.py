@@ -97,7 +97,7 @@ class NavigationEnv(TaskEnv[Position]):
     plan_horizons: ClassVar[tuple[int, int, int]] = (5, 10, 15)
     task_horizon: ClassVar[int] = 30
     default_max_steps: ClassVar[int] = 250
-    default_timesteps: ClassVar[int] = 60_000
+    default_timesteps: ClassVar[int] = 240_000  # docs/timesteps.md: the greedy policy needs it
     distance_scale: ClassVar[float] = 26.0
     task_fingerprint: ClassVar[str] = "94292ea8c4b95a94"
     camera_names: ClassVar[tuple[str, ...]] = ("arena",)
