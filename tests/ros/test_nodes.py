@@ -285,7 +285,7 @@ def test_fetch_nodes_refuse_bad_joint_actions_and_states_outside_the_limits(grap
     assert moved.success and list(moved.state.state) != start
 
 
-def test_timers_made_per_call_leave_nothing_behind_in_their_callback_group(ros_context):
+def test_destroy_timer_leaves_nothing_behind_in_the_callback_group(ros_context):
     """destroy_timer (used by the arbiter) forgets the timer; rclpy alone would keep its weakref forever."""
     from wtp_meta.arbiter_node import destroy_timer
 

@@ -164,8 +164,8 @@ class ArbiterNode(Node):
         self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._expire)
         self.finished = Future()
         self._coroutine = self._run()
-        self._started = self._resuming = False
-        self._awaiting: Future | None = None  # the future the coroutine is suspended on (None: not started)
+        self._started = False
+        self._awaiting: Future | None = None  # the future the coroutine is suspended on (None: not started, or running)
         self._start_timer = self.create_timer(0.0, self._start)
         meta = self.arbiter.config
         self.get_logger().info(
@@ -192,21 +192,17 @@ class ArbiterNode(Node):
         shared the second core). Driven by done callbacks, a waiting arbiter costs no CPU, and no
         callback runs for the length of the run (none holds a callback group).
         """
-        if _future is not self._awaiting:  # a late or repeated callback: not what the coroutine waits for
-            return
-        if self._resuming:  # a future completed from inside the coroutine: continue after this step
-            assert self.executor is not None
-            self.executor.create_task(self._resume, _future)
+        # A late or repeated callback is not for what the coroutine waits on; while it runs it waits
+        # on nothing (None), so a callback fired from inside it cannot re-enter it either.
+        if _future is not self._awaiting:
             return
         if inspect.getcoroutinestate(self._coroutine) == inspect.CORO_CLOSED:  # finished: nothing to continue
             return
-        self._resuming, self._awaiting = True, None
+        self._awaiting = None
         try:
             awaited = self._coroutine.send(None)
         except StopIteration:
             return
-        finally:
-            self._resuming = False
         self._awaiting = awaited
         awaited.add_done_callback(self._resume)
 

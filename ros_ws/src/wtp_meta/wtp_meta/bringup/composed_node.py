@@ -7,6 +7,7 @@ the one module that imports other packages' node modules: composing them is its 
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -21,7 +22,7 @@ from wtp_meta.arbiter import ArbiterRun
 from wtp_meta.arbiter_node import ArbiterNode, parameters_from
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
-from wtp_sim.shutdown import SPIN_SLICE_S, executor_kind
+from wtp_sim.shutdown import StopRequest, executor_kind, spin_until_stopped
 from wtp_sim.sim_node import SimNode
 
 NODE_CLASSES: dict[str, Callable[..., Node]] = {
@@ -78,14 +79,15 @@ def run_composed(
             executor.add_node(node)
         arbiter = nodes[-1]
         assert isinstance(arbiter, ArbiterNode)
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        deadline = math.inf if timeout_s is None else time.monotonic() + timeout_s
         try:
-            # Spun as every node's main() spins (wtp_sim.shutdown.spin_until_stopped): in slices, one
-            # event at a time, so the composed graph behaves (and is tested) like the processes.
-            while not arbiter.finished.done() and context.ok():
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-                executor.spin_once(timeout_sec=SPIN_SLICE_S)
+            # Spun as every node's main() spins, so the composed graph behaves (and is tested) like
+            # the processes; rclpy's own SIGINT handler shuts the context down here.
+            spin_until_stopped(
+                executor,
+                StopRequest(),
+                lambda: context.ok() and not arbiter.finished.done() and time.monotonic() < deadline,
+            )
         except ExternalShutdownException:  # rclpy's SIGINT handler shut the context down: Ctrl-C
             raise KeyboardInterrupt from None
         if not arbiter.finished.done():
