@@ -3,7 +3,7 @@
 Usage (the ROS environment is needed)::
 
     scripts/ros_env.sh .venv/bin/python benchmarks/bench_ros.py [--envs maze,boxpush,doorkey]
-        [--episodes 10] [--artefacts results] [--no-processes]
+        [--episodes 10] [--repeats 3] [--artefacts results] [--no-processes] [--json FILE]
 
 For every env, one run plays the same episodes (env seeds ``episode_seed(seed, i)``, tasks drawn from them, no
 noise) four ways and checks that their returns agree. The first episode warms up (first calls,
@@ -13,6 +13,9 @@ caches, DDS matching) and is left out of the timings; the next ``--episodes`` ar
 * offline, without caches (every meta-step searches and runs the ensemble, as the graph does);
 * through the composed graph (all nodes in this process, one executor);
 * through the multi-process graph (bringup's processes mode; skipped with ``--no-processes``).
+
+With ``--repeats R`` all of it is played R times: the tables sum the repeats, and ``--json`` writes
+per env the median of the R ratios beside each repeat's (one run of Maze moves by 10-50%).
 
 It prints, per env: mean wall time per meta-step of each way and the graph/offline ratios;
 per plan horizon, p50 and p99 of the plan round trip seen by the arbiter and of the planner's
@@ -35,6 +38,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -94,6 +98,55 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
+def play(env_name, files, ensemble, policy, config, params, args, domain, run_composed) -> tuple[dict, list[dict]]:
+    """One repeat: the same episodes every way; returns the ways' figures and the composed graph's plans."""
+    total = args.episodes + WARM_UP
+    ways = {
+        "offline (cached)": figures(offline(env_name, ensemble, policy, config, total, args.seed, True), WARM_UP),
+        "offline (no caches)": figures(offline(env_name, ensemble, policy, config, total, args.seed, False), WARM_UP),
+    }
+    run = run_composed(params, domain_id=domain)
+    ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
+    decisions = [
+        {"horizon": d.horizon, "planning_time_s": d.planning_time_s, "round_trip_s": d.round_trip_s}
+        for d in run.decisions
+        if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
+    ]
+    if not args.no_processes:
+        ways["graph (processes)"] = figures(run_processes(params, timeout_s=1800, log_level="warn"), WARM_UP)
+    return ways, decisions
+
+
+def merged(repeats: list[dict]) -> dict:
+    """The figures of several repeats of one way as one (times and counts summed; returns of the first)."""
+    out = {key: sum(r[key] for r in repeats) for key in ("wall_s", "meta_steps", "steps", "episodes")}
+    out["returns"] = repeats[0]["returns"] if all(r["returns"] == repeats[0]["returns"] for r in repeats) else []
+    return out
+
+
+def ratios(ways: dict, decisions: list[dict]) -> dict[str, float | None]:
+    """The figures ``--json`` writes, for one repeat."""
+
+    def per_step(way: dict) -> float:
+        return way["wall_s"] / way["meta_steps"]
+
+    uncached = per_step(ways["offline (no caches)"])
+    overheads = [1e3 * (d["round_trip_s"] - d["planning_time_s"]) for d in decisions]
+    processes = ways.get("graph (processes)")
+    return {
+        "composed_vs_offline": per_step(ways["graph (composed)"]) / uncached,
+        "processes_vs_offline": per_step(processes) / uncached if processes else None,
+        "plan_overhead_p50_ms": percentile(overheads, 50) if overheads else None,
+    }
+
+
+def spread(values: list[float | None], median: float | None) -> str:
+    present = [v for v in values if v is not None]
+    if median is None or not present:
+        return "-"
+    return f"{median:.2f} ({min(present):.2f}-{max(present):.2f})"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", default=",".join(env_names()), help="comma-separated env names (default: all)")
@@ -104,6 +157,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--artefacts", type=Path, default=None, help="results folder of 'training reproduce'")
     parser.add_argument("--no-processes", action="store_true", help="skip the multi-process graph")
     parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="play the episodes this many times each way; --json gives the median ratio of the repeats",
+    )
+    parser.add_argument(
         "--json",
         type=Path,
         default=None,
@@ -111,7 +170,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also write per env {composed_vs_offline, processes_vs_offline, plan_overhead_p50_ms} to FILE",
     )
     args = parser.parse_args(argv)
-    summary: dict[str, dict[str, float | None]] = {}
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
+    if args.episodes < 1:
+        parser.error(f"--episodes must be at least 1, got {args.episodes}")
+    summary: dict[str, dict[str, Any]] = {}
     torch.set_num_threads(1)
     domain = 1 + os.getpid() % 100
     os.environ.update(bringup.graph_environment(domain))
@@ -121,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# ROS 2 graph benchmark ({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()})")
     print(f"command: {' '.join(['benchmarks/bench_ros.py', *(argv if argv is not None else sys.argv[1:])])}")
     print(f"models: {'trained, from ' + str(args.artefacts) if args.artefacts else 'untrained (fixed seeds)'}\n")
-    overhead_rows, latency_rows, rate_rows = [], [], []
+    overhead_rows, latency_rows, rate_rows, ratio_rows = [], [], [], []
     for env_name in [e.strip() for e in args.envs.split(",") if e.strip()]:
         if args.artefacts:
             files = choose_run(args.artefacts, env_name, 0, MetaConfig(), EnvConfig())
@@ -131,23 +194,14 @@ def main(argv: list[str] | None = None) -> int:
         ensemble, _ = load_ensemble(files.ensemble)
         policy = load_meta_policy(files.meta_policy)
         total = args.episodes + WARM_UP
-        ways = {
-            "offline (cached)": figures(offline(env_name, ensemble, policy, config, total, args.seed, True), WARM_UP),
-            "offline (no caches)": figures(
-                offline(env_name, ensemble, policy, config, total, args.seed, False), WARM_UP
-            ),
-        }
         params = graph_parameters(env_name, files, total, args.seed)
-        run = run_composed(params, domain_id=domain)
-        ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
-        decisions = [
-            {"horizon": d.horizon, "planning_time_s": d.planning_time_s, "round_trip_s": d.round_trip_s}
-            for d in run.decisions
-            if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
+        repeats = [
+            play(env_name, files, ensemble, policy, config, params, args, domain, run_composed)
+            for _ in range(args.repeats)
         ]
-        if not args.no_processes:
-            processes = run_processes(params, timeout_s=1800, log_level="warn")
-            ways["graph (processes)"] = figures(processes, WARM_UP)
+        ways = {name: merged([r[0][name] for r in repeats]) for name in repeats[0][0]}
+        decisions = [d for r in repeats for d in r[1]]
+        per_repeat = [ratios(r[0], r[1]) for r in repeats]
         reference = ways["offline (cached)"]["returns"]
         agree = all(w["returns"] == reference for w in ways.values())
         base = ways["offline (cached)"]["wall_s"] / ways["offline (cached)"]["meta_steps"]
@@ -161,18 +215,24 @@ def main(argv: list[str] | None = None) -> int:
                 f"{per_step / uncached:.1f}x | {'yes' if w['returns'] == reference else 'NO'} |"
             )
             if name.startswith("graph"):
-                rate_rows.append(f"| {env_name} | {name} | {rate:.1f} | {statistics.mean(w['returns']):.2f} |")
-        overheads = [1e3 * (d["round_trip_s"] - d["planning_time_s"]) for d in decisions]
-        processes_way = ways.get("graph (processes)")
-        composed_way = ways["graph (composed)"]
+                rate_rows.append(
+                    f"| {env_name} | {name} | {rate:.1f} | {statistics.mean(w['returns']) if w['returns'] else float('nan'):.2f} |"
+                )
         summary[env_name] = {
-            "composed_vs_offline": (composed_way["wall_s"] / composed_way["meta_steps"]) / uncached,
-            "processes_vs_offline": (processes_way["wall_s"] / processes_way["meta_steps"]) / uncached
-            if processes_way
-            else None,
-            "plan_overhead_p50_ms": percentile(overheads, 50) if overheads else None,
-            "same_returns": float(agree),
+            key: (statistics.median(values) if (values := [r[key] for r in per_repeat if r[key] is not None]) else None)
+            for key in ("composed_vs_offline", "processes_vs_offline", "plan_overhead_p50_ms")
         }
+        summary[env_name]["same_returns"] = float(agree)
+        summary[env_name]["repeats"] = per_repeat
+        if args.repeats > 1:
+            ratio_rows.append(
+                f"| {env_name} | "
+                + " | ".join(
+                    spread([r[key] for r in per_repeat], summary[env_name][key])
+                    for key in ("composed_vs_offline", "processes_vs_offline", "plan_overhead_p50_ms")
+                )
+                + " |"
+            )
         for option, horizon in zip(OPTIONS[1:], config.horizons, strict=True):
             rows = [d for d in decisions if d["horizon"] == horizon]
             rt = [1e3 * d["round_trip_s"] for d in rows]
@@ -198,6 +258,11 @@ def main(argv: list[str] | None = None) -> int:
     print("| env | graph | episodes/min | mean return |")
     print("|---|---|---|---|")
     print("\n".join(rate_rows))
+    if ratio_rows:
+        print(f"\n## Ratios over {args.repeats} repeats: median (min-max)\n")
+        print("| env | composed / offline | processes / offline | plan overhead p50 ms |")
+        print("|---|---|---|---|")
+        print("\n".join(ratio_rows))
     if args.json is not None:
         write_json(args.json, {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "envs": summary})
         print(f"\nwrote {args.json}")

@@ -10,6 +10,11 @@ Usage (the ROS environment is needed)::
 2. Plan-call overhead (round trip minus the planner's own time, p50 over ``--calls`` maze plans in
    one process on the EventsExecutor): with no timer, with a timeout timer created and destroyed per
    call (the arbiter before), and with one periodic watchdog (the arbiter now).
+3. What one message costs through rclpy and Fast DDS with nothing else to do: two nodes on one
+   EventsExecutor bounce a small ``ReactiveAction`` back and forth (``--hops`` messages, each
+   published from the callback of the one before); a composed meta-step sends about five such
+   messages (step request and response, observation, camera image, reactive action). Then the
+   same with the other node in a second process (what processes mode pays per message).
 """
 
 from __future__ import annotations
@@ -17,17 +22,19 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
 import sys
 import time
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
 from wtp_meta.arbiter_node import destroy_timer, parameters_from
+from wtp_msgs.msg import ReactiveAction
 from wtp_msgs.srv import Plan
 from wtp_planner.planner_node import PlannerNode
 from wtp_sim import make_env, messages
@@ -99,11 +106,85 @@ def plan_overhead(context: Context, mode: str, calls: int) -> float:
     return 1e3 * statistics.median(overheads)
 
 
+def _bounce(node: Node, inbox: str, outbox: str) -> None:
+    """Make ``node`` publish every message of ``inbox`` again on ``outbox``."""
+    publisher = node.create_publisher(ReactiveAction, outbox, 10)
+    node.create_subscription(ReactiveAction, inbox, publisher.publish, 10)
+
+
+def message_hop(context: Context, hops: int, other_process: bool) -> float:
+    """Mean microseconds per message of a ping-pong with a node on this executor or in another process."""
+    ping = Node("probe_ping", context=context)
+    to_pong = ping.create_publisher(ReactiveAction, "/probe/ping", 10)
+    executor = EventsExecutor(context=context)
+    executor.add_node(ping)
+    pong: Node | None = None
+    child: subprocess.Popen | None = None
+    if other_process:
+        child = subprocess.Popen([sys.executable, __file__, "--pong", str(context.get_domain_id())])
+    else:
+        pong = Node("probe_pong", context=context)
+        _bounce(pong, "/probe/ping", "/probe/pong")
+        executor.add_node(pong)
+    finished = Future()
+    count = [0]
+    started = [0.0]
+    warm_up = 100
+
+    def on_pong(msg: ReactiveAction) -> None:
+        count[0] += 1
+        if count[0] == warm_up:
+            started[0] = time.perf_counter()
+        if count[0] >= warm_up + hops // 2:
+            finished.set_result(time.perf_counter() - started[0])
+            return
+        to_pong.publish(msg)
+
+    ping.create_subscription(ReactiveAction, "/probe/pong", on_pong, 10)
+    try:
+        deadline = time.monotonic() + 30.0
+        while to_pong.get_subscription_count() == 0 or ping.count_publishers("/probe/pong") == 0:
+            executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() > deadline:
+                raise RuntimeError("the probe's ping and pong nodes did not match within 30 s")
+        to_pong.publish(ReactiveAction(action=[1.0]))
+        executor.spin_until_future_complete(finished, timeout_sec=120)
+    finally:
+        executor.shutdown()
+        ping.destroy_node()
+        if pong is not None:
+            pong.destroy_node()
+        if child is not None:
+            child.terminate()
+            child.wait(timeout=10)
+    return 1e6 * finished.result() / (2 * (hops // 2))
+
+
+def pong_main(domain: int) -> int:
+    """``--pong DOMAIN``: the other process of the ping-pong (ends on SIGTERM)."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = Node("probe_pong", context=context)
+    _bounce(node, "/probe/ping", "/probe/pong")
+    executor = EventsExecutor(context=context)
+    executor.add_node(node)
+    try:
+        while context.ok():
+            executor.spin_once(timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--wait", type=float, default=2.0, help="seconds the probe future stays pending")
     parser.add_argument("--calls", type=int, default=400, help="timed plan calls per mode")
+    parser.add_argument("--hops", type=int, default=4000, help="timed messages of the ping-pong")
+    parser.add_argument("--pong", type=int, default=None, metavar="DOMAIN", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.pong is not None:
+        return pong_main(args.pong)
     context = Context()
     rclpy.init(context=context, domain_id=1 + os.getpid() % 100)
     try:
@@ -119,6 +200,10 @@ def main(argv: list[str] | None = None) -> int:
         print("| timeout mechanism | round trip - server time, p50 ms |\n|---|---|")
         for mode in ("none", "timer per call", "watchdog"):
             print(f"| {mode} | {plan_overhead(context, mode, args.calls):.3f} |")
+        print(f"\n## One message node to node, EventsExecutor, {args.hops} messages (publish, take, callback)\n")
+        print("| where the other node is | us per message |\n|---|---|")
+        print(f"| same executor | {message_hop(context, args.hops, False):.1f} |")
+        print(f"| another process | {message_hop(context, args.hops, True):.1f} |")
     finally:
         rclpy.try_shutdown(context=context)
     return 0

@@ -134,6 +134,25 @@ def test_sim_publishes_the_observation_of_decision_states_only(graph, ros_contex
     )
 
 
+def test_a_late_state_subscriber_gets_the_states_made_before_it_joined_in_order(graph, ros_context):
+    # The sim publishes WorldState only while someone subscribes (publishing costs 10-25 us a state);
+    # what it made meanwhile must still reach a subscriber that joins later, as the topic's
+    # transient-local history promises, and before the states that follow.
+    executor, client_node, add = graph
+    sim = add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    step = client_node.create_client(StepSim, topics.STEP.name)
+    call(executor, reset, ResetSim.Request(episode=1, task=3, seed=2))
+    call(executor, step, step_request(0, 1, 2))
+    assert sim.state_pub.get_subscription_count() == 0
+    states: list[WorldState] = []
+    client_node.create_subscription(WorldState, topics.STATE.name, states.append, qos(topics.STATE))
+    assert spin_until(executor, lambda: len(states) == 4), [s.step for s in states]
+    call(executor, step, step_request(3))
+    assert spin_until(executor, lambda: len(states) == 5)
+    assert [(s.episode, s.step) for s in states] == [(1, i) for i in range(5)]
+
+
 def test_sim_random_task_reset_follows_the_seed(graph, ros_context):
     executor, client_node, add = graph
     add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "doorkey"})))

@@ -235,7 +235,13 @@ def test_the_field_dicts_fill_rclpy_messages_and_serialize_like_rosbags():
     image[2, 1, 1] = 1.0
     cases = {
         "wtp_msgs/msg/WorldState": messages.world_state(snapshot, 10),
-        "wtp_msgs/msg/Observation": messages.observation(3, 2, ["grid"], np.arange(3, dtype=np.float32), 10),
+        "wtp_msgs/msg/Observation": messages.observation(
+            3,
+            2,
+            ["grid"],
+            np.linspace(-1.0, 1.0, 453, dtype=np.float32),
+            10,  # filled from its bytes
+        ),
         "sensor_msgs/msg/Image": messages.image(image, 10, "grid"),
         "wtp_msgs/msg/ReactiveAction": messages.reactive_action(ReactiveOutput((0.5, -0.5), 0.1), 3, 2, 10),
         "wtp_msgs/msg/MetaDecision": messages.meta_decision(decision, 10, 1),

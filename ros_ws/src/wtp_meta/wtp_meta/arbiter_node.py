@@ -94,6 +94,27 @@ class _Suspend:
             yield self.future
 
 
+def _no_executor(_executor: Any) -> None:
+    """Stands in for ``Future._set_executor`` on a response future (see :func:`_run_done_callbacks_inline`)."""
+
+
+def _run_done_callbacks_inline(future: Future) -> None:
+    """Have a service call's done callbacks run as the response arrives, not one executor turn later.
+
+    rclpy 7.1.6's EventsExecutor hands a client's response future to itself (``_set_executor``)
+    before completing it, and a future with an executor schedules each done callback as a new
+    task: two more executor turns per call (rclpy's ``remove_pending_request`` and the arbiter's
+    ``_resume``). Shadowing the method on this one future keeps it executor-less, so both run at
+    once; measured on Maze and DoorKey (benchmarks/bench_ros.py, composed graph), plan round trip
+    minus server time p50 0.24 -> 0.19 ms. Should a later rclpy stop calling it, or slot the
+    attribute away, the callbacks are scheduled again as before: slower, not wrong.
+    """
+    try:
+        future._set_executor = _no_executor  # type: ignore[method-assign]
+    except AttributeError:
+        pass
+
+
 class _LostError(Exception):
     """A simulator or reactive node that did not answer in time."""
 
@@ -410,6 +431,7 @@ class ArbiterNode(Node):
 
     async def _call(self, client, request, timeout_s: float):
         future = client.call_async(request)
+        _run_done_callbacks_inline(future)
         if await self._await(future, timeout_s):
             return future.result()
         client.remove_pending_request(future)

@@ -14,6 +14,7 @@ channel (observation images hold multiples of 1/255, so the round trip is exact)
 
 from __future__ import annotations
 
+import array
 from collections.abc import Sequence
 from typing import Any
 
@@ -78,11 +79,21 @@ def split_actions(values: Sequence[float], dim: int) -> list[list[float]]:
     return [values[i : i + dim] for i in range(0, len(values), dim)]
 
 
+_ARRAY_TYPECODES = {np.dtype(np.float32): "f", np.dtype(np.float64): "d"}
+
+
 def fill(message: Any, fields: Fields) -> Any:
-    """Set ``fields`` on an rclpy message (nested dicts go into nested messages); returns it."""
+    """Set ``fields`` on an rclpy message (nested dicts go into nested messages); returns it.
+
+    A float32/float64 numpy vector goes in as the ``array.array`` rclpy stores it in, made from its
+    bytes: rclpy's setter would otherwise build that array element by element (34 us for
+    DoorKey's 453-float observation, 0.3 us this way).
+    """
     for name, value in fields.items():
         if isinstance(value, dict):
             fill(getattr(message, name), value)
+        elif isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype in _ARRAY_TYPECODES:
+            setattr(message, name, array.array(_ARRAY_TYPECODES[value.dtype], np.ascontiguousarray(value).tobytes()))
         else:
             setattr(message, name, value)
     return message
@@ -131,7 +142,9 @@ def image_array(message: Any) -> np.ndarray:
     data = np.frombuffer(bytes(message.data), dtype=np.uint8)
     if data.size != height * width * channels or int(message.step) != width * channels:
         raise ValueError(f"image data of {data.size} bytes does not fit {height}x{width}x{channels} ({encoding})")
-    return data.reshape(height, width, channels).transpose(2, 0, 1).astype(np.float32) / np.float32(255.0)
+    return np.ascontiguousarray(
+        data.reshape(height, width, channels).transpose(2, 0, 1), dtype=np.float32
+    ) / np.float32(255.0)
 
 
 # -- records <-> fields ------------------------------------------------------------------------------

@@ -17,7 +17,9 @@ Services:
     valid range and executes nothing: every action is checked before the first one runs.
 
 Topics (names and QoS: :mod:`wtp_sim.topics`):
-    ``/wtp/sim/state`` (WorldState): after every reset and every executed action.
+    ``/wtp/sim/state`` (WorldState): after every reset and every executed action. While nobody
+    subscribes the states are kept instead (as many as the topic's transient-local history holds)
+    and go out in order when a subscriber matches, so a late subscriber gets what it would have got.
     ``/wtp/sim/observation`` (Observation) and ``/wtp/sim/camera/<name>`` (sensor_msgs/Image, one
     per camera of the env, same header stamp): the reactive observation of decision states only,
     so the reactive policy runs (and a camera renders) only where its output is used.
@@ -26,9 +28,11 @@ Topics (names and QoS: :mod:`wtp_sim.topics`):
 from __future__ import annotations
 
 import sys
+from collections import deque
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
@@ -55,8 +59,15 @@ class SimNode(Node):
         self.episode: int | None = None  # None until the first reset: steps are refused
         self.last_state: WorldState | None = None
         self.done = False
+        # States are published only while someone subscribes; the ones made meanwhile wait here (as
+        # many as the topic's transient-local history keeps) and go out, in order, before the next
+        # one or when a subscriber matches: a late subscriber gets what it would have got anyway.
+        self._unsent: deque[WorldState] = deque(maxlen=topics.STATE.qos.depth)
         self.state_pub = self.create_publisher(
-            WorldState, topics.STATE.name, QoSProfile(**topics.STATE.qos.rclpy_kwargs())
+            WorldState,
+            topics.STATE.name,
+            QoSProfile(**topics.STATE.qos.rclpy_kwargs()),
+            event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched),
         )
         self.observation_pub = self.create_publisher(
             Observation, topics.OBSERVATION.name, QoSProfile(**topics.OBSERVATION.qos.rclpy_kwargs())
@@ -129,9 +140,21 @@ class SimNode(Node):
         assert self.episode is not None
         snapshot = self.env.snapshot(self.episode, reward, terminated, truncated)
         msg = messages.fill(WorldState(), messages.world_state(snapshot, self.get_clock().now().nanoseconds))
-        self.state_pub.publish(msg)
+        if self.state_pub.get_subscription_count() == 0:
+            self._unsent.append(msg)  # publishing costs 10-25 us a state (docs/ros.md "Executor")
+        else:
+            self._flush_states()
+            self.state_pub.publish(msg)
         self.last_state = msg
         return msg
+
+    def _flush_states(self) -> None:
+        while self._unsent:
+            self.state_pub.publish(self._unsent.popleft())
+
+    def _on_state_matched(self, info: QoSPublisherMatchedInfo) -> None:
+        if info.current_count > 0:
+            self._flush_states()
 
     def _publish_observation(self) -> None:
         """The observation of the current (decision) state: the vector part, then one image per camera."""
