@@ -701,6 +701,39 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
 # -- projected cost ---------------------------------------------------------------------------------
 
 
+def measured_run_s(out: Path, cfg: ExperimentConfig) -> list[float]:
+    """PPO + evaluation seconds of every finished seed of ``cfg``'s run folder (``train.json``, ``eval.json``)."""
+    folder = run_dir(out, cfg, 0).parent
+    times = []
+    for seed_dir in sorted(folder.glob("seed_*")) if folder.is_dir() else []:
+        try:
+            train = json.loads((seed_dir / "train.json").read_text())
+            evaluation = json.loads((seed_dir / "eval.json").read_text())
+            times.append(float(train["wall_time_s"]) + float(evaluation["wall_time_s"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # not finished (or written by an older version): not a measurement
+    return times
+
+
+def joint_cost_ratio(out: Path, envs: Sequence[str]) -> tuple[float, list[str]]:
+    """Mean of (joint-training PPO time / median default PPO time) over the envs where both were measured, and those."""
+    ratios, used = [], []
+    for env in envs:
+        path = out / env / "summary.json"
+        if not path.exists():
+            continue
+        summary = json.loads(path.read_text())
+        default_ppo = [v for v in summary["stage_time_s"].get("ppo", []) if v]
+        joint = [
+            json.loads(p.read_text())["wall_time_s"]
+            for p in sorted((out / env / "runs").glob("*_joint/seed_*/train.json"))
+        ]
+        if default_ppo and joint:
+            ratios.append(float(np.mean(joint)) / float(np.median(default_ppo)))
+            used.append(env)
+    return (float(np.mean(ratios)) if ratios else 1.0), used
+
+
 def estimate(
     experiment: Experiment,
     out: Path,
@@ -709,46 +742,72 @@ def estimate(
     cores: int,
     overrides: dict[str, Any] | None = None,
 ) -> str:
-    """The experiment's compute, projected from the stage times of the default runs in ``out/<env>/summary.json``.
+    """The experiment's compute, projected from runs already measured in ``out``.
 
-    A run costs its PPO time (scaled by its budget against the default one) plus an evaluation;
-    a run whose ensemble is new (a new ID fraction, or a new seed) also costs a behaviour cloning.
-    Runs already finished in ``out`` count as free. Wall time assumes ``cores`` busy workers.
+    A run left costs the mean measured PPO + evaluation time of the finished seeds of the same
+    config when there are any; otherwise it is projected from the default runs' stage times in
+    ``out/<env>/summary.json`` (their median; PPO scaled by its budget, plus an evaluation), and a joint-training
+    run's PPO also by the joint/default ratio measured on other envs (the caches are off and the
+    ensemble is cloned after every rollout). A run whose ensemble is new (a new ID fraction, or a
+    new seed) also costs a behaviour cloning. Finished runs count as free. Wall time assumes
+    ``cores`` busy workers.
     """
     lines = [
-        f"{experiment.name}: {seeds} seeds on {cores} cores, projected from the default runs in {out}",
+        f"{experiment.name}: {seeds} seeds on {cores} cores, projected from the runs measured in {out}",
         "",
-        "| env | runs | left | core-hours left | wall hours left |",
-        "|---|---|---|---|---|",
+        "| env | runs | left | projected from | core-hours left | wall hours left |",
+        "|---|---|---|---|---|---|",
     ]
     total = 0.0
+    notes: list[str] = []
     for env in experiment.env_list(envs):
         path = out / env / "summary.json"
         if not path.exists():
-            lines.append(f"| {env} | | | no default run in {out} to project from | |")
+            lines.append(f"| {env} | | | no default run in {out} to project from | | |")
             continue
         summary = json.loads(path.read_text())
         stages = summary["stage_time_s"]
-        mean = {name: float(np.mean([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
+        # the median: one seed trained on a busy machine or by older code (Fetch's first two seeds,
+        # before the exact memos, took 5x the PPO time of the others) does not set the projection
+        mean = {name: float(np.median([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
         default_steps = summary["config"]["timesteps"]
         runs = grid(experiment, [env], seeds, overrides)
         seen_ensembles = set()
         left = 0
         seconds = 0.0
+        from_measured = from_default = 0
         for cfg, seed in runs:
             if (run_dir(out, cfg, seed) / "eval.json").exists():
                 continue
             left += 1
-            seconds += mean["ppo"] * (cfg.timesteps or default_steps) / default_steps + mean["evaluation"]
-            if cfg.worsen > 0.0:
-                seconds += mean["evaluation"] * 2 / 5  # the two extra evaluations of the meta-policy
+            measured = measured_run_s(out, cfg)
+            if measured:
+                seconds += float(np.mean(measured))
+                from_measured += 1
+            else:
+                ppo = mean["ppo"] * (cfg.timesteps or default_steps) / default_steps
+                if cfg.joint_training:
+                    ratio, used = joint_cost_ratio(out, [e for e in env_names() if e != env])
+                    ppo *= ratio
+                    note = f"joint/default PPO ratio {ratio:.1f} measured on {', '.join(used) or 'no env (1.0)'}"
+                    if note not in notes:
+                        notes.append(note)
+                seconds += ppo + mean["evaluation"]
+                if cfg.worsen > 0.0:
+                    seconds += mean["evaluation"] * 2 / 5  # the two extra evaluations of the meta-policy
+                from_default += 1
             key = cfg.ensemble_tag(seed)
             if key not in seen_ensembles and not ensemble_exists(out, cfg, seed):
                 seconds += mean["behaviour_cloning"]
             seen_ensembles.add(key)
         total += seconds
-        lines.append(f"| {env} | {len(runs)} | {left} | {seconds / 3600:.1f} | {seconds / 3600 / cores:.1f} |")
-    lines.append(f"| all | | | {total / 3600:.1f} | {total / 3600 / cores:.1f} |")
+        parts = [(from_measured, "finished seeds of its config"), (from_default, "the default runs")]
+        source = ", ".join(f"{n} from {what}" for n, what in parts if n) or "-"
+        lines.append(
+            f"| {env} | {len(runs)} | {left} | {source} | {seconds / 3600:.1f} | {seconds / 3600 / cores:.1f} |"
+        )
+    lines.append(f"| all | | | | {total / 3600:.1f} | {total / 3600 / cores:.1f} |")
+    lines += [f"\nJoint-training runs with no finished seed: {note}." for note in notes]
     return "\n".join(lines)
 
 

@@ -125,6 +125,37 @@ def test_unknown_experiment_and_bad_seeds_are_refused():
         ExperimentConfig(env="maze", worsen=-1.0)
 
 
+def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tmp_path):
+    from training.experiments import estimate
+
+    def write(path: Path, data: dict) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data))
+
+    stages = {"behaviour_cloning": [50.0, 70.0], "ppo": [100.0, 5000.0, 100.0], "evaluation": [10.0]}
+    for env in ("maze", "doorkey"):
+        write(tmp_path / env / "summary.json", {"stage_time_s": stages, "config": {"timesteps": 60_000}})
+    experiment = Experiment("alpha", "two values", "alpha", (0.25, 1.0), envs=("maze",), seeds=2)
+    (slow, _), (fast, _) = grid(experiment, None, 1)
+    for seed in (0, 1):  # alpha 0.25 fully measured: 1000 s + 20 s a run
+        write(run_dir(tmp_path, slow, seed) / "train.json", {"wall_time_s": 1000.0})
+        write(run_dir(tmp_path, slow, seed) / "eval.json", {"wall_time_s": 20.0})
+    write(run_dir(tmp_path, fast, 0) / "train.json", {"wall_time_s": 1000.0})  # no eval.json: not finished
+    text = estimate(experiment, tmp_path, None, 3, cores=1)
+    # left: seed 2 of alpha 0.25 (measured: 1020 s) and seeds 0-2 of alpha 1.0 (median default PPO
+    # 100 s + evaluation 10 s; the 5000 s outlier is ignored), plus behaviour cloning (median 60 s)
+    # for the three seeds, whose ensembles do not exist
+    assert "| maze | 6 | 4 | 1 from finished seeds of its config, 3 from the default runs |" in text
+    assert f"| all | | | | {(1020 + 3 * 110 + 3 * 60) / 3600:.1f} |" in text
+
+    joint = Experiment("joint_training", "joint", "joint_training", (True,), envs=("maze",), seeds=1)
+    (doorkey_joint, _), (maze_joint, _) = grid(joint, ["doorkey", "maze"], 1)
+    write(run_dir(tmp_path, doorkey_joint, 0) / "train.json", {"wall_time_s": 400.0})  # 4x the default PPO
+    text = estimate(joint, tmp_path, ["maze"], 1, cores=1)
+    assert "joint/default PPO ratio 4.0 measured on doorkey" in text
+    assert f"| all | | | | {(4 * 100 + 10 + 60) / 3600:.1f} |" in text
+
+
 def test_a_tiny_sweep_runs_end_to_end_and_resumes_without_recomputing(tmp_path):
     experiment = Experiment("alpha", "tiny alpha sweep", "alpha", (0.25, 1.0), envs=("maze",), seeds=1)
     run_experiment(experiment, tmp_path, overrides=TINY, workers=2, progress=False)
