@@ -165,7 +165,19 @@ def run_experiment(
     jobs = [Job(f"{cfg.env} {cfg.run_tag()} seed {seed}", _run_job, (str(out), cfg, seed)) for cfg, seed in runs]
     run_jobs(jobs, workers, executor, address, progress, experiment.name)
     _record_wall_time(out, experiment, time.perf_counter() - t0, len(runs))
-    return report(experiment, out, envs, seeds or experiment.seeds, overrides)
+    # The report covers every env and seed already run, not only this part: a sweep run in parts
+    # (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3`` tomorrow) keeps all of it.
+    seeds = max(seeds or experiment.seeds, experiment.seeds)
+    requested = experiment.env_list(envs)
+    names = [
+        env
+        for env in dict.fromkeys([*experiment.env_list(), *requested])
+        if env in requested
+        or any(
+            (run_dir(out, cfg, seed) / "eval.json").exists() for cfg, seed in grid(experiment, [env], seeds, overrides)
+        )
+    ]
+    return report(experiment, out, names, seeds, overrides)
 
 
 def _record_wall_time(out: Path, experiment: Experiment, seconds: float, runs: int) -> None:

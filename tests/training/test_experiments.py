@@ -157,15 +157,19 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
 
 
 def test_a_tiny_sweep_runs_end_to_end_and_resumes_without_recomputing(tmp_path):
-    experiment = Experiment("alpha", "tiny alpha sweep", "alpha", (0.25, 1.0), envs=("maze",), seeds=1)
-    run_experiment(experiment, tmp_path, overrides=TINY, workers=2, progress=False)
+    experiment = Experiment("alpha", "tiny alpha sweep", "alpha", (0.25, 1.0), envs=("maze", "doorkey"), seeds=1)
+    run_experiment(experiment, tmp_path, envs=["maze"], overrides=TINY, workers=2, progress=False)
     data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
-    assert set(data["envs"]["maze"]) == {"0.25", "1.0"}
+    assert set(data["envs"]) == {"maze"} and set(data["envs"]["maze"]) == {"0.25", "1.0"}
     ensembles = list((tmp_path / "maze" / "ensembles").glob("*.pt"))
     assert len(ensembles) == 1  # both alpha values used the same ensemble
     stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("eval.json")}
-    run_experiment(experiment, tmp_path, overrides=TINY, workers=2, progress=False)
+    run_experiment(experiment, tmp_path, envs=["maze"], overrides=TINY, workers=2, progress=False)
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("eval.json")} == stamps
+    # the sweep's second part, another env: its report keeps the first part's
+    run_experiment(experiment, tmp_path, envs=["doorkey"], overrides=TINY, workers=2, progress=False)
+    data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
+    assert set(data["envs"]) == {"maze", "doorkey"} and set(data["envs"]["maze"]) == {"0.25", "1.0"}
 
 
 def test_joint_training_collects_only_planned_pairs_and_changes_the_ensemble():
