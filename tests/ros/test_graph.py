@@ -120,8 +120,12 @@ def pick_episode(env: str, files):
     return first
 
 
-@pytest.mark.parametrize("env", env_names())
-def test_graph_episode_equals_the_gym_bridge(env, artefacts, ros_context, tmp_path):
+@pytest.mark.parametrize(
+    ("env", "executor"),
+    [*((env, "events") for env in env_names()), ("maze", "single")],  # and once on the fallback executor
+)
+def test_graph_episode_equals_the_gym_bridge(env, executor, artefacts, ros_context, tmp_path, monkeypatch):
+    monkeypatch.setenv("WTP_EXECUTOR", executor)
     files = artefacts(env)
     task, seed, actions, offline, options = pick_episode(env, files)
     extra = {"record_dir": str(tmp_path / "bags"), "summary_path": str(tmp_path / "run.json")}
