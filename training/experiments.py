@@ -166,17 +166,20 @@ def run_experiment(
     run_jobs(jobs, workers, executor, address, progress, experiment.name)
     _record_wall_time(out, experiment, time.perf_counter() - t0, len(runs))
     # The report covers every env and seed already run, not only this part: a sweep run in parts
-    # (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3`` tomorrow) keeps all of it.
+    # (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3`` tomorrow) keeps all of it. An
+    # env counts as run when a value other than the default finished there (every env has Table 1's
+    # default run, which alone is not a sweep).
     seeds = max(seeds or experiment.seeds, experiment.seeds)
     requested = experiment.env_list(envs)
-    names = [
-        env
-        for env in dict.fromkeys([*experiment.env_list(), *requested])
-        if env in requested
-        or any(
-            (run_dir(out, cfg, seed) / "eval.json").exists() for cfg, seed in grid(experiment, [env], seeds, overrides)
+    default = {f.name: f.default for f in dataclasses.fields(ExperimentConfig)}[experiment.parameter]
+
+    def ran(env: str) -> bool:
+        return any(
+            getattr(cfg, experiment.parameter) != default and (run_dir(out, cfg, seed) / "eval.json").exists()
+            for cfg, seed in grid(experiment, [env], seeds, overrides)
         )
-    ]
+
+    names = [env for env in dict.fromkeys([*experiment.env_list(), *requested]) if env in requested or ran(env)]
     return report(experiment, out, names, seeds, overrides)
 
 

@@ -157,19 +157,23 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
 
 
 def test_a_tiny_sweep_runs_end_to_end_and_resumes_without_recomputing(tmp_path):
-    experiment = Experiment("alpha", "tiny alpha sweep", "alpha", (0.25, 1.0), envs=("maze", "doorkey"), seeds=1)
+    experiment = Experiment("alpha", "tiny", "alpha", (0.5, 1.0), envs=("maze", "doorkey", "boxpush"), seeds=1)
     run_experiment(experiment, tmp_path, envs=["maze"], overrides=TINY, workers=2, progress=False)
     data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
-    assert set(data["envs"]) == {"maze"} and set(data["envs"]["maze"]) == {"0.25", "1.0"}
+    assert set(data["envs"]) == {"maze"} and set(data["envs"]["maze"]) == {"0.5", "1.0"}
     ensembles = list((tmp_path / "maze" / "ensembles").glob("*.pt"))
     assert len(ensembles) == 1  # both alpha values used the same ensemble
     stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("eval.json")}
     run_experiment(experiment, tmp_path, envs=["maze"], overrides=TINY, workers=2, progress=False)
     assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("eval.json")} == stamps
-    # the sweep's second part, another env: its report keeps the first part's
+    # the sweep's second part, another env: its report keeps the first part's, and leaves out an env
+    # that has only its default run (Table 1's, alpha 0.5; never read here), which is not a sweep
+    default_run = run_dir(tmp_path, experiment.config("boxpush", 0.5, TINY), 0) / "eval.json"
+    default_run.parent.mkdir(parents=True)
+    default_run.write_text("{}")
     run_experiment(experiment, tmp_path, envs=["doorkey"], overrides=TINY, workers=2, progress=False)
     data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
-    assert set(data["envs"]) == {"maze", "doorkey"} and set(data["envs"]["maze"]) == {"0.25", "1.0"}
+    assert set(data["envs"]) == {"maze", "doorkey"} and set(data["envs"]["maze"]) == {"0.5", "1.0"}
 
 
 def test_joint_training_collects_only_planned_pairs_and_changes_the_ensemble():
