@@ -98,7 +98,7 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-def play(env_name, files, ensemble, policy, config, params, args, domain, run_composed) -> tuple[dict, list[dict]]:
+def play(env_name, ensemble, policy, config, params, args, domain, run_composed) -> tuple[dict, list[dict]]:
     """One repeat: the same episodes every way; returns the ways' figures and the composed graph's plans."""
     total = args.episodes + WARM_UP
     ways = {
@@ -196,8 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         total = args.episodes + WARM_UP
         params = graph_parameters(env_name, files, total, args.seed)
         repeats = [
-            play(env_name, files, ensemble, policy, config, params, args, domain, run_composed)
-            for _ in range(args.repeats)
+            play(env_name, ensemble, policy, config, params, args, domain, run_composed) for _ in range(args.repeats)
         ]
         ways = {name: merged([r[0][name] for r in repeats]) for name in repeats[0][0]}
         decisions = [d for r in repeats for d in r[1]]

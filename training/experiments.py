@@ -784,36 +784,42 @@ def estimate(
         stages = summary["stage_time_s"]
         # the median: one seed trained on a busy machine or by older code (Fetch's first two seeds,
         # before the exact memos, took 5x the PPO time of the others) does not set the projection
-        mean = {name: float(np.median([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
+        median = {name: float(np.median([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
         default_steps = summary["config"]["timesteps"]
         runs = grid(experiment, [env], seeds, overrides)
+        joint_ratio: tuple[float, list[str]] | None = None  # measured on the other envs, once per env
         seen_ensembles = set()
         left = 0
         seconds = 0.0
         from_measured = from_default = 0
+        measured_by_config: dict[str, list[float]] = {}
         for cfg, seed in runs:
             if (run_dir(out, cfg, seed) / "eval.json").exists():
                 continue
             left += 1
-            measured = measured_run_s(out, cfg)
+            tag = cfg.run_tag()
+            if tag not in measured_by_config:
+                measured_by_config[tag] = measured_run_s(out, cfg)
+            measured = measured_by_config[tag]
             if measured:
                 seconds += float(np.mean(measured))
                 from_measured += 1
             else:
-                ppo = mean["ppo"] * (cfg.timesteps or default_steps) / default_steps
+                ppo = median["ppo"] * (cfg.timesteps or default_steps) / default_steps
                 if cfg.joint_training:
-                    ratio, used = joint_cost_ratio(out, [e for e in env_names() if e != env])
+                    ratio, used = joint_ratio or joint_cost_ratio(out, [e for e in env_names() if e != env])
+                    joint_ratio = ratio, used
                     ppo *= ratio
                     note = f"joint/default PPO ratio {ratio:.1f} measured on {', '.join(used) or 'no env (1.0)'}"
                     if note not in notes:
                         notes.append(note)
-                seconds += ppo + mean["evaluation"]
+                seconds += ppo + median["evaluation"]
                 if cfg.worsen > 0.0:
-                    seconds += mean["evaluation"] * 2 / 5  # the two extra evaluations of the meta-policy
+                    seconds += median["evaluation"] * 2 / 5  # the two extra evaluations of the meta-policy
                 from_default += 1
             key = cfg.ensemble_tag(seed)
             if key not in seen_ensembles and not ensemble_exists(out, cfg, seed):
-                seconds += mean["behaviour_cloning"]
+                seconds += median["behaviour_cloning"]
             seen_ensembles.add(key)
         total += seconds
         parts = [(from_measured, "finished seeds of its config"), (from_default, "the default runs")]

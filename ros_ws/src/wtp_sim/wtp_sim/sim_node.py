@@ -140,11 +140,9 @@ class SimNode(Node):
         assert self.episode is not None
         snapshot = self.env.snapshot(self.episode, reward, terminated, truncated)
         msg = messages.fill(WorldState(), messages.world_state(snapshot, self.get_clock().now().nanoseconds))
-        if self.state_pub.get_subscription_count() == 0:
-            self._unsent.append(msg)  # publishing costs 10-25 us a state (docs/ros.md "Executor")
-        else:
+        self._unsent.append(msg)
+        if self.state_pub.get_subscription_count() > 0:  # else it waits: publishing costs (docs/ros.md "Third pass")
             self._flush_states()
-            self.state_pub.publish(msg)
         self.last_state = msg
         return msg
 
