@@ -1,4 +1,4 @@
-"""Two rclpy 7.1.6 facts the arbiter is built around, measured (docs/ros.md "Executor").
+"""The rclpy 7.1.6 facts the nodes are built around, measured (docs/ros.md "Executor").
 
 Usage (the ROS environment is needed)::
 
@@ -15,6 +15,8 @@ Usage (the ROS environment is needed)::
    published from the callback of the one before); a composed meta-step sends about five such
    messages (step request and response, observation, camera image, reactive action). Then the
    same with the other node in a second process (what processes mode pays per message).
+4. Putting DoorKey's 453-float observation vector into an ``Observation``: rclpy's setter given the
+   numpy array (element by element) against ``messages.fill`` (an ``array.array`` from its bytes).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import statistics
 import subprocess
 import sys
 import time
+import timeit
 
 import rclpy
 from rclpy.context import Context
@@ -34,7 +37,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from wtp_meta.arbiter_node import destroy_timer, parameters_from
-from wtp_msgs.msg import ReactiveAction
+from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_msgs.srv import Plan
 from wtp_planner.planner_node import PlannerNode
 from wtp_sim import make_env, messages
@@ -176,6 +179,22 @@ def pong_main(domain: int) -> int:
     return 0
 
 
+def vector_fill_us(repeats: int = 2000) -> tuple[float, float]:
+    """Microseconds to set a 453-float observation vector: rclpy's setter on the array, and ``messages.fill``."""
+    import numpy as np
+
+    vector = np.linspace(-1.0, 1.0, 453, dtype=np.float32)
+    message = Observation()
+
+    def setter() -> None:
+        message.vector = vector
+
+    def filled() -> None:
+        messages.fill(message, {"vector": vector})
+
+    return tuple(1e6 * timeit.timeit(f, number=repeats) / repeats for f in (setter, filled))  # type: ignore[return-value]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--wait", type=float, default=2.0, help="seconds the probe future stays pending")
@@ -204,6 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         print("| where the other node is | us per message |\n|---|---|")
         print(f"| same executor | {message_hop(context, args.hops, False):.1f} |")
         print(f"| another process | {message_hop(context, args.hops, True):.1f} |")
+        setter, filled = vector_fill_us()
+        print("\n## A 453-float observation vector into an Observation message\n")
+        print(
+            f"| how | us |\n|---|---|\n| rclpy's setter, numpy array | {setter:.1f} |\n| messages.fill | {filled:.1f} |"
+        )
     finally:
         rclpy.try_shutdown(context=context)
     return 0
