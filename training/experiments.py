@@ -716,18 +716,21 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
 # -- projected cost ---------------------------------------------------------------------------------
 
 
+def run_seconds(seed_dir: Path) -> float | None:
+    """PPO + evaluation seconds of one finished run (``train.json``, ``eval.json``); None if not finished."""
+    try:
+        train = json.loads((seed_dir / "train.json").read_text())
+        evaluation = json.loads((seed_dir / "eval.json").read_text())
+        return float(train["wall_time_s"]) + float(evaluation["wall_time_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # not finished (or written by an older version): not a measurement
+
+
 def measured_run_s(out: Path, cfg: ExperimentConfig) -> list[float]:
-    """PPO + evaluation seconds of every finished seed of ``cfg``'s run folder (``train.json``, ``eval.json``)."""
+    """PPO + evaluation seconds of every finished seed of ``cfg``'s run folder."""
     folder = run_dir(out, cfg, 0).parent
-    times = []
-    for seed_dir in sorted(folder.glob("seed_*")) if folder.is_dir() else []:
-        try:
-            train = json.loads((seed_dir / "train.json").read_text())
-            evaluation = json.loads((seed_dir / "eval.json").read_text())
-            times.append(float(train["wall_time_s"]) + float(evaluation["wall_time_s"]))
-        except (OSError, ValueError, KeyError, TypeError):
-            continue  # not finished (or written by an older version): not a measurement
-    return times
+    times = [run_seconds(d) for d in sorted(folder.glob("seed_*"))] if folder.is_dir() else []
+    return [t for t in times if t is not None]
 
 
 def joint_cost_ratio(out: Path, envs: Sequence[str]) -> tuple[float, list[str]]:
@@ -832,6 +835,47 @@ def estimate(
     return "\n".join(lines)
 
 
+def spent(
+    experiment: Experiment,
+    out: Path,
+    envs: Sequence[str] | None,
+    seeds: int,
+    overrides: dict[str, Any] | None = None,
+) -> str:
+    """The compute the experiment's finished runs in ``out`` took, per env (the ``experiment spent`` table).
+
+    A run counts its PPO and evaluation time (``train.json``, ``eval.json``; Table 1's default runs,
+    shared by every experiment, are counted too), and an ensemble the grid needed beyond the
+    default one (a new ID fraction) its behaviour cloning (``bc_wall_time_s`` of its report).
+    """
+    from training.pipeline import ensemble_path
+
+    lines = [
+        f"{experiment.name}: compute of the finished runs in {out} (up to {seeds} seeds)",
+        "",
+        "| env | runs finished | PPO + evaluation core-hours | behaviour cloning core-hours |",
+        "|---|---|---|---|",
+    ]
+    totals = [0, 0.0, 0.0]
+    for env in experiment.env_list(envs):
+        finished, run_s, bc_s = 0, 0.0, 0.0
+        default_tags = {ExperimentConfig(env=env, **(overrides or {})).ensemble_tag(seed) for seed in range(seeds)}
+        cloned: set[str] = set()
+        for cfg, seed in grid(experiment, [env], seeds, overrides):
+            seconds = run_seconds(run_dir(out, cfg, seed))
+            if seconds is not None:
+                finished, run_s = finished + 1, run_s + seconds
+            tag = cfg.ensemble_tag(seed)
+            report_path = ensemble_path(out, cfg, seed).with_suffix(".json")
+            if tag not in default_tags and tag not in cloned and report_path.exists():
+                cloned.add(tag)
+                bc_s += float(json.loads(report_path.read_text()).get("bc_wall_time_s", 0.0))
+        lines.append(f"| {env} | {finished} | {run_s / 3600:.2f} | {bc_s / 3600:.2f} |")
+        totals = [totals[0] + finished, totals[1] + run_s, totals[2] + bc_s]
+    lines.append(f"| all | {totals[0]} | {totals[1] / 3600:.2f} | {totals[2] / 3600:.2f} |")
+    return "\n".join(lines)
+
+
 STAGES = ("behaviour_cloning", "ppo", "evaluation")
 
 
@@ -847,7 +891,7 @@ def ensemble_exists(out: Path, cfg: ExperimentConfig, seed: int) -> bool:
 def add_parser(sub: Any) -> None:
     """The ``experiment`` subcommand of ``python -m training``."""
     parser = sub.add_parser("experiment", help="the paper's experiments: run a grid, report it, or list them")
-    parser.add_argument("action", choices=("run", "report", "estimate", "list", "environments"))
+    parser.add_argument("action", choices=("run", "report", "estimate", "spent", "list", "environments"))
     parser.add_argument("name", nargs="?", default=None, help=f"one of {', '.join(EXPERIMENTS)}")
     parser.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     parser.add_argument("--envs", default=None, help="comma-separated env names (default: the experiment's)")
@@ -890,6 +934,8 @@ def main(args: argparse.Namespace, env_list: Any) -> str:
     overrides = command_line_overrides(args, experiment)
     if args.action == "report":
         return report(experiment, args.out, envs, args.seeds, overrides)
+    if args.action == "spent":
+        return spent(experiment, args.out, envs, args.seeds or experiment.seeds, overrides)
     if args.action == "estimate":
         cores = args.cores or os.cpu_count() or 1
         return estimate(experiment, args.out, envs, args.seeds or experiment.seeds, cores, overrides)

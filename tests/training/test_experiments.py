@@ -156,6 +156,27 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
     assert f"| all | | | | {(4 * 100 + 10 + 60) / 3600:.1f} |" in text
 
 
+def test_spent_adds_up_finished_runs_and_only_the_ensembles_the_grid_made(tmp_path):
+    from training.experiments import spent
+    from training.pipeline import ensemble_path
+
+    def write(path: Path, data: dict) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data))
+
+    experiment = Experiment("id_fraction", "two values", "id_fraction", (0.5, 1.0), envs=("maze",), seeds=2)
+    (default, _), (_, _), (full, _), (_, _) = grid(experiment, None, 2)
+    for cfg in (default, full):
+        write(run_dir(tmp_path, cfg, 0) / "train.json", {"wall_time_s": 3000.0})
+        write(run_dir(tmp_path, cfg, 0) / "eval.json", {"wall_time_s": 600.0})
+        for seed in (0, 1):
+            write(ensemble_path(tmp_path, cfg, seed).with_suffix(".json"), {"bc_wall_time_s": 1800.0})
+    write(run_dir(tmp_path, full, 1) / "train.json", {"wall_time_s": 3000.0})  # no eval.json: not finished
+    text = spent(experiment, tmp_path, None, 2)
+    # two finished runs of 1 h each; the ID-fraction-1.0 ensembles (2 x 0.5 h) but not the default ones
+    assert "| maze | 2 | 2.00 | 1.00 |" in text
+
+
 def test_a_tiny_sweep_runs_end_to_end_and_resumes_without_recomputing(tmp_path):
     experiment = Experiment("alpha", "tiny", "alpha", (0.5, 1.0), envs=("maze", "doorkey", "boxpush"), seeds=1)
     run_experiment(experiment, tmp_path, envs=["maze"], overrides=TINY, workers=2, progress=False)
