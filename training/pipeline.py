@@ -18,6 +18,7 @@ skipped, so an interrupted reproduction continues where it stopped.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -64,6 +65,26 @@ def set_single_thread() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+@contextlib.contextmanager
+def unchecked_distributions():
+    """Within the block, torch distributions do not check their arguments (restored after).
+
+    SB3 builds a ``Categorical`` for every PPO step and minibatch, and torch checks its logits
+    and every sampled action against their constraints by default: about 5% of a Box Push
+    training step (cProfile of 20k steps). The checks only raise on invalid input; a NaN logit
+    still fails in the sampling. The trained weights are bit for bit the same
+    (``tests/training/test_pipeline.py``).
+    """
+    from torch.distributions import Distribution
+
+    before = Distribution._validate_args
+    Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        Distribution.set_default_validate_args(before)
 
 
 # -- demonstrations ---------------------------------------------------------------------------
@@ -282,7 +303,8 @@ def ensure_meta_policy(
         model.policy.load_state_dict(warm_start.policy.state_dict())
     callbacks = [curve.callback()] + ([trainer.callback()] if trainer is not None else [])
     t0 = time.perf_counter()
-    model.learn(total_timesteps=cfg.timesteps, callback=CallbackList(callbacks))
+    with unchecked_distributions():
+        model.learn(total_timesteps=cfg.timesteps, callback=CallbackList(callbacks))
     wall = time.perf_counter() - t0
     if trainer is not None:  # the ensemble as joint training left it: what the policy is evaluated with
         save_ensemble(ensemble.net, folder / RUN_ENSEMBLE, metadata={"env": cfg.env, "seed": seed, "joint": True})

@@ -244,3 +244,33 @@ def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(ti
     assert float(rows[0].split("|")[2]) == pytest.approx(saved, abs=0.005)  # greedy = the saved evaluation
     assert "reaches the goal in every episode" in text or "hit the" in text
     assert report_main(["--run", str(tmp_path)]) == 2 and "config.json not found" in capsys.readouterr().err
+
+
+def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tmp_path, monkeypatch):
+    """Unchecked torch distributions and records that copy as themselves train the same policy, bit for bit."""
+    import contextlib
+    import copy
+
+    import torch
+
+    from training import pipeline
+    from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+    from wtp_sim import make_env
+
+    world = make_env("maze")
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
+    cfg = ExperimentConfig(env="maze", timesteps=2048)
+    fast = pipeline.ensure_meta_policy(tmp_path / "fast", cfg, 0, ensemble).policy.state_dict()
+    monkeypatch.setattr(pipeline, "unchecked_distributions", contextlib.nullcontext)
+    checked = pipeline.ensure_meta_policy(tmp_path / "checked", cfg, 0, ensemble).policy.state_dict()
+    assert fast.keys() == checked.keys() and all(torch.equal(fast[k], checked[k]) for k in fast)
+    assert torch.distributions.Distribution._validate_args  # restored after training
+
+    meta = pipeline.make_meta_env(cfg, ensemble)
+    meta.reset(seed=0)
+    _, _, _, _, info = meta.step(1)
+    copied = copy.deepcopy(info)
+    assert copied == info and copied["decision"] is info["decision"]  # immutable: the copy is the record
+    with pytest.raises(AttributeError):
+        info["decision"].option = 0  # frozen, so sharing it is safe

@@ -23,6 +23,24 @@ ContinuousAction = tuple[float, ...]
 Action = DiscreteAction | ContinuousAction
 """One world action: an index for ``Discrete`` action spaces, a float vector for ``Box`` ones."""
 
+
+class _Immutable:
+    """A record is immutable all the way down (frozen, with tuples, numbers and strings), so a copy is itself.
+
+    SB3's ``DummyVecEnv`` deep-copies every step's ``info``, which holds a :class:`DecisionRecord`
+    (and its :class:`PlanOutcome`): field by field that was 7% of a Box Push training step
+    (cProfile of 20k PPO steps; ``benchmarks/bench_training.py`` measures the whole).
+    """
+
+    __slots__ = ()
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+
 OPTIONS: tuple[str, ...] = ("reactive", "short", "medium", "long")
 """The meta-actions, in the order of ``MetaDecision.option`` (0 = reactive; 1, 2, 3 plan short / medium / long)."""
 REACTIVE = 0
@@ -30,7 +48,7 @@ REACTIVE = 0
 
 
 @dataclass(frozen=True)
-class WorldSnapshot:
+class WorldSnapshot(_Immutable):
     """The world after a reset or a step (``wtp_msgs/msg/WorldState``)."""
 
     env: str
@@ -54,7 +72,7 @@ class WorldSnapshot:
 
 
 @dataclass(frozen=True)
-class ReactiveOutput:
+class ReactiveOutput(_Immutable):
     """The reactive policy's action and uncertainty for one state (``wtp_msgs/msg/ReactiveAction``)."""
 
     action: Action
@@ -63,7 +81,7 @@ class ReactiveOutput:
 
 
 @dataclass(frozen=True)
-class PlanOutcome:
+class PlanOutcome(_Immutable):
     """What came back for a plan request (the content of a ``Plan`` response, as the arbiter sees it).
 
     Attributes:
@@ -96,7 +114,7 @@ class PlanOutcome:
 
 
 @dataclass(frozen=True)
-class DecisionRecord:
+class DecisionRecord(_Immutable):
     """One meta-step (``wtp_msgs/msg/MetaDecision``)."""
 
     episode: int
@@ -130,7 +148,7 @@ class DecisionRecord:
 
 
 @dataclass(frozen=True)
-class EpisodeRecord:
+class EpisodeRecord(_Immutable):
     """One finished episode (``wtp_msgs/msg/EpisodeSummary``)."""
 
     env: str

@@ -1,0 +1,72 @@
+"""PPO training throughput: meta-steps per second of the real training stage, per env.
+
+Usage::
+
+    python benchmarks/bench_training.py [--envs boxpush,doorkey,maze] [--timesteps 20480] [--repeats 3]
+
+Each repeat trains a meta-policy from scratch with ``training.pipeline.ensure_meta_policy`` (the
+stage ``reproduce`` and ``experiment run`` use: PPO on the meta-env with the plan and reactive
+memo caches, the learning-curve callback) for ``--timesteps`` steps, seed 0, one torch thread,
+in a temporary folder, and reads the steps per second it records in ``train.json``. The reactive
+ensemble is untrained (seeded): the cost of its forward pass does not depend on its weights, but
+its uncertainty does steer which options an early policy tries, so the figures are those of the
+first part of a training run (the caches fill as training goes on and later steps get cheaper).
+The task set is generated before the timing. Prints a Markdown table (median and min-max).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: the `training` package
+from training.config import ExperimentConfig
+from training.pipeline import ensure_meta_policy, make_meta_env, set_single_thread
+from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+from wtp_sim import env_names, make_env
+
+
+def steps_per_second(env_name: str, timesteps: int) -> float:
+    cfg = ExperimentConfig(env=env_name, timesteps=timesteps)
+    world = make_env(env_name)
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
+    make_meta_env(cfg, ensemble)  # the task set, made once per process, stays out of the timing
+    with tempfile.TemporaryDirectory(prefix="wtp_bench_training_") as out:
+        ensure_meta_policy(Path(out), cfg, 0, ensemble)
+        (train,) = Path(out).glob(f"{env_name}/runs/*/seed_0/train.json")
+        return float(json.loads(train.read_text())["steps_per_s"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", default="boxpush,doorkey,maze", help=f"comma-separated, of {', '.join(env_names())}")
+    parser.add_argument("--timesteps", type=int, default=20_480, help="PPO steps per repeat (2,048 per rollout)")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    envs = [e for e in args.envs.split(",") if e]
+    unknown = [e for e in envs if e not in env_names()]
+    if unknown or args.timesteps < 2048 or args.repeats < 1:
+        parser.error(
+            f"unknown env(s) {unknown} (valid: {', '.join(env_names())})"
+            if unknown
+            else "--timesteps must be >= 2048 (one rollout) and --repeats >= 1"
+        )
+    set_single_thread()
+    print(f"# PPO training, {args.timesteps} steps x {args.repeats} repeats, seed 0, {platform.machine()}\n")
+    print("| env | steps/s, median | min-max |\n|---|---|---|")
+    for env_name in envs:
+        rates = [steps_per_second(env_name, args.timesteps) for _ in range(args.repeats)]
+        print(f"| {env_name} | {statistics.median(rates):.0f} | {min(rates):.0f}-{max(rates):.0f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
