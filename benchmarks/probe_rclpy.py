@@ -17,6 +17,9 @@ Usage (the ROS environment is needed)::
    same with the other node in a second process (what processes mode pays per message).
 4. Putting DoorKey's 453-float observation vector into an ``Observation``: rclpy's setter given the
    numpy array (element by element) against ``messages.fill`` (an ``array.array`` from its bytes).
+5. Item 3 again under Fast DDS settings a node can be started with (``DDS_SETTINGS``: the builtin
+   transports, the publication mode), each in a fresh interpreter, so the defaults are compared
+   with what an operator could choose instead.
 """
 
 from __future__ import annotations
@@ -179,6 +182,46 @@ def pong_main(domain: int) -> int:
     return 0
 
 
+DDS_SETTINGS: tuple[tuple[str, dict[str, str]], ...] = (
+    ("defaults", {}),
+    ("FASTDDS_BUILTIN_TRANSPORTS=SHM", {"FASTDDS_BUILTIN_TRANSPORTS": "SHM"}),
+    ("FASTDDS_BUILTIN_TRANSPORTS=UDPv4", {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}),
+    ("RMW_FASTRTPS_PUBLICATION_MODE=SYNCHRONOUS", {"RMW_FASTRTPS_PUBLICATION_MODE": "SYNCHRONOUS"}),
+    ("RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS", {"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"}),
+)
+"""Environment settings of Fast DDS and rmw_fastrtps tried for item 5 (both sides of the hop get them)."""
+
+
+def hops_main(hops: int) -> int:
+    """``--hops-only``: print the microseconds per message in one executor and across processes, as JSON."""
+    import json
+
+    context = Context()
+    rclpy.init(context=context, domain_id=1 + os.getpid() % 100)
+    try:
+        same, other = message_hop(context, hops, False), message_hop(context, hops, True)
+    finally:
+        rclpy.try_shutdown(context=context)
+    print(json.dumps({"same": same, "other": other}))
+    return 0
+
+
+def dds_settings_table(hops: int) -> list[tuple[str, float, float]]:
+    """``(setting, us same executor, us other process)`` for each of :data:`DDS_SETTINGS`."""
+    import json
+
+    rows = []
+    for label, settings in DDS_SETTINGS:
+        env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", **settings}
+        out = subprocess.run(
+            [sys.executable, __file__, "--hops-only", "--hops", str(hops)],
+            env=env, capture_output=True, text=True, check=True, timeout=300,
+        ).stdout  # fmt: skip
+        figures = json.loads(out.strip().splitlines()[-1])
+        rows.append((label, figures["same"], figures["other"]))
+    return rows
+
+
 def vector_fill_us(repeats: int = 2000) -> tuple[float, float]:
     """Microseconds to set a 453-float observation vector: rclpy's setter on the array, and ``messages.fill``."""
     import numpy as np
@@ -201,9 +244,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calls", type=int, default=400, help="timed plan calls per mode")
     parser.add_argument("--hops", type=int, default=4000, help="timed messages of the ping-pong")
     parser.add_argument("--pong", type=int, default=None, metavar="DOMAIN", help=argparse.SUPPRESS)
+    parser.add_argument("--hops-only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.pong is not None:
         return pong_main(args.pong)
+    if args.hops_only:
+        return hops_main(args.hops)
     context = Context()
     rclpy.init(context=context, domain_id=1 + os.getpid() % 100)
     try:
@@ -228,6 +274,10 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"| how | us |\n|---|---|\n| rclpy's setter, numpy array | {setter:.1f} |\n| messages.fill | {filled:.1f} |"
         )
+        print(f"\n## Item 3 under Fast DDS settings, {args.hops} messages, each setting in a fresh interpreter\n")
+        print("| setting | us per message, same executor | us per message, another process |\n|---|---|---|")
+        for label, same, other in dds_settings_table(args.hops):
+            print(f"| {label} | {same:.1f} | {other:.1f} |")
     finally:
         rclpy.try_shutdown(context=context)
     return 0

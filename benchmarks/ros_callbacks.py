@@ -6,7 +6,7 @@ Usage (the ROS environment is needed)::
 
 It plays the same episodes (untrained fixed models, seed 3, as ``bench_ros.py``) through the gym
 bridge without caches and through the composed graph, with each node callback wrapped in a timer,
-and prints per meta-step: the offline bridge's total and its ensemble ``act`` and SB3 ``predict``,
+and prints per meta-step: the offline bridge's total and its ensemble ``act`` and meta-policy ``predict``,
 then the composed graph's total, each callback (without the other callbacks it runs; the parts
 below them inclusive), and what is left outside every callback (the executor taking messages and converting them). The first
 composed run is a warm-up.
@@ -25,9 +25,8 @@ from pathlib import Path
 
 import torch
 from bench_ros import graph_parameters, offline
-from stable_baselines3.common.policies import BasePolicy
 
-from wtp_meta.arbiter import load_meta_policy
+from wtp_meta.arbiter import MetaPolicyModel, load_meta_policy
 from wtp_meta.arbiter_node import ArbiterNode
 from wtp_meta.bringup import command as bringup
 from wtp_meta.bringup.artefacts import untrained_artefacts
@@ -53,7 +52,7 @@ NESTED = [
     (SimNode, "_publish_observation"),
     (ReactiveNode, "_act"),
     (ReactiveEnsemble, "act"),
-    (BasePolicy, "predict"),
+    (MetaPolicyModel, "predict"),
 ]
 """Parts of the callbacks above (and the two calls the offline bridge shares with them)."""
 
@@ -119,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         total = sum(r["wall_time_s"] for r in records)
         print(
             f"repeat {repeat}: offline {1e3 * total / steps:.3f} (ensemble act "
-            f"{1e3 * seconds['ReactiveEnsemble.act'] / steps:.3f}, SB3 predict {1e3 * seconds['BasePolicy.predict'] / steps:.3f})"
+            f"{1e3 * seconds['ReactiveEnsemble.act'] / steps:.3f}, meta-policy predict {1e3 * seconds['MetaPolicyModel.predict'] / steps:.3f})"
         )
         seconds.clear()
         run = run_composed(params, domain_id=domain)

@@ -1,10 +1,12 @@
 """Re-evaluate saved runs and compare every episode's return with their ``eval.json``.
 
-``python -m training.recheck RESULTS [--envs maze,...]`` loads, for every run folder below
-``RESULTS`` that has an ``eval.json``, its ensemble and meta-policy (a legacy ``meta_policy.zip``
-included), plays the same evaluation episodes with the current code, and reports per method
-whether every episode's return is identical. Use it after a change that must not change results
-(exit status 1 on any difference).
+``python -m training.recheck RESULTS [--envs maze,...] [--seeds 0,1] [--default-only | --runs TEXT,...]``
+loads, for every run folder below ``RESULTS`` that has an ``eval.json`` (only the envs and seeds
+given; only the envs' default configurations, or runs whose tag contains one of the ``--runs``
+texts), its ensemble and meta-policy (a legacy ``meta_policy.zip`` included), plays the same
+evaluation episodes with the current code, and reports per method whether every episode's return
+is identical. Use it after a change that must not change results (exit status 1 on any
+difference).
 """
 
 from __future__ import annotations
@@ -16,22 +18,29 @@ from pathlib import Path
 
 from training.config import ExperimentConfig
 from training.pipeline import (
-    ensemble_path,
     evaluate,
     fixed_option,
     greedy,
     make_meta_env,
     memo_caches,
     policy_path,
+    run_ensemble_path,
     set_single_thread,
 )
 from wtp_meta.arbiter import load_meta_policy
 from wtp_reactive import load_ensemble
+from wtp_sim import env_names
 from wtp_sim.records import OPTIONS
 
 
-def recheck(results: Path, envs: list[str] | None = None) -> list[tuple[str, str, int, str, bool]]:
-    """``(env, run tag, seed, method, identical)`` for every evaluated run below ``results``."""
+def recheck(
+    results: Path,
+    envs: list[str] | None = None,
+    seeds: list[int] | None = None,
+    default_only: bool = False,
+    runs: list[str] | None = None,
+) -> list[tuple[str, str, int, str, bool]]:
+    """``(env, run tag, seed, method, identical)`` for every evaluated run below ``results`` that the filters keep."""
     rows = []
     for config_path in sorted(results.glob("*/runs/*/seed_*/config.json")):
         eval_path = config_path.parent / "eval.json"
@@ -39,10 +48,13 @@ def recheck(results: Path, envs: list[str] | None = None) -> list[tuple[str, str
             continue
         saved = json.loads(config_path.read_text())
         cfg, seed = ExperimentConfig.from_dict(saved["config"]), int(saved["seed"])
-        if envs and cfg.env not in envs:
+        if envs and cfg.env not in envs or seeds is not None and seed not in seeds:
+            continue
+        if default_only and not cfg.is_default() or runs and not any(text in cfg.run_tag() for text in runs):
             continue
         reference = json.loads(eval_path.read_text())
-        ensemble, _ = load_ensemble(ensemble_path(results, cfg, seed))
+        # the ensemble the run was evaluated with: its own after joint training or worsening
+        ensemble, _ = load_ensemble(run_ensemble_path(results, cfg, seed))
         model = load_meta_policy(policy_path(results, cfg, seed))
         env = make_meta_env(cfg, ensemble, **memo_caches(cfg))  # as ensure_evaluation runs it
         choices = {"meta": greedy(model), **{name: fixed_option(o) for o, name in enumerate(OPTIONS)}}
@@ -56,15 +68,32 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path)
     parser.add_argument("--envs", default=None, help="comma-separated env names (default: all found)")
+    parser.add_argument("--seeds", default=None, help="comma-separated seeds (default: all found)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--default-only", action="store_true", help="only the envs' default configurations")
+    which.add_argument("--runs", default=None, help="only runs whose tag contains one of these comma-separated texts")
     args = parser.parse_args(argv)
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else None
+    except ValueError:
+        parser.error(f"--seeds must be comma-separated integers, got {args.seeds!r}")
+    unknown = [e for e in (args.envs or "").split(",") if e and e not in env_names()]
+    if unknown:
+        parser.error(f"unknown env(s) {', '.join(unknown)} (valid: {', '.join(env_names())})")
     set_single_thread()
-    rows = recheck(args.results, args.envs.split(",") if args.envs else None)
+    rows = recheck(
+        args.results,
+        args.envs.split(",") if args.envs else None,
+        seeds,
+        args.default_only,
+        args.runs.split(",") if args.runs else None,
+    )
     print("| env | run | seed | method | every episode's return identical |")
     print("|---|---|---|---|---|")
     for env, tag, seed, method, same in rows:
         print(f"| {env} | {tag} | {seed} | {method} | {'yes' if same else 'NO'} |")
     if not rows:
-        print(f"error: no evaluated run below {args.results}", file=sys.stderr)
+        print(f"error: no evaluated run below {args.results} matches the filters", file=sys.stderr)
         return 2
     return 0 if all(r[-1] for r in rows) else 1
 

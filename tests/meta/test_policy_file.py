@@ -62,6 +62,25 @@ def test_round_trip_chooses_exactly_as_the_trained_policy(model, tmp_path):
         assert torch.equal(logits, mine)
 
 
+def test_the_direct_greedy_path_chooses_as_sb3_predict_bit_for_bit(model, tmp_path):
+    save_meta_policy(model.policy, tmp_path / "meta_policy.pt", {})
+    loaded = load_meta_policy(tmp_path / "meta_policy.pt")
+    many = np.random.default_rng(1).uniform(0, 3.0, (2000, 24)).astype(np.float32)
+    for o in many:  # an untrained policy: nearly equal logits everywhere, the hardest case for argmax
+        mine, sb3 = loaded.predict(o, deterministic=True)[0], loaded.policy.predict(o, deterministic=True)[0]
+        assert mine == sb3 and mine.shape == sb3.shape == () and mine.dtype == sb3.dtype
+    with torch.no_grad():
+        loaded.policy.action_net.weight.zero_()
+        loaded.policy.action_net.bias.zero_()  # every logit equal: both take the first option
+    assert all(
+        loaded.predict(o, deterministic=True)[0] == 0 == loaded.policy.predict(o, deterministic=True)[0]
+        for o in many[:5]
+    )
+    assert loaded.predict(many[:7], deterministic=True)[0].shape == (7,)  # a batch goes to SB3
+    with pytest.raises(ValueError, match="observation"):
+        loaded.predict(np.zeros(23, dtype=np.float32), deterministic=True)  # SB3's own words for a wrong shape
+
+
 def test_a_legacy_sb3_zip_is_read_without_unpickling(model, tmp_path):
     model.save(tmp_path / "meta_policy.zip")
     assert same_choices(load_meta_policy(tmp_path / "meta_policy.zip"), model)

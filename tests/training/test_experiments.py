@@ -12,7 +12,8 @@ import torch
 from training.config import ConfigError, ExperimentConfig
 from training.experiments import EXPERIMENTS, Experiment, grid, report, run_experiment, table3
 from training.joint import JointTrainer, degrade
-from training.pipeline import make_meta_env, run_dir, run_seed
+from training.pipeline import ensemble_path, make_meta_env, run_dir, run_seed
+from training.recheck import recheck
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import make_env
 from wtp_sim.records import OPTIONS
@@ -245,3 +246,7 @@ def test_a_worsening_run_fine_tunes_the_converged_policy_and_reports_before_and_
     base = cfg.replace(worsen=0.0, timesteps=512, extra={})
     assert (run_dir(tmp_path, base, 0) / "meta_policy.pt").exists()  # the converged starting point
     assert np.isfinite(methods["meta"]["mean_return"])
+    ensemble_path(tmp_path, cfg, 0).unlink()  # the replay must act with the run's own (degraded) ensemble
+    rows = recheck(tmp_path)
+    assert [(tag, method) for _, tag, _, method, _ in rows] == [(cfg.run_tag(), m) for m in ("meta", *OPTIONS)]
+    assert all(same for *_, same in rows)

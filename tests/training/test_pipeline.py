@@ -194,6 +194,8 @@ def test_recheck_replays_the_saved_evaluations_exactly(tiny_results):
     out, _, _ = tiny_results
     rows = recheck(out)
     assert len(rows) == 2 * 5 and all(same for *_, same in rows)
+    assert {seed for _, _, seed, _, _ in recheck(out, seeds=[1], runs=["alpha0.5_"])} == {1}
+    assert recheck(out, runs=["no such run"]) == [] and recheck(out, default_only=True) == []  # TINY is not default
 
 
 @pytest.mark.parametrize("env_name", ["navigation", "fetch"])

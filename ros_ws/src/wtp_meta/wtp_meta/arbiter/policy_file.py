@@ -76,9 +76,29 @@ class MetaPolicyModel:
         self.metadata = dict(metadata)
 
     def predict(self, observation: np.ndarray, deterministic: bool = False) -> tuple[np.ndarray, None]:
-        """The option for a meta-observation (SB3's ``predict`` signature)."""
+        """The option for a meta-observation (SB3's ``predict`` signature and result).
+
+        The greedy choice for one observation, what the arbiter and every evaluation ask for, takes
+        a direct path through the same layers and operations as SB3's ``predict`` (features, actor
+        MLP, action logits, the ``Categorical``'s normalised probabilities, argmax), so it chooses
+        the same option, bit for bit: without SB3's per-call ``set_training_mode`` walk over the
+        modules and the ``Categorical`` it builds (0.23 -> 0.06 ms a decision,
+        ``benchmarks/ros_callbacks.py``). Anything else (a batch, sampling, a wrong shape, whose
+        error SB3 words) goes to SB3.
+        """
+        if deterministic and np.shape(observation) == self.observation_space.shape:
+            return self._greedy(observation), None
         action, _ = self.policy.predict(observation, deterministic=deterministic)
         return action, None
+
+    @torch.no_grad()
+    def _greedy(self, observation: np.ndarray) -> np.ndarray:
+        policy = self.policy  # in eval mode since loading (and the MLP has no dropout or batch norm)
+        obs = torch.as_tensor(observation, dtype=torch.float32).unsqueeze(0)
+        latent = policy.mlp_extractor.forward_actor(policy.extract_features(obs, policy.pi_features_extractor))
+        logits = policy.action_net(latent)
+        probs = torch.softmax(logits - logits.logsumexp(dim=-1, keepdim=True), dim=-1)  # Categorical(logits).probs
+        return probs.argmax(dim=-1).numpy().reshape(())
 
 
 def _build_policy(observation_size: int, options: int, net_arch: list[int] | None) -> Any:
