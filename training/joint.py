@@ -5,7 +5,11 @@ of a plan option puts the pair (observation of the state the plan was executed f
 planner's action) into a buffer of the last 10,000 pairs; every 2,048 PPO steps (one rollout) all
 ensemble members are behaviour-cloned on the whole buffer for 3 epochs, batch 64, learning rate
 1e-4, with one Adam optimiser kept across updates. Nothing may memoise the ensemble's outputs
-meanwhile: the meta-env runs with the reactive and plan caches off.
+meanwhile: the meta-env runs with the reactive cache off. Plans do not depend on the ensemble, so
+the plan memo stays as in every other run (exact: the same weights with it as without,
+``tests/training/test_experiments.py``); before 2026-12-14 it was off too, which in Box Push
+meant searching again the 97% of about 81,000 plan calls per default run that are repeats
+(``train.json: plan_cache``).
 
 Worsening (beyond the paper): :func:`degrade` adds Gaussian noise to every weight of the
 ensemble, of ``level`` times that tensor's standard deviation (seeded), to model a reactive policy

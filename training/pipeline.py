@@ -42,7 +42,7 @@ from training.demonstrations import (
 from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, save_meta_policy
 from wtp_meta.atomic import write_json, write_with
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
-from wtp_meta.mdp import MetaEnv, NoPlanCache, PlanCache
+from wtp_meta.mdp import MetaEnv, PlanCache
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, load_ensemble, save_ensemble
 from wtp_sim import env_class, make_env
 from wtp_sim.records import OPTIONS
@@ -281,8 +281,8 @@ def ensure_meta_policy(
         warm_start = ensure_meta_policy(out, base, seed, ensemble)
         ensemble = run_ensemble(out, cfg, seed, ensemble)
     trainer = None
-    if cfg.joint_training:  # the ensemble changes: nothing may memoise it
-        env = make_meta_env(cfg, ensemble, plan_cache=NoPlanCache(), cache_reactive=False)
+    if cfg.joint_training:  # the ensemble changes: its outputs may not be memoised, the planner's may
+        env = make_meta_env(cfg, ensemble, **{**memo_caches(cfg), "cache_reactive": False})
         trainer = JointTrainer(ensemble, env, seed)
     else:
         env = make_meta_env(cfg, ensemble, **memo_caches(cfg))

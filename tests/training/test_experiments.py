@@ -250,3 +250,30 @@ def test_a_worsening_run_fine_tunes_the_converged_policy_and_reports_before_and_
     rows = recheck(tmp_path)
     assert [(tag, method) for _, tag, _, method, _ in rows] == [(cfg.run_tag(), m) for m in ("meta", *OPTIONS)]
     assert all(same for *_, same in rows)
+
+
+def test_joint_training_memoises_plans_only_and_trains_the_same_weights_as_without_memos(tmp_path, monkeypatch):
+    """Plans do not depend on the learning ensemble, so a plan memo changes nothing; its outputs are never memoised."""
+    from training import pipeline
+    from wtp_meta.arbiter import load_meta_policy
+    from wtp_meta.mdp import NoPlanCache
+    from wtp_reactive import load_ensemble
+
+    cfg = ExperimentConfig(env="maze", joint_training=True, **{**TINY, "timesteps": 2048})
+    make = pipeline.make_meta_env
+
+    def train(out: Path) -> tuple[dict, dict, dict]:
+        made = []
+        monkeypatch.setattr(pipeline, "make_meta_env", lambda *a, **k: made.append(make(*a, **k)) or made[-1])
+        run_seed(out, cfg, 0)
+        assert not made[0].reactive.enabled  # training: the ensemble learns, its outputs are never memoised
+        policy = load_meta_policy(pipeline.policy_path(out, cfg, 0)).policy.state_dict()
+        ensemble = load_ensemble(run_dir(out, cfg, 0) / "ensemble.pt")[0].net.state_dict()
+        return policy, ensemble, json.loads((run_dir(out, cfg, 0) / "train.json").read_text())["plan_cache"]
+
+    memo_policy, memo_ensemble, memo_plans = train(tmp_path / "memo")
+    monkeypatch.setattr(pipeline, "memo_caches", lambda cfg: {"plan_cache": NoPlanCache()})
+    cold_policy, cold_ensemble, cold_plans = train(tmp_path / "cold")
+    assert memo_plans["hits"] > 0 and cold_plans["hits"] == 0
+    for memo, cold in ((memo_policy, cold_policy), (memo_ensemble, cold_ensemble)):
+        assert memo.keys() == cold.keys() and all(torch.equal(memo[k], cold[k]) for k in memo)
