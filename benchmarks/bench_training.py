@@ -26,7 +26,9 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root: the `training` package
+sys.path.append(
+    str(Path(__file__).resolve().parents[1])
+)  # the repository root, for `training` (last: an A/B puts another first)
 from training.config import ExperimentConfig
 from training.pipeline import ensure_meta_policy, make_meta_env, set_single_thread
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
