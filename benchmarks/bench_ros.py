@@ -37,6 +37,7 @@ import statistics
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -98,22 +99,37 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-def play(env_name, ensemble, policy, config, params, args, domain, run_composed) -> tuple[dict, list[dict]]:
+@dataclass(frozen=True)
+class Subject:
+    """What one env's repeats play: its models, the meta-MDP settings and the graph's node parameters."""
+
+    env: str
+    ensemble: Any
+    policy: Any
+    config: MetaConfig
+    params: dict
+    episodes: int
+    """Episodes per way, the warm-up ones included."""
+    seed: int
+
+
+def play(subject: Subject, domain: int, run_composed, processes: bool) -> tuple[dict, list[dict]]:
     """One repeat: the same episodes every way; returns the ways' figures and the composed graph's plans."""
-    total = args.episodes + WARM_UP
-    ways = {
-        "offline (cached)": figures(offline(env_name, ensemble, policy, config, total, args.seed, True), WARM_UP),
-        "offline (no caches)": figures(offline(env_name, ensemble, policy, config, total, args.seed, False), WARM_UP),
-    }
-    run = run_composed(params, domain_id=domain)
+    s = subject
+
+    def bridge(cached: bool) -> dict:
+        return figures(offline(s.env, s.ensemble, s.policy, s.config, s.episodes, s.seed, cached), WARM_UP)
+
+    ways = {"offline (cached)": bridge(True), "offline (no caches)": bridge(False)}
+    run = run_composed(s.params, domain_id=domain)
     ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
     decisions = [
         {"horizon": d.horizon, "planning_time_s": d.planning_time_s, "round_trip_s": d.round_trip_s}
         for d in run.decisions
         if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
     ]
-    if not args.no_processes:
-        ways["graph (processes)"] = figures(run_processes(params, timeout_s=1800, log_level="warn"), WARM_UP)
+    if processes:
+        ways["graph (processes)"] = figures(run_processes(s.params, timeout_s=1800, log_level="warn"), WARM_UP)
     return ways, decisions
 
 
@@ -194,10 +210,10 @@ def main(argv: list[str] | None = None) -> int:
         ensemble, _ = load_ensemble(files.ensemble)
         policy = load_meta_policy(files.meta_policy)
         total = args.episodes + WARM_UP
-        params = graph_parameters(env_name, files, total, args.seed)
-        repeats = [
-            play(env_name, ensemble, policy, config, params, args, domain, run_composed) for _ in range(args.repeats)
-        ]
+        subject = Subject(
+            env_name, ensemble, policy, config, graph_parameters(env_name, files, total, args.seed), total, args.seed
+        )
+        repeats = [play(subject, domain, run_composed, not args.no_processes) for _ in range(args.repeats)]
         ways = {name: merged([r[0][name] for r in repeats]) for name in repeats[0][0]}
         decisions = [d for r in repeats for d in r[1]]
         per_repeat = [ratios(r[0], r[1]) for r in repeats]
