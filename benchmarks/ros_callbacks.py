@@ -18,10 +18,12 @@ import argparse
 import collections
 import functools
 import os
+import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 from bench_ros import graph_parameters, offline
@@ -30,13 +32,14 @@ from wtp_meta.arbiter import MetaPolicyModel, load_meta_policy
 from wtp_meta.arbiter_node import ArbiterNode
 from wtp_meta.bringup import command as bringup
 from wtp_meta.bringup.artefacts import untrained_artefacts
+from wtp_planner import planner_node
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive import load_ensemble
 from wtp_reactive.ensemble import ReactiveEnsemble
 from wtp_reactive.reactive_node import ReactiveNode
 from wtp_sim.sim_node import SimNode
 
-TOP_LEVEL = [
+TOP_LEVEL: list[tuple[Any, str]] = [
     (SimNode, "_step"),
     (SimNode, "_reset"),
     (ReactiveNode, "_on_observation"),
@@ -47,20 +50,24 @@ TOP_LEVEL = [
     (PlannerNode, "_plan"),
 ]
 """The callbacks the executor calls; together with the time outside them they make the whole run."""
-NESTED = [
+NESTED: list[tuple[Any, str]] = [
     (SimNode, "_publish_state"),
     (SimNode, "_publish_observation"),
     (ReactiveNode, "_act"),
     (ReactiveEnsemble, "act"),
     (MetaPolicyModel, "predict"),
+    (planner_node, "plan_from"),
 ]
 """Parts of the callbacks above (and the two calls the offline bridge shares with them)."""
 
-seconds: collections.Counter[str] = collections.Counter()
+seconds: collections.defaultdict[str, float] = collections.defaultdict(float)
+calls: dict[str, list[float]] = collections.defaultdict(list)
+"""Per call, for the plan path: each call's time of ``PlannerNode._plan`` and of ``plan_from`` in it."""
+PER_CALL = {"PlannerNode._plan", "wtp_planner.planner_node.plan_from"}
 _open: list[float] = []  # per running top-level callback: the time of the top-level ones it called
 
 
-def timed(cls: type, name: str, exclusive: bool) -> None:
+def timed(cls: Any, name: str, exclusive: bool) -> None:
     """Wrap ``cls.name`` in a timer; ``exclusive``: leave out the time of top-level callbacks it calls.
 
     Callbacks call each other (a reactive action completes the arbiter's waiter, whose done
@@ -85,6 +92,8 @@ def timed(cls: type, name: str, exclusive: bool) -> None:
                     _open[-1] += elapsed
             else:
                 seconds[key] += elapsed
+            if key in PER_CALL:
+                calls[key].append(elapsed)
 
     setattr(cls, name, wrapper)
 
@@ -121,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{1e3 * seconds['ReactiveEnsemble.act'] / steps:.3f}, meta-policy predict {1e3 * seconds['MetaPolicyModel.predict'] / steps:.3f})"
         )
         seconds.clear()
+        calls.clear()
         run = run_composed(params, domain_id=domain)
         steps = sum(e.meta_steps for e in run.episodes)
         total = sum(e.wall_time_s for e in run.episodes)
@@ -130,6 +140,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    {key:32s} {1e3 * seconds[key] / steps:.3f}")
         inside = sum(seconds[f"{cls.__name__}.{name}"] for cls, name in TOP_LEVEL)
         print(f"    {'outside every callback':32s} {1e3 * (total - inside) / steps:.3f}")
+        plans = [d for d in run.decisions if d.option != 0 and not d.fallback_reason.startswith("planner")]
+        if plans:
+
+            def p50(values) -> float:
+                return 1e3 * statistics.median(values)
+
+            print(
+                f"  plan decisions {len(plans)}, p50 ms: round trip {p50([d.round_trip_s for d in plans]):.3f}, "
+                f"server planning time {p50([d.planning_time_s for d in plans]):.3f}, round trip minus server "
+                f"{p50([d.round_trip_s - d.planning_time_s for d in plans]):.3f}; the planner's callback "
+                f"{p50(calls['PlannerNode._plan']):.3f}, plan_from in it {p50(calls['wtp_planner.planner_node.plan_from']):.3f}"
+            )
     return 0
 
 
