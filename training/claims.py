@@ -11,6 +11,10 @@ The claims (paper, section 5.4-5.6):
 * ID fraction: the reactive share rises with the ID fraction and reaches at least 90% when every
   task is in distribution;
 * alpha: the reactive share rises with the planning cost;
+* plan mix: as alpha rises, the mix of plan lengths stays roughly constant, so the meta-policy
+  plans less often rather than shorter; checked as: each horizon's share *of the plans*
+  (env-averaged option shares) moves by at most ``PLAN_MIX_TOLERANCE`` points across the alphas
+  (the paper gives no number; 15 points is this repository's reading of "roughly");
 * noise: action noise cuts long plans first (the long share falls from the lowest to the highest
   noise, and by more than the short and the medium share do);
 * ablations: removing the history or the uncertainty costs more return than removing the
@@ -99,6 +103,30 @@ def alpha_claim(out: Path) -> str:
     return f"- {name}: {_trend(shares)}. Reactive share by alpha ({basis}): {_series(values, shares)}."
 
 
+PLAN_MIX_TOLERANCE = 15.0
+"""Percentage points a horizon's share of the plans may move across alphas for the mix to count as constant."""
+
+
+def plan_mix_claim(out: Path) -> str:
+    name = "The mix of plan lengths stays roughly constant as alpha rises"
+    found = _sweep_shares(out, "alpha", name, "reactive")
+    if isinstance(found, str):
+        return found
+    sweep, values, _, basis = found
+    plans = {o: _average_share(sweep, o)[1] for o in ("short", "medium", "long")}
+    totals = [sum(plans[o][i] for o in plans) for i in range(len(values))]
+    if min(totals) <= 0.0:
+        return f"- {name}: some alpha has no plans at all, so there is no mix to compare."
+    mix = {o: [100.0 * shares[i] / totals[i] for i in range(len(values))] for o, shares in plans.items()}
+    spread = {o: max(m) - min(m) for o, m in mix.items()}
+    holds = max(spread.values()) <= PLAN_MIX_TOLERANCE
+    text = "; ".join(f"{o} {_series(values, m)} (range {spread[o]:.1f} points)" for o, m in mix.items())
+    return (
+        f"- {name}: {_verdict(holds)} (each horizon's share of the plans within {PLAN_MIX_TOLERANCE:g} points). "
+        f"Share of the plans by alpha ({basis}): {text}."
+    )
+
+
 def noise_claim(out: Path) -> str:
     name = "Noise cuts long plans first"
     found = _sweep_shares(out, "noise", name, "long")
@@ -173,7 +201,7 @@ def joint_claim(out: Path) -> str:
     )
 
 
-CHECKS = (id_fraction_claim, alpha_claim, noise_claim, ablation_claim, joint_claim)
+CHECKS = (id_fraction_claim, alpha_claim, plan_mix_claim, noise_claim, ablation_claim, joint_claim)
 
 
 def claims(out: Path) -> list[str]:

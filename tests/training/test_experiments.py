@@ -96,7 +96,7 @@ def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
 
 
 def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
-    from training.claims import alpha_claim, claims
+    from training.claims import alpha_claim, claims, plan_mix_claim
 
     rising = {0.1: [(-20, 10)], 0.25: [(-20, 30)], 0.5: [(-20, 50)], 1.0: [(-20, 70)]}
     write_evals(tmp_path / "up", EXPERIMENTS["alpha"], "maze", rising)
@@ -107,6 +107,17 @@ def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
     write_evals(tmp_path / "down", EXPERIMENTS["alpha"], "maze", falling)
     report(EXPERIMENTS["alpha"], tmp_path / "down", ["maze"], 1, TINY)
     assert "**does not hold**" in alpha_claim(tmp_path / "down")
+    assert "**holds**" in plan_mix_claim(tmp_path / "up") and "long 0.1: 100.0%" in plan_mix_claim(tmp_path / "up")
+    (tmp_path / "mix" / "sweeps").mkdir(parents=True)
+
+    def point(reactive: float, short: float, medium: float, long: float) -> dict:
+        shares = {"reactive": reactive, "short": short, "medium": medium, "long": long}
+        return {"option_pct": shares, "seeds": [0], "envs": ["maze"]}
+
+    sweep = {"values": [0.1, 1.0], "average": {"0.1": point(40, 10, 10, 40), "1.0": point(80, 15, 5, 0)}}
+    (tmp_path / "mix" / "sweeps" / "alpha.json").write_text(json.dumps(sweep))
+    shifted = plan_mix_claim(tmp_path / "mix")  # plans got shorter, not only fewer
+    assert "**does not hold**" in shifted and "long 0.1: 66.7%, 1.0: 0.0% (range 66.7 points)" in shifted
     ablations = {"none": [(-20, 50)], "history": [(-30, 50)], "uncertainty": [(-25, 50)]}
     ablations.update({"distance": [(-21, 50)], "previous_action": [(-20, 50)]})
     write_evals(tmp_path / "abl", EXPERIMENTS["ablations"], "maze", ablations)
