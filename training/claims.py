@@ -10,6 +10,8 @@ The claims (paper, section 5.4-5.6):
 
 * ID fraction: the reactive share rises with the ID fraction and reaches at least 90% when every
   task is in distribution;
+* ID tracking: the reactive share "roughly tracks" the ID fraction; checked as: within
+  ``PLAN_MIX_TOLERANCE`` points of 100 x the fraction at every value (the same reading of "roughly");
 * alpha: the reactive share rises with the planning cost;
 * plan mix: as alpha rises, the mix of plan lengths stays roughly constant, so the meta-policy
   plans less often rather than shorter; checked as: each horizon's share *of the plans*
@@ -104,7 +106,23 @@ def alpha_claim(out: Path) -> str:
 
 
 PLAN_MIX_TOLERANCE = 15.0
-"""Percentage points a horizon's share of the plans may move across alphas for the mix to count as constant."""
+"""Percentage points that count as "roughly": a horizon's share of the plans across alphas, the reactive
+share against the ID fraction."""
+
+
+def id_tracking_claim(out: Path) -> str:
+    name = "The reactive share roughly tracks the ID fraction"
+    found = _sweep_shares(out, "id_fraction", name, "reactive")
+    if isinstance(found, str):
+        return found
+    _, values, shares, basis = found
+    gaps = [share - 100.0 * float(v) for v, share in zip(values, shares, strict=True)]
+    holds = max(abs(g) for g in gaps) <= PLAN_MIX_TOLERANCE
+    text = ", ".join(f"{v}: {s:.1f}% ({g:+.1f})" for v, s, g in zip(values, shares, gaps, strict=True))
+    return (
+        f"- {name}: {_verdict(holds)} (within {PLAN_MIX_TOLERANCE:g} points of 100 x the fraction). "
+        f"Reactive share by ID fraction, and its distance from the fraction ({basis}): {text}."
+    )
 
 
 def plan_mix_claim(out: Path) -> str:
@@ -201,7 +219,7 @@ def joint_claim(out: Path) -> str:
     )
 
 
-CHECKS = (id_fraction_claim, alpha_claim, plan_mix_claim, noise_claim, ablation_claim, joint_claim)
+CHECKS = (id_fraction_claim, id_tracking_claim, alpha_claim, plan_mix_claim, noise_claim, ablation_claim, joint_claim)
 
 
 def claims(out: Path) -> list[str]:

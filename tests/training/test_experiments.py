@@ -96,7 +96,7 @@ def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
 
 
 def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
-    from training.claims import alpha_claim, claims, plan_mix_claim
+    from training.claims import alpha_claim, claims, id_tracking_claim, plan_mix_claim
 
     rising = {0.1: [(-20, 10)], 0.25: [(-20, 30)], 0.5: [(-20, 50)], 1.0: [(-20, 70)]}
     write_evals(tmp_path / "up", EXPERIMENTS["alpha"], "maze", rising)
@@ -118,6 +118,17 @@ def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
     (tmp_path / "mix" / "sweeps" / "alpha.json").write_text(json.dumps(sweep))
     shifted = plan_mix_claim(tmp_path / "mix")  # plans got shorter, not only fewer
     assert "**does not hold**" in shifted and "long 0.1: 66.7%, 1.0: 0.0% (range 66.7 points)" in shifted
+    for name, shares, verdict in (
+        ("track", (30, 45, 80, 100), "**holds**"),
+        ("above", (74, 90, 96, 100), "**does not"),
+    ):
+        (tmp_path / name / "sweeps").mkdir(parents=True)
+        points = {str(f): point(r, 0, 0, 100 - r) for f, r in zip((0.25, 0.5, 0.75, 1.0), shares, strict=True)}
+        (tmp_path / name / "sweeps" / "id_fraction.json").write_text(
+            json.dumps({"values": [0.25, 0.5, 0.75, 1.0], "average": points})
+        )
+        assert verdict in id_tracking_claim(tmp_path / name)
+    assert "0.25: 74.0% (+49.0)" in id_tracking_claim(tmp_path / "above")
     ablations = {"none": [(-20, 50)], "history": [(-30, 50)], "uncertainty": [(-25, 50)]}
     ablations.update({"distance": [(-21, 50)], "previous_action": [(-20, 50)]})
     write_evals(tmp_path / "abl", EXPERIMENTS["ablations"], "maze", ablations)
