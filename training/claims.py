@@ -11,11 +11,11 @@ The claims (paper, section 5.4-5.6):
 * ID fraction: the reactive share rises with the ID fraction and reaches at least 90% when every
   task is in distribution;
 * ID tracking: the reactive share "roughly tracks" the ID fraction; checked as: within
-  ``PLAN_MIX_TOLERANCE`` points of 100 x the fraction at every value (the same reading of "roughly");
+  ``ROUGHLY_POINTS`` points of 100 x the fraction at every value (the same reading of "roughly");
 * alpha: the reactive share rises with the planning cost;
 * plan mix: as alpha rises, the mix of plan lengths stays roughly constant, so the meta-policy
   plans less often rather than shorter; checked as: each horizon's share *of the plans*
-  (env-averaged option shares) moves by at most ``PLAN_MIX_TOLERANCE`` points across the alphas
+  (env-averaged option shares) moves by at most ``ROUGHLY_POINTS`` points across the alphas
   (the paper gives no number; 15 points is this repository's reading of "roughly");
 * noise: action noise cuts long plans first (the long share falls from the lowest to the highest
   noise, and by more than the short and the medium share do);
@@ -105,7 +105,7 @@ def alpha_claim(out: Path) -> str:
     return f"- {name}: {_trend(shares)}. Reactive share by alpha ({basis}): {_series(values, shares)}."
 
 
-PLAN_MIX_TOLERANCE = 15.0
+ROUGHLY_POINTS = 15.0
 """Percentage points that count as "roughly": a horizon's share of the plans across alphas, the reactive
 share against the ID fraction."""
 
@@ -117,10 +117,10 @@ def id_tracking_claim(out: Path) -> str:
         return found
     _, values, shares, basis = found
     gaps = [share - 100.0 * float(v) for v, share in zip(values, shares, strict=True)]
-    holds = max(abs(g) for g in gaps) <= PLAN_MIX_TOLERANCE
+    holds = max(abs(g) for g in gaps) <= ROUGHLY_POINTS
     text = ", ".join(f"{v}: {s:.1f}% ({g:+.1f})" for v, s, g in zip(values, shares, gaps, strict=True))
     return (
-        f"- {name}: {_verdict(holds)} (within {PLAN_MIX_TOLERANCE:g} points of 100 x the fraction). "
+        f"- {name}: {_verdict(holds)} (within {ROUGHLY_POINTS:g} points of 100 x the fraction). "
         f"Reactive share by ID fraction, and its distance from the fraction ({basis}): {text}."
     )
 
@@ -137,10 +137,10 @@ def plan_mix_claim(out: Path) -> str:
         return f"- {name}: some alpha has no plans at all, so there is no mix to compare."
     mix = {o: [100.0 * shares[i] / totals[i] for i in range(len(values))] for o, shares in plans.items()}
     spread = {o: max(m) - min(m) for o, m in mix.items()}
-    holds = max(spread.values()) <= PLAN_MIX_TOLERANCE
+    holds = max(spread.values()) <= ROUGHLY_POINTS
     text = "; ".join(f"{o} {_series(values, m)} (range {spread[o]:.1f} points)" for o, m in mix.items())
     return (
-        f"- {name}: {_verdict(holds)} (each horizon's share of the plans within {PLAN_MIX_TOLERANCE:g} points). "
+        f"- {name}: {_verdict(holds)} (each horizon's share of the plans within {ROUGHLY_POINTS:g} points). "
         f"Share of the plans by alpha ({basis}): {text}."
     )
 

@@ -48,9 +48,9 @@ def recheck(
             continue
         saved = json.loads(config_path.read_text())
         cfg, seed = ExperimentConfig.from_dict(saved["config"]), int(saved["seed"])
-        if envs and cfg.env not in envs or seeds is not None and seed not in seeds:
+        if (envs and cfg.env not in envs) or (seeds is not None and seed not in seeds):
             continue
-        if default_only and not cfg.is_default() or runs and not any(text in cfg.run_tag() for text in runs):
+        if (default_only and not cfg.is_default()) or (runs and not any(text in cfg.run_tag() for text in runs)):
             continue
         reference = json.loads(eval_path.read_text())
         # the ensemble the run was evaluated with: its own after joint training or worsening
