@@ -98,8 +98,8 @@ def test_an_unreachable_goal_gives_a_failed_plan_not_a_crash():
     assert not result.reaches_goal and result.status in (PlanStatus.PARTIAL, PlanStatus.BUDGET)
 
 
-def test_noise_is_gaussian_with_variance_epsilon():
-    env = make_env("navigation", EnvConfig(noise=1e-6))  # standard deviation 0.001: rarely clipped
+def test_noise_is_gaussian_with_variance_epsilon_on_the_normalised_action():
+    env = make_env("navigation", EnvConfig(noise=0.01))  # standard deviation 0.1 x the step: rarely clipped
     env.reset(seed=4, options={"task": 0})
     deviations = []
     for _ in range(400):
@@ -107,7 +107,7 @@ def test_noise_is_gaussian_with_variance_epsilon():
         deviations.append(info["executed_action"])
         if terminated or truncated:
             env.reset(options={"task": 0})
-    assert np.std(np.asarray(deviations)) == pytest.approx(1e-3, rel=0.15)
+    assert np.std(np.asarray(deviations)) == pytest.approx(0.1 * STEP, rel=0.15)
 
 
 def test_observation_shows_obstacles_agent_and_goal():

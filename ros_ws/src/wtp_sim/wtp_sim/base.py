@@ -16,8 +16,14 @@ Shared semantics (subclasses only supply the facts and hooks listed below):
   clipped to the box (per axis). Anything else is refused with a ``ValueError`` naming the
   valid set, and the world does not change.
 * Action noise ``epsilon``: ``Discrete``: with probability ``epsilon`` a uniformly random action
-  replaces the chosen one. ``Box``: Gaussian noise of variance ``epsilon`` (standard deviation
-  ``sqrt(epsilon)``) is added to each component, then the action is clipped again.
+  replaces the chosen one. ``Box``: Gaussian noise of variance ``epsilon`` on the action
+  *normalised to [-1, 1]* is added to each component (standard deviation ``sqrt(epsilon)`` times
+  the component's half-range), then the action is clipped again. The paper adds "Gaussian noise
+  with variance epsilon to the action" of envs whose actions are normalised (Gymnasium-Robotics'
+  Fetch takes actions in [-1, 1]); on this repository's displacement and joint-step actions the
+  same variance in raw units (0.1: standard deviation 0.32 against Navigation's step of 0.025 and
+  Fetch's joint steps of 0.10-0.40) turned every action into a random full step, and every method,
+  planning included, failed nearly every Navigation episode (docs/experiments.md, "Action noise").
   ``info["executed_action"]`` says what ran.
 * All randomness comes from ``self.np_random`` (seeded by ``reset(seed=...)``).
 * The planner plans on ``planning_problem(task, variant, state)``: an exact model of the task's
@@ -257,8 +263,9 @@ class TaskEnv(gym.Env, Generic[S]):
             if self.np_random.random() < self.config.noise:
                 return self.random_action()
             return action
-        noise = self.np_random.normal(0.0, math.sqrt(self.config.noise), size=self.action_dim)
         space = self.action_space
+        half_range = (space.high - space.low) / 2.0  # noise on the action normalised to [-1, 1]
+        noise = self.np_random.normal(0.0, math.sqrt(self.config.noise), size=self.action_dim) * half_range
         return tuple(float(v) for v in np.clip(np.asarray(action) + noise, space.low, space.high))
 
     def random_action(self) -> Action:

@@ -24,9 +24,9 @@ Spec
   4 joint-space interpolations puts an arm link (gripper and fingers included) into an
   obstacle, the table or the robot's body, the step is rejected and the arm stays put (the
   step still costs its time). Deterministic; the planner uses the same rule.
-* Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` on each joint's displacement,
-  then clipped again (the base class's rule for ``Box`` actions); the bound is 0.1-0.4 rad, so
-  epsilon = 0.01 (standard deviation 0.1 rad) is already a large perturbation.
+* Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` on each joint's displacement
+  normalised by its bound (0.1-0.4 rad), i.e. standard deviation ``sqrt(epsilon)`` times the bound,
+  then clipped again (the base class's rule for ``Box`` actions).
 * Observation (reactive policy): two camera images, ``front`` and ``side``, each ``(3, 64, 64)``
   float32 RGB in [0, 1] (multiples of 1/255), rendered with MuJoCo offscreen without
   multisampling, only when an observation is asked for (:meth:`TaskEnv.advance` steps without one).

@@ -15,10 +15,10 @@ Spec
   (the lattice spacing of the planner), clipped per axis. A move that would enter an obstacle or
   leave the arena stops at the first contact along its segment (the slab test of
   :meth:`BoxWorld.first_contact`; obstacles are open sets, so the agent may slide along a face).
-* Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` added to each component, then
-  clipped again (the base class's rule for ``Box`` actions). With ``d`` = 0.025 even epsilon = 0.1
-  (standard deviation 0.32) is far larger than a step: most noisy actions become a full step in a
-  random direction.
+* Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` on the action normalised by
+  ``d`` (standard deviation ``sqrt(epsilon) * d``) added to each component, then clipped again (the
+  base class's rule for ``Box`` actions). In raw units, epsilon = 0.1 (standard deviation 0.32) was
+  far larger than a step, and every method failed nearly every episode.
 * Observation (reactive policy): one camera ``arena``, a ``float32`` image ``(3, 32, 32)`` with
   channels (obstacles, agent, goal) in {0, 1}: a pixel is an obstacle if its centre lies in a
   (not inflated) box, agent if its centre is within ``max(AGENT_RADIUS, 1.5 px)`` of the agent,
