@@ -50,7 +50,7 @@ from training.reproduce import machine_description
 from training.runner import EXECUTORS, Job, run_jobs
 from training.stats import OPTIONS, bold_set, bootstrap_ci, summarise_methods, title
 from wtp_meta.atomic import write_json, write_text, write_with
-from wtp_sim import env_names, options
+from wtp_sim import env_class, env_names, options
 
 
 @dataclass(frozen=True)
@@ -752,6 +752,26 @@ def joint_cost_ratio(out: Path, envs: Sequence[str]) -> tuple[float, list[str]]:
     return (float(np.mean(ratios)) if ratios else 1.0), used
 
 
+def unmemoised_noise(cfg: ExperimentConfig) -> bool:
+    """A continuous env with action noise: nothing is memoised (``memo_caches``), unlike its default run."""
+    return cfg.noise != 0.0 and not env_class(cfg.env).integer_state
+
+
+def measured_unmemoised_s(out: Path, env: str) -> list[float]:
+    """PPO + evaluation seconds of every finished noisy run of a continuous env (any noise value)."""
+    times = []
+    for config_path in sorted((out / env / "runs").glob("*/seed_*/config.json")):
+        try:
+            cfg = ExperimentConfig.from_dict(json.loads(config_path.read_text())["config"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if unmemoised_noise(cfg) and not cfg.joint_training and cfg.worsen == 0.0:
+            measured = run_seconds(config_path.parent)
+            if measured is not None:
+                times.append(measured)
+    return times
+
+
 def estimate(
     experiment: Experiment,
     out: Path,
@@ -766,9 +786,11 @@ def estimate(
     config when there are any; otherwise it is projected from the default runs' stage times in
     ``out/<env>/summary.json`` (their median; PPO scaled by its budget, plus an evaluation), and a joint-training
     run's PPO also by the joint/default ratio measured on other envs (the caches are off and the
-    ensemble is cloned after every rollout). A run whose ensemble is new (a new ID fraction, or a
-    new seed) also costs a behaviour cloning. Finished runs count as free. Wall time assumes
-    ``cores`` busy workers.
+    ensemble is cloned after every rollout). A noisy run of a continuous env memoises nothing while
+    its default run memoises (``memo_caches``), so with no finished seed of its own it costs the
+    mean of the env's finished noisy runs of any noise value, if there are any (Navigation's: about
+    3x its default run). A run whose ensemble is new (a new ID fraction, or a new seed) also costs a
+    behaviour cloning. Finished runs count as free. Wall time assumes ``cores`` busy workers.
     """
     lines = [
         f"{experiment.name}: {seeds} seeds on {cores} cores, projected from the runs measured in {out}",
@@ -794,8 +816,9 @@ def estimate(
         seen_ensembles = set()
         left = 0
         seconds = 0.0
-        from_measured = from_default = 0
+        from_measured = from_default = from_noisy = 0
         measured_by_config: dict[str, list[float]] = {}
+        noisy: list[float] | None = None  # the env's finished noisy runs, read once
         for cfg, seed in runs:
             if (run_dir(out, cfg, seed) / "eval.json").exists():
                 continue
@@ -804,6 +827,11 @@ def estimate(
             if tag not in measured_by_config:
                 measured_by_config[tag] = measured_run_s(out, cfg)
             measured = measured_by_config[tag]
+            if not measured and unmemoised_noise(cfg):
+                if noisy is None:
+                    noisy = measured_unmemoised_s(out, env)
+                measured = noisy
+                from_noisy += bool(measured)
             if measured:
                 seconds += float(np.mean(measured))
                 from_measured += 1
@@ -825,7 +853,11 @@ def estimate(
                 seconds += median["behaviour_cloning"]
             seen_ensembles.add(key)
         total += seconds
-        parts = [(from_measured, "finished seeds of its config"), (from_default, "the default runs")]
+        parts = [
+            (from_measured - from_noisy, "finished seeds of its config"),
+            (from_noisy, "finished noisy runs of other noise values"),
+            (from_default, "the default runs"),
+        ]
         source = ", ".join(f"{n} from {what}" for n, what in parts if n) or "-"
         lines.append(
             f"| {env} | {len(runs)} | {left} | {source} | {seconds / 3600:.1f} | {seconds / 3600 / cores:.1f} |"

@@ -178,6 +178,21 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
     assert "joint/default PPO ratio 4.0 measured on doorkey" in text
     assert f"| all | | | | {(4 * 100 + 10 + 60) / 3600:.1f} |" in text
 
+    # a continuous env's noisy runs memoise nothing: an unmeasured noise value costs what the
+    # finished noisy runs of the env took (here 900 + 100 s), not its cheap default run
+    write(tmp_path / "navigation" / "summary.json", {"stage_time_s": stages, "config": {"timesteps": 60_000}})
+    noise = Experiment("noise", "two values", "noise", (0.1, 0.3), envs=("navigation",), seeds=1)
+    (low, _), (high, _) = grid(noise, None, 1)
+    write(run_dir(tmp_path, low, 0) / "config.json", {"config": low.to_dict(), "seed": 0})
+    write(run_dir(tmp_path, low, 0) / "train.json", {"wall_time_s": 900.0})
+    write(run_dir(tmp_path, low, 0) / "eval.json", {"wall_time_s": 100.0})
+    text = estimate(noise, tmp_path, None, 2, cores=1)
+    assert (
+        "| navigation | 4 | 3 | 1 from finished seeds of its config, 2 from finished noisy runs of other noise values |"
+        in text
+    )
+    assert f"| all | | | | {(3 * 1000 + 2 * 60) / 3600:.1f} |" in text
+
 
 def test_spent_adds_up_finished_runs_and_only_the_ensembles_the_grid_made(tmp_path):
     from training.experiments import spent
