@@ -17,6 +17,8 @@ The claims (paper, section 5.4-5.6):
   plans less often rather than shorter; checked as: each horizon's share *of the plans*
   (env-averaged option shares) moves by at most ``ROUGHLY_POINTS`` points across the alphas
   (the paper gives no number; 15 points is this repository's reading of "roughly");
+* noise and reacting: action noise pushes the meta-policy toward reacting (the reactive share
+  rises with the noise);
 * noise: action noise cuts long plans first (the long share falls from the lowest to the highest
   noise, and by more than the short and the medium share do);
 * ablations: removing the history or the uncertainty costs more return than removing the
@@ -145,6 +147,15 @@ def plan_mix_claim(out: Path) -> str:
     )
 
 
+def noise_reactive_claim(out: Path) -> str:
+    name = "Action noise pushes the meta-policy toward reacting"
+    found = _sweep_shares(out, "noise", name, "reactive")
+    if isinstance(found, str):
+        return found
+    _, values, shares, basis = found
+    return f"- {name}: {_trend(shares)}. Reactive share by noise ({basis}): {_series(values, shares)}."
+
+
 def noise_claim(out: Path) -> str:
     name = "Noise cuts long plans first"
     found = _sweep_shares(out, "noise", name, "long")
@@ -219,7 +230,16 @@ def joint_claim(out: Path) -> str:
     )
 
 
-CHECKS = (id_fraction_claim, id_tracking_claim, alpha_claim, plan_mix_claim, noise_claim, ablation_claim, joint_claim)
+CHECKS = (
+    id_fraction_claim,
+    id_tracking_claim,
+    alpha_claim,
+    plan_mix_claim,
+    noise_reactive_claim,
+    noise_claim,
+    ablation_claim,
+    joint_claim,
+)
 
 
 def claims(out: Path) -> list[str]:

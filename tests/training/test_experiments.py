@@ -96,7 +96,7 @@ def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
 
 
 def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
-    from training.claims import alpha_claim, claims, id_tracking_claim, plan_mix_claim
+    from training.claims import alpha_claim, claims, id_tracking_claim, noise_reactive_claim, plan_mix_claim
 
     rising = {0.1: [(-20, 10)], 0.25: [(-20, 30)], 0.5: [(-20, 50)], 1.0: [(-20, 70)]}
     write_evals(tmp_path / "up", EXPERIMENTS["alpha"], "maze", rising)
@@ -129,6 +129,11 @@ def test_the_papers_claims_are_checked_either_way_with_their_numbers(tmp_path):
         )
         assert verdict in id_tracking_claim(tmp_path / name)
     assert "0.25: 74.0% (+49.0)" in id_tracking_claim(tmp_path / "above")
+    noisy = {"values": [0.0, 0.3], "average": {"0.0": point(50, 10, 10, 30), "0.3": point(70, 20, 10, 0)}}
+    (tmp_path / "mix" / "sweeps" / "noise.json").write_text(json.dumps(noisy))
+    assert "**holds**" in noise_reactive_claim(tmp_path / "mix") and "0.3: 70.0%" in noise_reactive_claim(
+        tmp_path / "mix"
+    )
     ablations = {"none": [(-20, 50)], "history": [(-30, 50)], "uncertainty": [(-25, 50)]}
     ablations.update({"distance": [(-21, 50)], "previous_action": [(-20, 50)]})
     write_evals(tmp_path / "abl", EXPERIMENTS["ablations"], "maze", ablations)
