@@ -9,7 +9,9 @@ Usage (the ROS environment is needed)::
    ``ArbiterNode._resume`` does), spun with ``spin_once`` slices as every node's ``main()`` spins.
 2. Plan-call overhead (round trip minus the planner's own time, p50 over ``--calls`` maze plans in
    one process on the EventsExecutor): with no timer, with a timeout timer created and destroyed per
-   call (the arbiter before), and with one periodic watchdog (the arbiter now).
+   call (the arbiter before), and with one periodic watchdog (the arbiter now); then the watchdog
+   with a 17 MB matrix product just before each call, as Navigation's and Fetch's ensemble forward
+   pass runs just before a plan decision (does a cold cache explain their higher overhead?).
 3. What one message costs through rclpy and Fast DDS with nothing else to do: two nodes on one
    EventsExecutor bounce a small ``ReactiveAction`` back and forth (``--hops`` messages, each
    published from the callback of the one before); a composed meta-step sends about five such
@@ -79,12 +81,17 @@ def plan_overhead(context: Context, mode: str, calls: int) -> float:
     planner = PlannerNode(context=context, parameter_overrides=parameters_from({"env": "maze"}))
     client_node = Node("probe_client_" + mode.replace(" ", "_"), context=context)
     client = client_node.create_client(Plan, "/wtp/plan")
-    if mode == "watchdog":
+    if mode in ("watchdog", "after a 17 MB matmul"):
         client_node.create_timer(0.01, lambda: None)  # the periodic timer's wake-ups are part of the cost
     executor = EventsExecutor(context=context)
     executor.add_node(planner)
     executor.add_node(client_node)
     overheads: list[float] = []
+    sweep = None
+    if mode == "after a 17 MB matmul":
+        import torch
+
+        sweep = (torch.ones(1, 1024), torch.ones(1024, 4096))  # 16.8 MB of float32, as Navigation's ensemble
     finished = Future()
 
     async def loop() -> None:
@@ -94,6 +101,8 @@ def plan_overhead(context: Context, mode: str, calls: int) -> float:
             await pause
             destroy_timer(client_node, timer)
         for i in range(calls + 50):
+            if sweep is not None:  # what a 17 MB ensemble forward pass does to the caches just before a plan
+                sweep[0] @ sweep[1]
             t0 = time.perf_counter()
             future = client.call_async(messages.fill(Plan.Request(), messages.plan_request("maze", state, 4)))
             timer = client_node.create_timer(2.0, future.cancel) if mode == "timer per call" else None
@@ -263,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {label} | {executor} | {waiting_cpu(context, kind, args.wait):.3f} |")
         print(f"\n## Plan-call overhead, maze, {args.calls} calls, EventsExecutor, one process\n")
         print("| timeout mechanism | round trip - server time, p50 ms |\n|---|---|")
-        for mode in ("none", "timer per call", "watchdog"):
+        for mode in ("none", "timer per call", "watchdog", "after a 17 MB matmul"):
             print(f"| {mode} | {plan_overhead(context, mode, args.calls):.3f} |")
         print(f"\n## One message node to node, EventsExecutor, {args.hops} messages (publish, take, callback)\n")
         print("| where the other node is | us per message |\n|---|---|")
