@@ -20,7 +20,6 @@ import platform
 import time
 from pathlib import Path
 
-import gymnasium
 import numpy as np
 import torch
 
@@ -33,7 +32,8 @@ from wtp_sim.records import OPTIONS
 
 def meta_steps_per_second(name: str, option: int, seconds: float, cached: bool) -> float:
     world = make_env(name)
-    ensemble = _untrained_ensemble(name)
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
     plans = None if cached else NoPlanCache()  # cold: every plan decision searches, every state is forwarded
     env = MetaEnv(world, ensemble, MetaConfig.for_env(name), plan_cache=plans, cache_reactive=cached)
     steps, episode = 0, 0
@@ -120,21 +120,17 @@ def world_figures(name: str, steps: int = 2000) -> dict[str, float]:
 def decision_figures(name: str, decisions: int = 2000) -> dict[str, float]:
     """Microseconds per greedy meta-policy decision (one observation): the direct path, and SB3's ``predict``.
 
-    An untrained policy of the env's meta-observation size, saved and loaded as training does; the
+    The untrained meta-policy of ``untrained_artefacts`` (saved and loaded as training does); the
     cost of the forward pass does not depend on the weights.
     """
     import tempfile
 
-    from stable_baselines3.common.policies import ActorCriticPolicy
+    from wtp_meta.arbiter import load_meta_policy
+    from wtp_meta.bringup.artefacts import untrained_artefacts
 
-    from wtp_meta.arbiter import load_meta_policy, save_meta_policy
-
-    size = MetaEnv(make_env(name), _untrained_ensemble(name), MetaConfig.for_env(name)).observation_space.shape[0]
-    space = gymnasium.spaces.Box(0.0, 3.0, shape=(size,), dtype=np.float32)
     with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "meta_policy.pt"
-        save_meta_policy(ActorCriticPolicy(space, gymnasium.spaces.Discrete(len(OPTIONS)), lambda _: 0.0), path)
-        model = load_meta_policy(path)
+        model = load_meta_policy(untrained_artefacts(Path(folder), name).meta_policy)
+    size = model.observation_space.shape[0]
     observations = np.random.default_rng(0).uniform(0.0, 3.0, (decisions, size)).astype(np.float32)
     figures = {}
     for label, predict in (("direct", model.predict), ("sb3", model.policy.predict)):
@@ -145,12 +141,6 @@ def decision_figures(name: str, decisions: int = 2000) -> dict[str, float]:
             times.append(time.perf_counter() - t0)
         figures[f"{label}_p50_us"] = 1e6 * float(np.percentile(times, 50))
     return figures
-
-
-def _untrained_ensemble(name: str) -> ReactiveEnsemble:
-    world = make_env(name)
-    torch.manual_seed(0)
-    return ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
 
 
 def ik_figures(targets: int = 100) -> dict[str, float]:

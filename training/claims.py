@@ -98,13 +98,17 @@ def id_fraction_claim(out: Path) -> str:
     return f"- {name}: {_verdict(holds)}. Reactive share by ID fraction ({basis}): {_series(values, shares)}."
 
 
-def alpha_claim(out: Path) -> str:
-    name = "Reactive share rises with the planning cost alpha"
-    found = _sweep_shares(out, "alpha", name, "reactive")
+def _reactive_trend(out: Path, parameter: str, name: str) -> str:
+    """The claim that the reactive share rises with the sweep's ``parameter``."""
+    found = _sweep_shares(out, parameter, name, "reactive")
     if isinstance(found, str):
         return found
     _, values, shares, basis = found
-    return f"- {name}: {_trend(shares)}. Reactive share by alpha ({basis}): {_series(values, shares)}."
+    return f"- {name}: {_trend(shares)}. Reactive share by {parameter} ({basis}): {_series(values, shares)}."
+
+
+def alpha_claim(out: Path) -> str:
+    return _reactive_trend(out, "alpha", "Reactive share rises with the planning cost alpha")
 
 
 ROUGHLY_POINTS = 15.0
@@ -148,12 +152,7 @@ def plan_mix_claim(out: Path) -> str:
 
 
 def noise_reactive_claim(out: Path) -> str:
-    name = "Action noise pushes the meta-policy toward reacting"
-    found = _sweep_shares(out, "noise", name, "reactive")
-    if isinstance(found, str):
-        return found
-    _, values, shares, basis = found
-    return f"- {name}: {_trend(shares)}. Reactive share by noise ({basis}): {_series(values, shares)}."
+    return _reactive_trend(out, "noise", "Action noise pushes the meta-policy toward reacting")
 
 
 def noise_claim(out: Path) -> str:

@@ -45,12 +45,12 @@ import numpy as np
 
 from training.claims import claims
 from training.config import ConfigError, ExperimentConfig
-from training.pipeline import ensure_demonstrations, run_dir, run_seed, set_single_thread
+from training.pipeline import ensure_demonstrations, memoises, run_dir, run_seed, set_single_thread
 from training.reproduce import machine_description
 from training.runner import EXECUTORS, Job, run_jobs
 from training.stats import OPTIONS, bold_set, bootstrap_ci, summarise_methods, title
 from wtp_meta.atomic import write_json, write_text, write_with
-from wtp_sim import env_class, env_names, options
+from wtp_sim import env_names, options
 
 
 @dataclass(frozen=True)
@@ -752,11 +752,6 @@ def joint_cost_ratio(out: Path, envs: Sequence[str]) -> tuple[float, list[str]]:
     return (float(np.mean(ratios)) if ratios else 1.0), used
 
 
-def unmemoised_noise(cfg: ExperimentConfig) -> bool:
-    """A continuous env with action noise: nothing is memoised (``memo_caches``), unlike its default run."""
-    return cfg.noise != 0.0 and not env_class(cfg.env).integer_state
-
-
 def measured_unmemoised_s(out: Path, env: str) -> list[float]:
     """PPO + evaluation seconds of every finished noisy run of a continuous env (any noise value)."""
     times = []
@@ -765,7 +760,7 @@ def measured_unmemoised_s(out: Path, env: str) -> list[float]:
             cfg = ExperimentConfig.from_dict(json.loads(config_path.read_text())["config"])
         except (OSError, ValueError, KeyError, TypeError):
             continue
-        if unmemoised_noise(cfg) and not cfg.joint_training and cfg.worsen == 0.0:
+        if not memoises(cfg) and not cfg.joint_training and cfg.worsen == 0.0:
             measured = run_seconds(config_path.parent)
             if measured is not None:
                 times.append(measured)
@@ -827,7 +822,7 @@ def estimate(
             if tag not in measured_by_config:
                 measured_by_config[tag] = measured_run_s(out, cfg)
             measured = measured_by_config[tag]
-            if not measured and unmemoised_noise(cfg):
+            if not measured and not memoises(cfg):
                 if noisy is None:
                     noisy = measured_unmemoised_s(out, env)
                 measured = noisy

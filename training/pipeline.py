@@ -485,9 +485,15 @@ def memo_caches(cfg: ExperimentConfig) -> dict[str, Any]:
     memos are turned on, bounded; with noise the states never repeat and nothing is memoised.
     Exact either way: a hit returns what the call would compute (``wtp_meta.mdp.caches``).
     """
-    if env_class(cfg.env).integer_state or cfg.noise != 0.0:
-        return {}
+    if env_class(cfg.env).integer_state or not memoises(cfg):
+        return {}  # the bridge's default memoises integer states; noisy continuous states never repeat
     return {"plan_cache": PlanCache(max_entries=CONTINUOUS_MEMO), "cache_reactive": True}
+
+
+def memoises(cfg: ExperimentConfig) -> bool:
+    """Whether ``cfg``'s training and evaluation memoise plans and reactive outputs (:func:`memo_caches`):
+    integer states always, continuous ones without noise."""
+    return env_class(cfg.env).integer_state or cfg.noise == 0.0
 
 
 def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:
