@@ -274,6 +274,7 @@ def ensure_meta_policy(
     from stable_baselines3.common.callbacks import CallbackList
 
     from training.joint import JointTrainer
+    from training.rollout_policy import RolloutPolicy  # SB3's MlpPolicy, a cheaper sampling step
 
     warm_start = None
     if cfg.worsen > 0.0:  # the converged default policy (trained first if missing) meets a degraded ensemble
@@ -289,7 +290,7 @@ def ensure_meta_policy(
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
     model = PPO(
-        "MlpPolicy",
+        RolloutPolicy,
         _training_env(env, cfg),
         seed=seed,
         device="cpu",

@@ -249,13 +249,15 @@ def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(ti
 
 
 def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tmp_path, monkeypatch):
-    """Unchecked torch distributions and records that copy as themselves train the same policy, bit for bit."""
+    """Unchecked torch distributions, the direct rollout step and records that copy as themselves train
+    the same policy, bit for bit."""
     import contextlib
     import copy
 
     import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from training import pipeline
+    from training import pipeline, rollout_policy
     from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
     from wtp_sim import make_env
 
@@ -265,6 +267,7 @@ def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tm
     cfg = ExperimentConfig(env="maze", timesteps=2048)
     fast = pipeline.ensure_meta_policy(tmp_path / "fast", cfg, 0, ensemble).policy.state_dict()
     monkeypatch.setattr(pipeline, "unchecked_distributions", contextlib.nullcontext)
+    monkeypatch.setattr(rollout_policy, "RolloutPolicy", ActorCriticPolicy)  # SB3's "MlpPolicy"
     checked = pipeline.ensure_meta_policy(tmp_path / "checked", cfg, 0, ensemble).policy.state_dict()
     assert fast.keys() == checked.keys() and all(torch.equal(fast[k], checked[k]) for k in fast)
     assert torch.distributions.Distribution._validate_args  # restored after training

@@ -1,0 +1,81 @@
+"""SB3's default PPO policy with a cheaper rollout step: the same operations, fewer Python layers.
+
+PPO calls ``policy(obs)`` once per environment step while it collects rollouts, one observation
+at a time. SB3's ``ActorCriticPolicy.forward`` then dispatches through about a dozen ``nn.Module``
+calls (extractor, two ``Sequential`` MLPs, the heads) and builds a ``CategoricalDistribution``
+with a torch ``Categorical`` inside, to sample one action and read its log-probability: about
+260 us a step here, of which the arithmetic is a small part. :class:`RolloutPolicy` runs the
+same tensor operations in the same order (``float()``, ``flatten``, ``functional.linear`` / ``tanh`` per
+layer, the value head, the logits normalised by ``logsumexp`` as ``Categorical`` does, its
+``softmax`` probabilities, ``torch.multinomial`` with replacement, the ``gather`` of the
+normalised logits), so the actions, values and log-probabilities, and the random numbers drawn,
+are the same bit for bit, and so are the trained weights
+(``tests/training/test_rollout_policy.py``); ``benchmarks/bench_training.py`` measures the gain.
+
+Only the sampling step of the default architecture takes this path: a greedy call, another
+action space, a separate feature extractor or layers other than ``Linear``/``Tanh`` go to SB3's
+``forward``. Everything else (``evaluate_actions`` in the PPO update, ``predict``, saving) is
+SB3's own; a saved policy loads as a plain ``ActorCriticPolicy`` (``wtp_meta.arbiter``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch.nn import functional
+
+
+def _layers(*modules: torch.nn.Module) -> list[torch.nn.Linear | None] | None:
+    """The layers of an MLP and its head: a ``Linear`` (with bias) as itself, a ``Tanh`` as None;
+    None if there is anything else."""
+    layers: list[torch.nn.Linear | None] = []
+    for module in (m for part in modules for m in (part if isinstance(part, torch.nn.Sequential) else [part])):
+        if type(module) is torch.nn.Linear and module.bias is not None:
+            layers.append(module)
+        elif type(module) is torch.nn.Tanh:
+            layers.append(None)
+        else:
+            return None
+    return layers
+
+
+def _run(x: torch.Tensor, layers: list[torch.nn.Linear | None]) -> torch.Tensor:
+    for layer in layers:  # the weights are read at each call: loading or moving the policy replaces them
+        x = torch.tanh(x) if layer is None else functional.linear(x, layer.weight, layer.bias)
+    return x
+
+
+class RolloutPolicy(ActorCriticPolicy):
+    """``ActorCriticPolicy`` (SB3's ``MlpPolicy``) whose sampling ``forward`` skips module dispatch."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        pi = _layers(self.mlp_extractor.policy_net, self.action_net)  # to the action logits
+        vf = _layers(self.mlp_extractor.value_net, self.value_net)  # to the value
+        self._direct = (
+            isinstance(self.action_space, gym.spaces.Discrete)
+            and self.share_features_extractor
+            and type(self.features_extractor) is FlattenExtractor
+            and isinstance(self.observation_space, gym.spaces.Box)
+            and pi is not None
+            and vf is not None
+        )
+        self._pi, self._vf = pi or [], vf or []
+
+    def forward(
+        self, obs: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if deterministic or not self._direct or obs.dim() < 2:
+            return super().forward(obs, deterministic)
+        features = obs.float().flatten(1)  # preprocess_obs of a Box, then FlattenExtractor
+        values = _run(features, self._vf)
+        logits = _run(features, self._pi)
+        logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # Categorical(logits=...).logits
+        probs = torch.softmax(logits, dim=-1)  # its probs
+        actions = torch.multinomial(probs.reshape(-1, logits.shape[-1]), 1, True).T.reshape(logits.shape[:-1])
+        log_prob = logits.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+        return actions.reshape(-1), values, log_prob  # a Discrete action: SB3's reshape((-1, *shape))
