@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_training.py [--envs boxpush,doorkey,maze] [--timesteps 20480] [--repeats 3]
+    python benchmarks/bench_training.py [--envs boxpush,doorkey,maze] [--timesteps 20480] [--repeats 3] [--joint-training]
 
 Each repeat trains a meta-policy from scratch with ``training.pipeline.ensure_meta_policy`` (the
 stage ``reproduce`` and ``experiment run`` use: PPO on the meta-env with the plan and reactive
@@ -12,6 +12,8 @@ ensemble is untrained (seeded): the cost of its forward pass does not depend on 
 its uncertainty does steer which options an early policy tries, so the figures are those of the
 first part of a training run (the caches fill as training goes on and later steps get cheaper).
 The task set is generated before the timing. Prints a Markdown table (median and min-max).
+``--joint-training`` times joint runs instead (the ensemble behaviour-cloned on the planner's
+pairs after every rollout, ``training.joint``).
 """
 
 from __future__ import annotations
@@ -35,8 +37,8 @@ from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import env_names, make_env
 
 
-def steps_per_second(env_name: str, timesteps: int) -> float:
-    cfg = ExperimentConfig(env=env_name, timesteps=timesteps)
+def steps_per_second(env_name: str, timesteps: int, joint_training: bool = False) -> float:
+    cfg = ExperimentConfig(env=env_name, timesteps=timesteps, joint_training=joint_training)
     world = make_env(env_name)
     torch.manual_seed(0)
     ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
@@ -52,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--envs", default="boxpush,doorkey,maze", help=f"comma-separated, of {', '.join(env_names())}")
     parser.add_argument("--timesteps", type=int, default=20_480, help="PPO steps per repeat (2,048 per rollout)")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--joint-training", action="store_true", help="time joint-training runs")
     args = parser.parse_args(argv)
     envs = [e for e in args.envs.split(",") if e]
     unknown = [e for e in envs if e not in env_names()]
@@ -62,10 +65,11 @@ def main(argv: list[str] | None = None) -> int:
             else "--timesteps must be >= 2048 (one rollout) and --repeats >= 1"
         )
     set_single_thread()
-    print(f"# PPO training, {args.timesteps} steps x {args.repeats} repeats, seed 0, {platform.machine()}\n")
+    kind = "joint training" if args.joint_training else "PPO training"
+    print(f"# {kind}, {args.timesteps} steps x {args.repeats} repeats, seed 0, {platform.machine()}\n")
     print("| env | steps/s, median | min-max |\n|---|---|---|")
     for env_name in envs:
-        rates = [steps_per_second(env_name, args.timesteps) for _ in range(args.repeats)]
+        rates = [steps_per_second(env_name, args.timesteps, args.joint_training) for _ in range(args.repeats)]
         print(f"| {env_name} | {statistics.median(rates):.0f} | {min(rates):.0f}-{max(rates):.0f} |", flush=True)
     return 0
 

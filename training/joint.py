@@ -4,12 +4,13 @@ Joint training (the paper's joint-training experiment and hyperparameter table):
 of a plan option puts the pair (observation of the state the plan was executed from, the
 planner's action) into a buffer of the last 10,000 pairs; every 2,048 PPO steps (one rollout) all
 ensemble members are behaviour-cloned on the whole buffer for 3 epochs, batch 64, learning rate
-1e-4, with one Adam optimiser kept across updates. Nothing may memoise the ensemble's outputs
-meanwhile: the meta-env runs with the reactive cache off. Plans do not depend on the ensemble, so
-the plan memo stays as in every other run (exact: the same weights with it as without,
-``tests/training/test_experiments.py``); before 2026-12-14 it was off too, which in Box Push
-meant searching again the 97% of about 81,000 plan calls per default run that are repeats
-(``train.json: plan_cache``).
+1e-4, with one Adam optimiser kept across updates. The ensemble is fixed between two updates, so
+the meta-env's reactive memo holds only within one rollout: the trainer empties it at every
+update. Plans do not depend on the ensemble, so the plan memo stays as in every other run. Both
+are exact: the same policy and ensemble weights with the memos as without
+(``tests/training/test_experiments.py``). Until 2026-12-14 joint runs memoised neither, which in
+Box Push meant searching again the 97% of about 81,000 plan calls per default run that are
+repeats (``train.json: plan_cache``), and running the ensemble at every decision.
 
 Worsening (beyond the paper): :func:`degrade` adds Gaussian noise to every weight of the
 ensemble, of ``level`` times that tensor's standard deviation (seeded), to model a reactive policy
@@ -44,6 +45,7 @@ class JointTrainer:
         self.buffer: deque[tuple[dict[str, np.ndarray], Action]] = deque(maxlen=BUFFER_SIZE)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=JOINT_BC.learning_rate)
         self.updates = 0
+        self.env = env
         env.before_planned_step = self._collect
 
     def _collect(self, world: TaskEnv, action: Action) -> None:
@@ -62,6 +64,7 @@ class JointTrainer:
             self.net, observations, actions, JOINT_BC, seed=self.seed * 1_000 + self.updates, optimizer=self.optimizer
         )
         self.net.eval()
+        self.env.reactive.clear()  # its outputs were those of the ensemble before this update
         return losses
 
     def callback(self) -> Any:

@@ -281,12 +281,9 @@ def ensure_meta_policy(
         base = base_config(cfg)
         warm_start = ensure_meta_policy(out, base, seed, ensemble)
         ensemble = run_ensemble(out, cfg, seed, ensemble)
-    trainer = None
-    if cfg.joint_training:  # the ensemble changes: its outputs may not be memoised, the planner's may
-        env = make_meta_env(cfg, ensemble, **{**memo_caches(cfg), "cache_reactive": False})
-        trainer = JointTrainer(ensemble, env, seed)
-    else:
-        env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
+    env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
+    # Joint training: the ensemble changes at every update, and the trainer then empties the reactive memo.
+    trainer = JointTrainer(ensemble, env, seed) if cfg.joint_training else None
     env.reset(seed=seed)
     curve = _EpisodeLog(progress)
     model = PPO(
@@ -319,6 +316,7 @@ def ensure_meta_policy(
             "wall_time_s": wall,
             "steps_per_s": cfg.timesteps / wall,
             "plan_cache": {"hits": env.plans.hits, "misses": env.plans.misses},
+            "reactive_cache": {"hits": env.reactive.hits, "misses": env.reactive.misses},
             "joint_updates": trainer.updates if trainer is not None else 0,
             "episodes": curve.records,
         },

@@ -294,28 +294,35 @@ def test_a_worsening_run_fine_tunes_the_converged_policy_and_reports_before_and_
     assert all(same for *_, same in rows)
 
 
-def test_joint_training_memoises_plans_only_and_trains_the_same_weights_as_without_memos(tmp_path, monkeypatch):
-    """Plans do not depend on the learning ensemble, so a plan memo changes nothing; its outputs are never memoised."""
+def test_joint_training_memoises_between_updates_and_trains_the_same_weights_as_without_memos(tmp_path, monkeypatch):
+    """Plans do not depend on the learning ensemble, and its outputs are memoised only until the next update:
+    the same policy and ensemble as with no memo at all; a memo kept across updates would differ."""
     from training import pipeline
     from wtp_meta.arbiter import load_meta_policy
     from wtp_meta.mdp import NoPlanCache
+    from wtp_meta.mdp.caches import ReactiveCache
     from wtp_reactive import load_ensemble
 
-    cfg = ExperimentConfig(env="maze", joint_training=True, **{**TINY, "timesteps": 2048})
-    make = pipeline.make_meta_env
+    cfg = ExperimentConfig(env="maze", joint_training=True, **{**TINY, "timesteps": 2048, "n_steps": 512})
 
     def train(out: Path) -> tuple[dict, dict, dict]:
-        made = []
-        monkeypatch.setattr(pipeline, "make_meta_env", lambda *a, **k: made.append(make(*a, **k)) or made[-1])
         run_seed(out, cfg, 0)
-        assert not made[0].reactive.enabled  # training: the ensemble learns, its outputs are never memoised
         policy = load_meta_policy(pipeline.policy_path(out, cfg, 0)).policy.state_dict()
         ensemble = load_ensemble(run_dir(out, cfg, 0) / "ensemble.pt")[0].net.state_dict()
-        return policy, ensemble, json.loads((run_dir(out, cfg, 0) / "train.json").read_text())["plan_cache"]
+        return policy, ensemble, json.loads((run_dir(out, cfg, 0) / "train.json").read_text())
 
-    memo_policy, memo_ensemble, memo_plans = train(tmp_path / "memo")
-    monkeypatch.setattr(pipeline, "memo_caches", lambda cfg: {"plan_cache": NoPlanCache()})
-    cold_policy, cold_ensemble, cold_plans = train(tmp_path / "cold")
-    assert memo_plans["hits"] > 0 and cold_plans["hits"] == 0
-    for memo, cold in ((memo_policy, cold_policy), (memo_ensemble, cold_ensemble)):
-        assert memo.keys() == cold.keys() and all(torch.equal(memo[k], cold[k]) for k in memo)
+    def same(a: dict, b: dict) -> bool:
+        return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    memo_policy, memo_ensemble, memo_train = train(tmp_path / "memo")
+    assert memo_train["joint_updates"] >= 3  # the memo is emptied (at least) three times within the run
+    assert memo_train["plan_cache"]["hits"] > 0 and memo_train["reactive_cache"]["hits"] > 0
+    with monkeypatch.context() as patch:
+        patch.setattr(pipeline, "memo_caches", lambda cfg: {"plan_cache": NoPlanCache(), "cache_reactive": False})
+        cold_policy, cold_ensemble, cold_train = train(tmp_path / "cold")
+    assert cold_train["plan_cache"]["hits"] == 0 and cold_train["reactive_cache"] == {"hits": 0, "misses": 0}
+    assert same(memo_policy, cold_policy) and same(memo_ensemble, cold_ensemble)
+
+    monkeypatch.setattr(ReactiveCache, "clear", lambda self: None)  # a memo that outlives the updates
+    stale_policy, _, _ = train(tmp_path / "stale")
+    assert not same(stale_policy, cold_policy)

@@ -74,12 +74,17 @@ class NoPlanCache(PlanCache):
 
 
 class ReactiveCache:
-    """The reactive option of the bridge, optionally memoised on ``(task, variant, state)``."""
+    """The reactive option of the bridge, optionally memoised on ``(task, variant, state)``.
+
+    ``hits`` and ``misses`` count the memoised calls (none while it is off).
+    """
 
     def __init__(self, policy: ReactivePolicy, enabled: bool = True, max_entries: int = 500_000) -> None:
         self.policy = policy
         self.enabled = enabled
         self.max_entries = max_entries
+        self.hits = 0
+        self.misses = 0
         self._outputs: dict[tuple[Any, ...], ReactiveOutput] = {}
 
     @property
@@ -92,7 +97,10 @@ class ReactiveCache:
             return self.policy.act(env.observation())
         key = (env.task_index, env.variant_index, env.state)
         out = self._outputs.get(key)
-        if out is None:
+        if out is not None:
+            self.hits += 1
+        else:
+            self.misses += 1
             out = self.policy.act(env.observation())
             if len(self._outputs) >= self.max_entries:
                 self._outputs.clear()
@@ -100,5 +108,5 @@ class ReactiveCache:
         return out
 
     def clear(self) -> None:
-        """Forget every memoised output (the policy changed)."""
+        """Forget every memoised output (the policy changed; the counts go on)."""
         self._outputs.clear()
