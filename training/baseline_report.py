@@ -43,7 +43,7 @@ def run_baseline(
     env_name: str, task: int, variant: int, option: int, config: MetaConfig, plans: PlanCache
 ) -> BaselineEpisode:
     env = make_env(env_name)
-    env.reset(seed=0, options={"task": task, "variant": variant})
+    env.begin(seed=0, options={"task": task, "variant": variant})
     horizon = config.horizon(option)
     seen: dict[tuple, int] = {env.state: 0}
     loop: tuple[int, int] | None = None

@@ -65,7 +65,7 @@ def optimal_episode(
     if config.planning_cost != "alpha":
         raise ValueError("the oracle needs deterministic planning costs (planning_cost alpha)")
     config = config.resolved(env.name)
-    env.reset(seed=0, options={"task": task, "variant": variant})
+    env.begin(seed=0, options={"task": task, "variant": variant})
     start = env.state
     reactive_actions: dict[Hashable, Action] = {}
     counter = itertools.count()

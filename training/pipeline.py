@@ -528,7 +528,7 @@ def _episode_tasks(env, episodes: int, seed: int) -> list[list[int]]:
     """``[task, variant]`` of each evaluation episode (what ``evaluate`` records)."""
     tasks = []
     for episode in range(episodes):
-        env.reset(seed=episode_seed(seed, episode))
+        env.begin(seed=episode_seed(seed, episode))
         tasks.append([env.task_index, env.variant_index])
     return tasks
 

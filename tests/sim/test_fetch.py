@@ -282,6 +282,27 @@ def test_images_are_rendered_only_when_an_observation_is_asked_for(env, monkeypa
     assert not np.array_equal(observation["front"], observation["side"])
 
 
+def test_the_gym_bridge_renders_a_start_state_only_when_its_reactive_memo_misses(env, monkeypatch):
+    """Episodes of a task start alike: the second start of task 1 is a memo hit and renders nothing
+    (resetting with ``reset`` rendered it again, the env's one-image cache holding task 2's by then)."""
+    import torch
+
+    from wtp_meta.mdp import MetaEnv
+    from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(env.observation_shapes(), env.action_space)))
+    meta = MetaEnv(env, ensemble, cache_reactive=True)
+    calls = []
+    render = type(env.arm).render
+    monkeypatch.setattr(type(env.arm), "render", lambda arm, q: calls.append(q) or render(arm, q))
+    for task in (1, 2):
+        meta.reset(seed=0, options={"task": task})
+    assert len(calls) == 2
+    meta.reset(seed=0, options={"task": 1})
+    assert len(calls) == 2
+
+
 def test_the_workspace_world_widens_for_an_anchor_outside_and_drops_a_box_it_is_in():
     env_tasks = FetchEnv.generate_tasks(np.random.default_rng(9), 1)
     box = env_tasks[0].boxes[0]

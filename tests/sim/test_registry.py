@@ -97,6 +97,33 @@ def test_same_seed_same_episode_with_noise(name):
 
 
 @pytest.mark.parametrize("name", ENVS)
+def test_begin_is_reset_without_the_observation(name):
+    """``begin`` starts the same episode as ``reset`` (info, state, the generator after it: the noisy
+    steps that follow) without building an observation; one built afterwards is ``reset``'s."""
+
+    def episode(begin: bool):
+        env = make_env(name, EnvConfig(noise=0.2))
+        built = []
+        observation_for = env.observation_for
+        env.observation_for = lambda *a: built.append(a) or observation_for(*a)
+        if begin:
+            info = env.begin(seed=5)
+            assert not built  # begin built no observation
+            first = env.observation()
+        else:
+            first, info = env.reset(seed=5)
+        states = [env.state]
+        for _ in range(8):
+            env.advance(env.random_action())
+            states.append(env.state)
+        return env.observation_parts(first), info, states
+
+    (reset_obs, reset_info, reset_states), (begun_obs, begun_info, begun_states) = episode(False), episode(True)
+    assert begun_info == reset_info and begun_states == reset_states
+    assert reset_obs.keys() == begun_obs.keys() and all(np.array_equal(reset_obs[k], begun_obs[k]) for k in reset_obs)
+
+
+@pytest.mark.parametrize("name", ENVS)
 def test_truncation_at_the_time_limit(name):
     env = make_env(name, EnvConfig(max_steps=5))
     env.reset(seed=0)

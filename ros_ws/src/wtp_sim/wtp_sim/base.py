@@ -172,6 +172,16 @@ class TaskEnv(gym.Env, Generic[S]):
     # -- gymnasium API ---------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        info = self.begin(seed=seed, options=options)
+        return self.observation(), info
+
+    def begin(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> dict[str, Any]:
+        """:meth:`reset` without building the observation: the info only.
+
+        For callers that read the state, or build the observation later only if they need it (the
+        gym bridge's reactive memo, the sim node): a Fetch observation is two rendered camera
+        images, about 10 ms, and most Fetch episodes are one or two meta-steps long.
+        """
         super().reset(seed=seed)
         options = options or {}
         task = options.get("task")
@@ -189,7 +199,7 @@ class TaskEnv(gym.Env, Generic[S]):
             )
         self.task_index, self.variant_index, self.steps = int(task), int(variant), 0
         self._load(self.task_index, self.variant_index)
-        return self.observation(), self._info(None, self.is_success())
+        return self._info(None, self.is_success())
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         reward, terminated, truncated, info = self.advance(action)

@@ -55,7 +55,7 @@ class SimNode(Node):
         self.config = options.declare_parameters(self, SimNodeConfig, ParameterDescriptor)
         cfg = self.config
         self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise))
-        self.env.reset(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
+        self.env.begin(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
         self.episode: int | None = None  # None until the first reset: steps are refused
         self.last_state: WorldState | None = None
         self.done = False
@@ -96,7 +96,7 @@ class SimNode(Node):
             return response
         options_ = None if request.random_task else {"task": int(request.task)}
         try:
-            self.env.reset(seed=int(request.seed) if request.seed >= 0 else None, options=options_)
+            self.env.begin(seed=int(request.seed) if request.seed >= 0 else None, options=options_)
         except ValueError as exc:  # EnvConfigError: task out of range
             response.message = str(exc)
             return response

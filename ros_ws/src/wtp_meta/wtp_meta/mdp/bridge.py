@@ -103,7 +103,7 @@ class MetaEnv(gym.Env):
         super().reset(seed=seed)
         world_options = dict(options or {})
         self.episode = int(world_options.pop("episode", 0))
-        self.world.reset(seed=seed, options=world_options or None)
+        self.world.begin(seed=seed, options=world_options or None)  # the observation only if the memo misses
         self.builder.reset()
         self._seed = -1 if seed is None else int(seed)
         self._previous_option = None
