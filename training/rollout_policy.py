@@ -3,14 +3,15 @@
 PPO calls ``policy(obs)`` once per environment step while it collects rollouts, one observation
 at a time. SB3's ``ActorCriticPolicy.forward`` then dispatches through about a dozen ``nn.Module``
 calls (extractor, two ``Sequential`` MLPs, the heads) and builds a ``CategoricalDistribution``
-with a torch ``Categorical`` inside, to sample one action and read its log-probability: about
-260 us a step here, of which the arithmetic is a small part. :class:`RolloutPolicy` runs the
+with a torch ``Categorical`` inside, to sample one action and read its log-probability; for one
+observation that Python work costs more than the arithmetic. :class:`RolloutPolicy` runs the
 same tensor operations in the same order (``float()``, ``flatten``, ``functional.linear`` / ``tanh`` per
 layer, the value head, the logits normalised by ``logsumexp`` as ``Categorical`` does, its
 ``softmax`` probabilities, ``torch.multinomial`` with replacement, the ``gather`` of the
 normalised logits), so the actions, values and log-probabilities, and the random numbers drawn,
-are the same bit for bit, and so are the trained weights
-(``tests/training/test_rollout_policy.py``); ``benchmarks/bench_training.py`` measures the gain.
+are the same bit for bit (``tests/training/test_rollout_policy.py``), and so are the trained
+weights (``tests/training/test_pipeline.py``). ``benchmarks/bench_training.py`` measures the gain
+(docs/benchmarks.md: about 10-18% more training steps per second).
 
 Only the sampling step of the default architecture takes this path: a greedy call, another
 action space, a separate feature extractor or layers other than ``Linear``/``Tanh`` go to SB3's
