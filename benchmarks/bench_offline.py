@@ -79,7 +79,8 @@ def planner_figures(name: str, walks: int = 20, walk_length: int = 10) -> dict[i
 
 
 def world_figures(name: str, steps: int = 2000) -> dict[str, float]:
-    """World steps per second without and with building the observation, and the observation's own cost."""
+    """World steps per second without and with building the observation, the observation's own cost,
+    and a snapshot's (state vector and distance to the goal: what the sim node publishes per world step)."""
     env = make_env(name)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
@@ -98,11 +99,14 @@ def world_figures(name: str, steps: int = 2000) -> dict[str, float]:
         if terminated or truncated:
             env.reset(seed=int(rng.integers(1 << 30)))
     with_observation = timed / (time.perf_counter() - t0)
-    times = []
+    times, snapshots = [], []
     for task in range(min(len(env.tasks), 10)):
         env.reset(seed=task, options={"task": task})
         for _ in range(10):
             env.advance(env.random_action())
+            t0 = time.perf_counter()
+            env.snapshot(0, 0.0, False, False)
+            snapshots.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             env.observation_for(env.task_index, env.variant_index, env.state)
             times.append(time.perf_counter() - t0)
@@ -114,6 +118,7 @@ def world_figures(name: str, steps: int = 2000) -> dict[str, float]:
         "steps_per_s_with_observation": with_observation,
         "observation_p50_ms": 1e3 * float(np.percentile(times, 50)),
         "observation_p95_ms": 1e3 * float(np.percentile(times, 95)),
+        "snapshot_p50_us": 1e6 * float(np.percentile(snapshots, 50)),
     }
 
 
@@ -197,13 +202,16 @@ def main() -> None:
             cells.append(f"{meta_steps_per_second(name, option, args.seconds, False):.0f}")
         print(f"| {name} | " + " | ".join(cells) + " |")
     print("\n## World steps (random actions) and observations\n")
-    print("| env | steps/s (no observation) | steps/s (with observation) | observation p50 ms | observation p95 ms |")
-    print("|---|---|---|---|---|")
+    print(
+        "| env | steps/s (no observation) | steps/s (with observation) | observation p50 ms | observation p95 ms "
+        "| snapshot p50 us |"
+    )
+    print("|---|---|---|---|---|---|")
     for name in envs:
         w = world_figures(name)
         print(
             f"| {name} | {w['steps_per_s']:.0f} | {w['steps_per_s_with_observation']:.0f} | "
-            f"{w['observation_p50_ms']:.3f} | {w['observation_p95_ms']:.3f} |"
+            f"{w['observation_p50_ms']:.3f} | {w['observation_p95_ms']:.3f} | {w['snapshot_p50_us']:.1f} |"
         )
     if "fetch" in envs:
         ik = ik_figures()

@@ -40,6 +40,34 @@ def test_boxpush_has_irrecoverable_states():
     assert dead > 0
 
 
+def test_boxpush_state_and_distance_are_those_of_its_grids():
+    """The memoised state tuple follows every change of the grids, and the plain-integer distance equals
+    the grid formula it replaced (numpy over the box and goal grids), on 24,000 states of noisy episodes."""
+    from wtp_sim import EnvConfig
+
+    def grid_distance(env):
+        misplaced = np.argwhere(env._boxes & ~env._goals)
+        if len(misplaced) == 0:
+            return 0.0
+        goals = np.argwhere(env._goals)
+        to_goal = np.abs(misplaced[:, None, :] - goals[None, :, :]).sum(-1).min(1).sum()
+        return float(to_goal + np.abs(misplaced - env._agent).sum(-1).min() - 1)
+
+    env = make_env("boxpush", EnvConfig(noise=0.3))
+    rng = np.random.default_rng(0)
+    checked = 0
+    for episode in range(400):
+        env.begin(seed=episode)
+        for _ in range(60):
+            boxes = tuple(sorted((int(r), int(c)) for r, c in np.argwhere(env._boxes)))
+            assert env.state == ((int(env._agent[0]), int(env._agent[1])), boxes)
+            assert env.distance_to_goal() == grid_distance(env)
+            checked += 1
+            if env.advance(int(rng.integers(4)))[1]:
+                break
+    assert checked > 20_000
+
+
 def test_boxpush_task_generation_keeps_solutions_of_12_to_40_steps():
     env = make_env("boxpush")
     for task in env.tasks:

@@ -201,6 +201,7 @@ class BoxPushEnv(TaskEnv[BoxState]):
         self._boxes = np.zeros((SIZE, SIZE), dtype=bool)
         self._goals = np.zeros((SIZE, SIZE), dtype=bool)
         self._agent = np.array([1, 1], dtype=np.int64)
+        self._state: BoxState | None = None  # the grids as a state tuple, made when first asked after a change
         self._models: dict[int, BoxPushModel] = {}
 
     @classmethod
@@ -234,6 +235,7 @@ class BoxPushEnv(TaskEnv[BoxState]):
         for cell in spec.goals:
             self._goals[cell] = True
         self._agent = np.array(spec.start[0], dtype=np.int64)
+        self._state = None
 
     def _apply(self, action: int) -> None:
         delta = np.array(MOVES[action])
@@ -247,22 +249,30 @@ class BoxPushEnv(TaskEnv[BoxState]):
             self._boxes[tuple(target)] = False
             self._boxes[tuple(beyond)] = True
         self._agent = target
+        self._state = None
 
     @property
     def state(self) -> BoxState:
-        boxes = tuple(sorted((int(r), int(c)) for r, c in np.argwhere(self._boxes)))
-        return ((int(self._agent[0]), int(self._agent[1])), boxes)
+        # Read several times a step (memo keys, snapshots, the distance): built once per change.
+        if self._state is None:
+            boxes = tuple(sorted((int(r), int(c)) for r, c in np.argwhere(self._boxes)))
+            self._state = ((int(self._agent[0]), int(self._agent[1])), boxes)
+        return self._state
 
     def is_success(self) -> bool:
         return bool(np.all(self._goals[self._boxes]))
 
     def distance_to_goal(self) -> float:
-        misplaced = np.argwhere(self._boxes & ~self._goals)
-        if len(misplaced) == 0:
+        """Each misplaced box's distance to its nearest goal, summed, plus the agent's distance to the
+        nearest misplaced box, minus 1 (0 when every box is on a goal). Plain integers: a few boxes
+        and goals, where numpy's per-call overhead was most of the cost."""
+        (ar, ac), boxes = self.state
+        goals = self.tasks[self.task_index].goals
+        misplaced = [box for box in boxes if box not in goals]
+        if not misplaced:
             return 0.0
-        goals = np.argwhere(self._goals)
-        to_goal = np.abs(misplaced[:, None, :] - goals[None, :, :]).sum(-1).min(1).sum()
-        to_agent = np.abs(misplaced - self._agent).sum(-1).min()
+        to_goal = sum(min(abs(r - gr) + abs(c - gc) for gr, gc in goals) for r, c in misplaced)
+        to_agent = min(abs(r - ar) + abs(c - ac) for r, c in misplaced)
         return float(to_goal + to_agent - 1)
 
     def observation_for(self, task: int, variant: int, state: BoxState) -> np.ndarray:
