@@ -98,8 +98,9 @@ def test_same_seed_same_episode_with_noise(name):
 
 @pytest.mark.parametrize("name", ENVS)
 def test_begin_is_reset_without_the_observation(name):
-    """``begin`` starts the same episode as ``reset`` (info, state, the generator after it: the noisy
-    steps that follow) without building an observation; one built afterwards is ``reset``'s."""
+    """``begin`` starts the same episode as ``reset`` (info, snapshots: state and distance, the generator
+    after it: the noisy steps that follow) without building an observation; one built afterwards is
+    ``reset``'s. (Building Fetch's observation sets the arm's joints to render: nothing may rely on it.)"""
 
     def episode(begin: bool):
         env = make_env(name, EnvConfig(noise=0.2))
@@ -109,13 +110,14 @@ def test_begin_is_reset_without_the_observation(name):
         if begin:
             info = env.begin(seed=5)
             assert not built  # begin built no observation
+            states = [env.snapshot(0, 0.0, False, False)]  # before any observation is built
             first = env.observation()
         else:
             first, info = env.reset(seed=5)
-        states = [env.state]
+            states = [env.snapshot(0, 0.0, False, False)]
         for _ in range(8):
             env.advance(env.random_action())
-            states.append(env.state)
+            states.append(env.snapshot(0, 0.0, False, False))
         return env.observation_parts(first), info, states
 
     (reset_obs, reset_info, reset_states), (begun_obs, begun_info, begun_states) = episode(False), episode(True)
