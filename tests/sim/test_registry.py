@@ -106,14 +106,17 @@ def test_begin_is_reset_without_the_observation(name):
         env = make_env(name, EnvConfig(noise=0.2))
         built = []
         observation_for = env.observation_for
+        env.reset(seed=4, options={"task": 0})  # an earlier episode of the same task leaves its world behind
+        for _ in range(3):
+            env.advance(env.random_action())
         env.observation_for = lambda *a: built.append(a) or observation_for(*a)
         if begin:
-            info = env.begin(seed=5)
+            info = env.begin(seed=5, options={"task": 0})
             assert not built  # begin built no observation
             states = [env.snapshot(0, 0.0, False, False)]  # before any observation is built
             first = env.observation()
         else:
-            first, info = env.reset(seed=5)
+            first, info = env.reset(seed=5, options={"task": 0})
             states = [env.snapshot(0, 0.0, False, False)]
         for _ in range(8):
             env.advance(env.random_action())
