@@ -13,7 +13,9 @@ its uncertainty does steer which options an early policy tries, so the figures a
 first part of a training run (the caches fill as training goes on and later steps get cheaper).
 The task set is generated before the timing. Prints a Markdown table (median and min-max).
 ``--joint-training`` times joint runs instead (the ensemble behaviour-cloned on the planner's
-pairs after every rollout, ``training.joint``).
+pairs after every rollout, ``training.joint``). ``--profile N`` then trains once more per env under
+cProfile and prints its N functions of largest cumulative time (the shares docs/benchmarks.md
+quotes; the profiler slows Python code more than torch's kernels).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timesteps", type=int, default=20_480, help="PPO steps per repeat (2,048 per rollout)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--joint-training", action="store_true", help="time joint-training runs")
+    parser.add_argument("--profile", type=int, default=0, metavar="N", help="also print a cProfile top N per env")
     args = parser.parse_args(argv)
     envs = [e for e in args.envs.split(",") if e]
     unknown = [e for e in envs if e not in env_names()]
@@ -71,6 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     for env_name in envs:
         rates = [steps_per_second(env_name, args.timesteps, args.joint_training) for _ in range(args.repeats)]
         print(f"| {env_name} | {statistics.median(rates):.0f} | {min(rates):.0f}-{max(rates):.0f} |", flush=True)
+    for env_name in envs if args.profile > 0 else []:
+        import cProfile
+        import pstats
+
+        print(f"\n## cProfile of one {kind} run, {env_name}, {args.timesteps} steps\n")
+        profile = cProfile.Profile()
+        profile.runcall(steps_per_second, env_name, args.timesteps, args.joint_training)
+        pstats.Stats(profile, stream=sys.stdout).sort_stats("cumulative").print_stats(args.profile)
     return 0
 
 

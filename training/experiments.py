@@ -780,8 +780,8 @@ def estimate(
     A run left costs the mean measured PPO + evaluation time of the finished seeds of the same
     config when there are any; otherwise it is projected from the default runs' stage times in
     ``out/<env>/summary.json`` (their median; PPO scaled by its budget, plus an evaluation), and a joint-training
-    run's PPO also by the joint/default ratio measured on other envs (the caches are off and the
-    ensemble is cloned after every rollout). A noisy run of a continuous env memoises nothing while
+    run's PPO also by the joint/default ratio measured on other envs (the ensemble is cloned after
+    every rollout). A noisy run of a continuous env memoises nothing while
     its default run memoises (``memo_caches``), so with no finished seed of its own it costs the
     mean of the env's finished noisy runs of any noise value, if there are any (Navigation's: about
     3x its default run). A run whose ensemble is new (a new ID fraction, or a new seed) also costs a

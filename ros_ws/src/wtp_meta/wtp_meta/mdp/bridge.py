@@ -49,7 +49,8 @@ class MetaEnv(gym.Env):
         config: the meta-MDP settings (None: the env's defaults).
         plan_cache: the planner memo (pass one to share it between envs; None: a PlanCache for an env
             with integer states, no cache for a continuous env).
-        cache_reactive: memoise the reactive policy per state (off while it keeps learning; None:
+        cache_reactive: memoise the reactive policy per state (a learning policy's owner empties it
+            with ``reactive.clear()`` whenever the policy changes, as joint training does; None:
             on for an env with integer states, off for a continuous one). A continuous env without
             noise repeats states whenever the same options are taken, so training and evaluation
             turn both memos on there (``training.pipeline.memo_caches``).
