@@ -14,9 +14,11 @@ once with the null sim, reactive node and planner each in its own process (proce
 
 The null graph's time per meta-step is what the messages alone cost on this rclpy and DDS: taking,
 converting and dispatching them with nothing else to do. A graph that sends these messages cannot
-get below ``1 + null / offline`` times the offline bridge, whatever its nodes compute; that bound is
-printed beside the issue's targets (composed 1.5x, processes 2.5x). A plan round trip of the null
-graph minus nothing (the null planner does not search) is the floor of the plan overhead.
+get below ``1 + null / offline`` times the offline bridge, whatever its nodes compute (the "floor"
+columns; the targets of issue 11 are 1.5x composed and 2.5x in processes). Each null graph is also
+played with empty messages and no separate camera image ("smallest"): the floor of the calls and
+topics themselves, whatever a redesign of the messages would put in them. The null graph's plan
+round trip (its planner does not search) is the floor of the plan overhead (target 0.2 ms p50).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from wtp_meta.arbiter import load_meta_policy
 from wtp_meta.arbiter_node import _run_done_callbacks_inline
 from wtp_meta.bringup import command as bringup
 from wtp_meta.bringup.artefacts import untrained_artefacts
+from wtp_meta.bringup.processes import _die_with_parent
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
@@ -295,6 +298,7 @@ def null_run(env_name: str, episodes: list[list[MetaStep]], processes: bool, sma
                             *(["--smallest"] if smallest else []),
                         ],
                         env=os.environ,
+                        preexec_fn=_die_with_parent,  # no null node outlives a killed benchmark
                     )
                 )
         else:
