@@ -22,8 +22,9 @@ demo: setup
 	scripts/ros_env.sh $(PY) -m wtp_meta.bringup --env maze --episodes 3 --artefacts $(OUT)/demo --timesteps 20000 --record-dir $(DEMO_BAGS)
 	$(PY) -m wtp_meta.replay $(DEMO_BAGS)
 
-# The default test run (what .ci/run calls): the static type checker, then the test suite.
-test: setup
+# The default test run (what .ci/run calls): the static type checker, then the test suite (with the
+# Ray extra, so the multi-node runner test runs too).
+test: setup-ray
 	scripts/ros_env.sh $(PY) -m mypy
 	scripts/ros_env.sh $(PY) -m pytest
 

@@ -12,12 +12,11 @@ import logging
 import sys
 from pathlib import Path
 
-from training import experiments
+from training import experiments, records
 from training.config import ConfigError, ExperimentConfig
 from training.pipeline import (
     ArtefactError,
-    ensure_ensemble,
-    ensure_meta_policy,
+    ensure_bulk,
     ensure_recordings,
     evaluate,
     fixed_option,
@@ -76,6 +75,9 @@ def _add_executor_args(parser: argparse.ArgumentParser) -> None:
         "--executor", choices=EXECUTORS, default="local", help="local process pool, or a Ray cluster (optional extra)"
     )
     parser.add_argument("--address", default=None, help="with --executor ray: the cluster address (default: local)")
+    parser.add_argument(
+        "--bulk", action="store_true", help="with --executor ray: also bring the models back from the nodes"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -109,6 +111,19 @@ def build_parser() -> argparse.ArgumentParser:
     tab = sub.add_parser("tables", help="rebuild table1.md and table2.md from the <env>/summary.json files")
     tab.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     tab.add_argument("--envs", type=_env_list, default=None, help="comma-separated env names (default: all found)")
+    tab.add_argument(
+        "--check",
+        nargs="+",
+        type=Path,
+        metavar="DOC",
+        default=None,
+        help="instead: check that each table DOC quotes ('<!-- from results/table1.md -->') equals the records' (exit 1 if not)",
+    )
+    tab.add_argument("--write", action="store_true", help="with --check: rewrite the quoted tables from the records")
+
+    rec = sub.add_parser("records", help="check the committed records: whole, in place, derived files up to date")
+    rec.add_argument("action", choices=("check",), help="check: list every problem (exit 1 if any)")
+    rec.add_argument("--out", type=Path, default=Path("results"), help="results folder")
 
     runs = sub.add_parser("runs", help="one row per run folder of an env (every setting tried): meta vs best fixed")
     runs.add_argument("--out", type=Path, default=Path("results"), help="results folder")
@@ -126,6 +141,18 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--returns", action="store_true", help="also print every episode's return")
     _add_config_args(ev)
     return parser
+
+
+def _check_documents(out: Path, documents: list[Path], write: bool) -> int:
+    missing = [str(d) for d in documents if not d.is_file()]
+    if missing:
+        raise ConfigError(f"no such document: {', '.join(missing)}")
+    if write:
+        for document in records.write_quoted_tables(out, documents):
+            print(f"rewrote the quoted tables of {document}")
+    problems = records.check_quoted_tables(out, documents)
+    print("\n".join(problems) or f"every quoted table in {len(documents)} document(s) equals the records'")
+    return 1 if problems else 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                 not args.no_progress,
                 args.executor,
                 args.address,
+                args.bulk,
             )
             print(table1(summaries))
             print(table2(summaries))
@@ -158,13 +186,17 @@ def main(argv: list[str] | None = None) -> int:
                         ensure_recordings(args.out, cfg, seed, args.record_episodes)
                 print(f"recorded {args.record_episodes} episode(s) per seed under {args.out}/<env>/bags/")
         elif args.command == "train":
-            set_single_thread()
             cfg = _config(args, args.env)
-            ensemble, _ = ensure_ensemble(args.out, cfg, args.seed)
-            ensure_meta_policy(args.out, cfg, args.seed, ensemble)
+            ensure_bulk(args.out, cfg, args.seed)
             print(f"artefacts of {cfg.env} seed {args.seed}: {run_dir(args.out, cfg, args.seed)}")
+        elif args.command == "tables" and args.check is not None:
+            return _check_documents(args.out, args.check, args.write)
         elif args.command == "tables":
             print(write_tables(args.out, args.envs))
+        elif args.command == "records":
+            problems = records.check(args.out)
+            print("\n".join(problems) or f"the records in {args.out} are whole and consistent")
+            return 1 if problems else 0
         elif args.command == "experiment":
             print(experiments.main(args, _env_list))
         elif args.command == "runs":
@@ -197,8 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except StoppedError:
-        return 130  # the runner said what it kept and discarded
+    except StoppedError as exc:
+        return exc.exit_status  # the runner said what it kept and discarded
     except KeyboardInterrupt:
         print("interrupted: finished stages are kept; rerun the same command to continue", file=sys.stderr)
         return 130

@@ -9,23 +9,69 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+CURVE_COLUMNS = ("timesteps", "episodes", "mean_return", "success_rate", "reactive_pct", "mean_uncertainty")
+"""Columns of a learning-curve row: bin end (PPO steps), training episodes that ended in the bin, and
+their mean return, success rate, reactive share of decisions (%) and mean reactive uncertainty."""
 
-def binned_curve(records: list[list[float]], total: int, bins: int) -> list[tuple[int, float, float, int]]:
-    """``(bin end, mean return, success rate, episodes)`` per bin of ``total / bins`` timesteps."""
+BIN_STEPS = 1024
+"""PPO steps per row of a recorded learning curve (a record stays small: 391 rows for 400k steps)."""
+
+
+def learning_curve(episodes: Sequence[Sequence[float]], total: int, bin_steps: int = BIN_STEPS) -> dict[str, Any]:
+    """The recorded curve of ``episodes`` (``[timestep, return, success, reactive %, mean uncertainty]`` each).
+
+    Row ``k`` pools the episodes that ended in PPO steps ``((k - 1) * bin_steps, k * bin_steps]``;
+    bins without an ending episode are left out.
+    """
+    records = np.asarray(episodes, dtype=float).reshape(-1, 5)
+    index = np.ceil(records[:, 0] / bin_steps).astype(int)
+    rows = []
+    for k in np.unique(index):
+        chosen = records[index == k]
+        rows.append(
+            [
+                int(min(k * bin_steps, total)),
+                len(chosen),
+                round(float(chosen[:, 1].mean()), 3),
+                round(float(chosen[:, 2].mean()), 4),
+                round(float(chosen[:, 3].mean()), 2),
+                float(f"{chosen[:, 4].mean():.6g}"),
+            ]
+        )
+    return {"bin_steps": bin_steps, "columns": list(CURVE_COLUMNS), "rows": rows}
+
+
+def curve_of(train: dict[str, Any]) -> dict[str, Any]:
+    """The learning curve of a ``train.json`` record (one written before curves were binned is binned here)."""
+    if "curve" in train:
+        return train["curve"]
+    return learning_curve(train.get("episodes", []), int(train["timesteps"]))
+
+
+def rebin(curves: Sequence[dict[str, Any]], total: int, bins: int) -> tuple[list[int], dict[str, np.ndarray]]:
+    """Curves pooled into ``bins`` equal bins of ``total`` steps: bin ends, and per column a
+    ``(len(curves), bins)`` array of episode-weighted means (NaN where a bin has no episode);
+    ``episodes`` counts them."""
     edges = np.linspace(0, total, bins + 1)
-    steps = np.array([r[0] for r in records], dtype=float)
-    returns = np.array([r[1] for r in records], dtype=float)
-    success = np.array([r[2] for r in records], dtype=float)
-    out = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        mask = (steps > lo) & (steps <= hi)
-        if mask.any():
-            out.append((int(hi), float(returns[mask].mean()), float(success[mask].mean()), int(mask.sum())))
-    return out
+    columns = {name: np.full((len(curves), bins), np.nan) for name in CURVE_COLUMNS[2:]}
+    counts = np.zeros((len(curves), bins), dtype=int)
+    for i, curve in enumerate(curves):
+        rows = np.asarray(curve["rows"], dtype=float).reshape(-1, len(CURVE_COLUMNS))
+        where = np.searchsorted(edges, rows[:, 0], side="left") - 1  # bin b holds ends in (edges[b], edges[b+1]]
+        for b in range(bins):
+            chosen = rows[where == b]
+            weights = chosen[:, 1]
+            if weights.sum() > 0:
+                counts[i, b] = int(weights.sum())
+                for c, name in enumerate(CURVE_COLUMNS[2:], start=2):
+                    columns[name][i, b] = float(np.average(chosen[:, c], weights=weights))
+    return [int(e) for e in edges[1:]], {**columns, "episodes": counts}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -43,13 +89,20 @@ def main(argv: list[str] | None = None) -> None:
             if not files:
                 continue
             trains = [json.loads(f.read_text()) for f in files]
-            records = [r for t in trains for r in t["episodes"]]
             total = max(t["timesteps"] for t in trains)
+            ends, pooled = rebin([{"rows": _pooled_rows(trains)}], total, args.bins)
             print(f"\n{env} / {run.name} ({len(files)} seeds)")
             print("| timesteps up to | mean training return | success | episodes |")
             print("|---|---|---|---|")
-            for end, ret, succ, n in binned_curve(records, total, args.bins):
-                print(f"| {end} | {ret:.1f} | {succ:.2f} | {n} |")
+            for b, end in enumerate(ends):
+                if pooled["episodes"][0, b]:
+                    ret, succ = pooled["mean_return"][0, b], pooled["success_rate"][0, b]
+                    print(f"| {end} | {ret:.1f} | {succ:.2f} | {pooled['episodes'][0, b]} |")
+
+
+def _pooled_rows(trains: Sequence[dict[str, Any]]) -> list[list[float]]:
+    """Every seed's curve rows together (all seeds pooled, weighted by their episodes)."""
+    return [row for train in trains for row in curve_of(train)["rows"]]
 
 
 if __name__ == "__main__":

@@ -45,9 +45,10 @@ import numpy as np
 
 from training.claims import claims
 from training.config import ConfigError, ExperimentConfig
-from training.pipeline import ensure_demonstrations, memoises, run_dir, run_seed, set_single_thread
-from training.reproduce import machine_description
-from training.runner import EXECUTORS, Job, run_jobs
+from training.curves import curve_of, rebin
+from training.pipeline import finished_run, memoises, run_dir
+from training.reproduce import collect_demonstrations, machine_description, records_machine, seed_job
+from training.runner import EXECUTORS, run_jobs
 from training.stats import OPTIONS, bold_set, bootstrap_ci, summarise_methods, title
 from wtp_meta.atomic import write_json, write_text, write_with
 from wtp_sim import env_names, options
@@ -114,16 +115,6 @@ EXPERIMENTS: dict[str, Experiment] = {
 SWEEPS = ("id_fraction", "alpha", "noise", "planning_cost")
 
 
-def _run_job(out: str, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
-    return run_seed(Path(out), cfg, seed)
-
-
-def _demos_job(out: str, cfg: ExperimentConfig) -> str:
-    set_single_thread()
-    ensure_demonstrations(Path(out), cfg)
-    return cfg.demo_tag()
-
-
 def grid(
     experiment: Experiment,
     envs: Sequence[str] | None,
@@ -149,22 +140,19 @@ def run_experiment(
     executor: str = "local",
     address: str | None = None,
     progress: bool = True,
+    bulk: bool = False,
 ) -> str:
     """Run the grid (finished runs are read back), then write the report; returns the report's summary line."""
-    runs = grid(experiment, envs, seeds or experiment.seeds, overrides)
+    # Finished records are read back, never sent to a worker (nor their demonstrations collected).
+    runs = [(cfg, seed) for cfg, seed in grid(experiment, envs, seeds or experiment.seeds, overrides)]
+    runs = [(cfg, seed) for cfg, seed in runs if not finished_run(out, cfg, seed)]
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    demo_configs = {(cfg.env, cfg.demo_tag()): cfg for cfg, _ in runs}
-    run_jobs(
-        [Job(f"{env} demonstrations {tag}", _demos_job, (str(out), cfg)) for (env, tag), cfg in demo_configs.items()],
-        workers,
-        executor,
-        address,
-        progress=False,
-    )
-    jobs = [Job(f"{cfg.env} {cfg.run_tag()} seed {seed}", _run_job, (str(out), cfg, seed)) for cfg, seed in runs]
-    run_jobs(jobs, workers, executor, address, progress, experiment.name)
-    _record_wall_time(out, experiment, time.perf_counter() - t0, len(runs))
+    collect_demonstrations(out, [cfg for cfg, _ in runs], workers or os.cpu_count() or 1, executor, address, bulk)
+    jobs = [seed_job(out, cfg, seed, f"{cfg.env} {cfg.run_tag()} seed {seed}") for cfg, seed in runs]
+    if jobs:
+        run_jobs(jobs, workers, executor, address, progress, experiment.name, bulk=bulk)
+        _record_wall_time(out, experiment, time.perf_counter() - t0, len(runs))
     # The report covers every env and seed already run, not only this part: a sweep run in parts
     # (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3`` tomorrow) keeps all of it. An
     # env counts as run when a value other than the default finished there (every env has Table 1's
@@ -205,6 +193,16 @@ def finished_evaluations(out: Path, cfg: ExperimentConfig, seeds: int) -> list[t
     return found
 
 
+def grid_machine(
+    experiment: Experiment, out: Path, envs: Sequence[str], seeds: int, overrides: dict[str, Any] | None
+) -> str:
+    """The machines that made the grid's finished evaluations, as their records name them."""
+    evaluations = [
+        e for cfg, seed in grid(experiment, envs, 1, overrides) for _, e in finished_evaluations(out, cfg, seeds)
+    ]
+    return records_machine(evaluations)
+
+
 def _cell(value: float, ci: Sequence[float]) -> dict[str, Any]:
     return {"mean": value, "ci95": list(ci)}
 
@@ -219,7 +217,7 @@ def sweep_results(
         "envs": {},
         "average": {},
         "episodes_per_seed": _episodes(overrides),
-        "machine": machine_description(),
+        "machine": grid_machine(experiment, out, envs, seeds, overrides),
     }
     per_seed: dict[str, dict[str, dict[int, dict[str, Any]]]] = {}
     for env in envs:
@@ -265,7 +263,11 @@ def ablation_results(
     experiment: Experiment, out: Path, envs: Sequence[str], seeds: int, overrides: dict[str, Any]
 ) -> dict[str, Any]:
     """``ablations.json``: per env, per ablation, the meta-policy in summary.json's method layout."""
-    data: dict[str, Any] = {"envs": {}, "episodes_per_seed": _episodes(overrides), "machine": machine_description()}
+    data: dict[str, Any] = {
+        "envs": {},
+        "episodes_per_seed": _episodes(overrides),
+        "machine": grid_machine(experiment, out, envs, seeds, overrides),
+    }
     for env in envs:
         data["envs"][env] = {}
         for value in experiment.values:
@@ -367,19 +369,10 @@ def joint_results(
     if not curves:
         return None
     total = max(c["timesteps"] for c in curves)
-    edges = np.linspace(0, total, bins + 1)
-    keys = {"mean_return": 1, "reactive_pct": 3, "mean_uncertainty": 4}
-    data: dict[str, Any] = {"env": env, "steps": [int(e) for e in edges[1:]], "seeds": len(curves)}
-    for key, column in keys.items():
-        per_seed = []
-        for curve in curves:
-            records = np.array([r for r in curve["episodes"] if len(r) > column], dtype=float).reshape(-1, 5)
-            row = []
-            for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-                mask = (records[:, 0] > lo) & (records[:, 0] <= hi)
-                row.append(float(records[mask, column].mean()) if mask.any() else float("nan"))
-            per_seed.append(row)
-        matrix = np.array(per_seed)
+    ends, pooled = rebin([curve_of(c) for c in curves], total, bins)
+    data: dict[str, Any] = {"env": env, "steps": ends, "seeds": len(curves)}
+    for key in ("mean_return", "reactive_pct", "mean_uncertainty"):
+        matrix = pooled[key]
         means: list[float | None] = []
         lower: list[float | None] = []
         upper: list[float | None] = []
@@ -604,10 +597,10 @@ def command_of(experiment: Experiment, seeds: int, overrides: dict[str, Any]) ->
     return f"python -m training experiment run {experiment.name} " + " ".join(flags)
 
 
-def _footer(experiment: Experiment, seeds: int, overrides: dict[str, Any], counts: str) -> str:
+def _footer(experiment: Experiment, seeds: int, overrides: dict[str, Any], counts: str, machine: str) -> str:
     return (
         f"{experiment.description}. Up to {seeds} seeds per point ({counts}), {_episodes(overrides)} evaluation "
-        f"episodes per seed; machine: {machine_description()}. Command: {command_of(experiment, seeds, overrides)}"
+        f"episodes per seed; machine: {machine}. Command: {command_of(experiment, seeds, overrides)}"
     )
 
 
@@ -625,10 +618,11 @@ def report(
     episodes = _episodes(overrides)
     shown = overrides if names == experiment.env_list() else {**overrides, "envs": names}  # for the command line
     made: list[Path] = []
+    machine = grid_machine(experiment, out, names, seeds, overrides)
     if experiment.name == "ablations":
         data = ablation_results(experiment, out, names, seeds, overrides)
         write_json(out / "ablations.json", data)
-        footer = _footer(experiment, seeds, shown, _count(data["envs"]))
+        footer = _footer(experiment, seeds, shown, _count(data["envs"]), machine)
         write_text(
             out / "table3.md", "# Table 3: ablations (average episode return)\n\n" + table3(data) + "\n" + footer + "\n"
         )
@@ -638,7 +632,7 @@ def report(
         data = sweep_results(experiment, out, names, seeds, overrides)
         path = out / "sweeps" / f"{experiment.parameter}.json"
         write_json(path, data)
-        made += [path, sweep_figure(data, out, _footer(experiment, seeds, shown, _count(data["envs"])))]
+        made += [path, sweep_figure(data, out, _footer(experiment, seeds, shown, _count(data["envs"]), machine))]
     elif experiment.name == "joint_training":
         curves = [c for env in names if (c := joint_results(experiment, out, env, seeds, overrides))]
         for data in curves:
@@ -647,7 +641,7 @@ def report(
             made.append(path)
         if curves:
             counts = ", ".join(f"{c['env']} {c['seeds']}" for c in curves)
-            made.append(joint_figure(curves, out, _footer(experiment, seeds, shown, counts)))
+            made.append(joint_figure(curves, out, _footer(experiment, seeds, shown, counts, machine)))
     elif experiment.name == "worsening":
         results = [worsening_results(experiment, out, env, seeds, overrides) for env in names]
         for data in results:
@@ -659,9 +653,12 @@ def report(
         )
         if any(d["levels"] for d in results):
             made.append(
-                worsening_figure([d for d in results if d["levels"]], out, _footer(experiment, seeds, shown, counts))
+                worsening_figure(
+                    [d for d in results if d["levels"]], out, _footer(experiment, seeds, shown, counts, machine)
+                )
             )
-    update_index(out, experiment.name, made, seeds, episodes, command_of(experiment, seeds, shown))
+    arguments = {"envs": names, "seeds": seeds, "overrides": overrides}
+    update_index(out, experiment.name, made, seeds, episodes, command_of(experiment, seeds, shown), machine, arguments)
     return f"{experiment.name}: wrote {', '.join(str(p) for p in made) or 'nothing (no finished run yet)'}"
 
 
@@ -678,7 +675,16 @@ def _count(by_env: dict[str, dict[str, Any]]) -> str:
     return "; ".join(parts) or "no finished run"
 
 
-def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episodes: int, command: str) -> None:
+def update_index(
+    out: Path,
+    name: str,
+    files: Sequence[Path],
+    seeds: int,
+    episodes: int,
+    command: str,
+    machine: str,
+    arguments: dict[str, Any] | None = None,
+) -> None:
     """Keep ``results/README.md``'s index of what was made by which command (one entry per experiment)."""
     path = out / "index.json"
     index = json.loads(path.read_text()) if path.exists() else {}
@@ -687,8 +693,8 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
         "files": [str(Path(f).relative_to(out)) for f in files],
         "seeds": seeds,
         "episodes_per_seed": episodes,
-        "machine": machine_description(),
-        "made": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": machine,
+        "args": arguments,
     }
     write_json(path, index)
     times = json.loads((out / "experiments.json").read_text()) if (out / "experiments.json").exists() else {}
@@ -699,7 +705,7 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
         "whatever runs have finished). Table 1 and Table 2 come from `make reproduce` (`table1.md`, `table2.md`,",
         "`<env>/summary.json`). docs/experiments.md says what each experiment is and what it showed.",
         "",
-        "| experiment | command | files | seeds | episodes/seed | wall time of the last `run` (resumed runs: its part) | made on |",
+        "| experiment | command | files | seeds | episodes/seed | wall time of the last `run` (resumed runs: its part) | machine |",
         "|---|---|---|---|---|---|---|",
     ]
     for key, entry in sorted(index.items()):
@@ -707,7 +713,7 @@ def update_index(out: Path, name: str, files: Sequence[Path], seeds: int, episod
         lines.append(
             f"| {key} | `{entry['command']}` | {', '.join(entry['files'])} | {entry['seeds']} | "
             f"{entry['episodes_per_seed']} | {'n/a' if wall is None else f'{wall / 60:.0f} min'} | "
-            f"{entry['made']}, {entry['machine']} |"
+            f"{entry['machine']} |"
         )
     lines += ["", "## The paper's claims, checked on these runs (training/claims.py)", ""] + claims(out)
     write_text(out / "README.md", "\n".join(lines) + "\n")
@@ -929,6 +935,9 @@ def add_parser(sub: Any) -> None:
     parser.add_argument("--executor", choices=EXECUTORS, default="local", help="local process pool or a Ray cluster")
     parser.add_argument("--address", default=None, help="with --executor ray: the cluster address (default: local)")
     parser.add_argument(
+        "--bulk", action="store_true", help="with --executor ray: also bring the models back from the nodes"
+    )
+    parser.add_argument(
         "--cores", type=int, default=None, help="estimate: cores to project for (default: this machine's)"
     )
 
@@ -951,7 +960,8 @@ def main(args: argparse.Namespace, env_list: Any) -> str:
     envs = env_list(args.envs) if args.envs else None
     if args.action == "environments":
         path = environments_figure(args.out, envs)
-        update_index(args.out, "environments", [path], 0, 0, "python -m training experiment environments")
+        command = "python -m training experiment environments"
+        update_index(args.out, "environments", [path], 0, 0, command, machine_description())
         return f"wrote {path}"
     if args.name not in EXPERIMENTS:
         raise ConfigError(f"unknown experiment {args.name!r}; valid experiments: {', '.join(EXPERIMENTS)}")
@@ -977,4 +987,5 @@ def main(args: argparse.Namespace, env_list: Any) -> str:
         args.executor,
         args.address,
         not args.no_progress,
+        args.bulk,
     )

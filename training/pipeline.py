@@ -12,8 +12,17 @@ Folder layout under ``out`` (every file written atomically, with its config besi
     <env>/runs/<run_tag>/seed_<s>/eval.json         evaluation of the meta-policy and the baselines
     <env>/bags/<run_tag>/seed_<s>/<env>_episode_<NNNNN>/  recorded evaluation episodes (rosbag2 MCAP)
 
-A stage whose output exists (and, for runs, whose saved config equals the requested one) is
-skipped, so an interrupted reproduction continues where it stopped.
+Each run has a **record** and **bulk**. The record is small and committed to git: the run's
+``config.json``, ``train.json`` (learning curve, binned), ``eval.json`` and ``artefacts.json``, and
+the ensemble's ``.json`` report. The bulk (demonstrations, ``.pt`` models, bags) is git-ignored
+(``results/.gitignore``) and re-derived bit for bit by the same stages when something needs it.
+
+A run whose record is complete (:func:`finished_run`) is finished: it is read back, nothing is
+trained or evaluated, even when its bulk is absent (a fresh clone). A stage whose output exists
+(and, for runs, whose saved config equals the requested one) is skipped, so an interrupted
+reproduction continues where it stopped. A stage that re-derives bulk for a record keeps the
+record as it is and warns if the new computation disagrees with it (``training.recheck`` checks
+a re-derived model's returns episode by episode).
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import dataclasses
 import json
 import logging
 import os
+import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,6 +42,7 @@ import gymnasium as gym
 import numpy as np
 
 from training.config import ExperimentConfig
+from training.curves import learning_curve
 from training.demonstrations import (
     Demonstrations,
     Expert,
@@ -58,6 +69,13 @@ HELD_OUT_STEPS = 1_000
 
 class ArtefactError(RuntimeError):
     """A saved artefact that is unreadable or belongs to a different config."""
+
+
+def machine_description() -> str:
+    """One line naming the machine results were produced on (kept in every record)."""
+    return (
+        f"{platform.node() or 'host'}: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
 
 
 def set_single_thread() -> None:
@@ -155,6 +173,7 @@ def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[Reacti
     if path.exists() and report_path.exists():
         ensemble, _ = load_ensemble(path)
         return ensemble, json.loads(report_path.read_text())
+    record = json.loads(report_path.read_text()) if report_path.exists() else None
     demos = ensure_demonstrations(out, cfg)
     env = make_env(cfg.env, cfg.env_config(noise=0.0))
     t0 = time.perf_counter()
@@ -169,8 +188,13 @@ def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[Reacti
         bc_losses=losses,
         bc_wall_time_s=time.perf_counter() - t0,
         ensemble_tag=cfg.ensemble_tag(seed),
+        machine=machine_description(),
     )
     save_ensemble(net, path, metadata={"env": cfg.env, "seed": seed, "tag": cfg.ensemble_tag(seed)})
+    if record is not None:  # re-derived bulk: the committed report stays the record
+        if json.loads(json.dumps(losses)) != record.get("bc_losses"):
+            log.warning("re-derived ensemble %s differs from its record (BC losses); see training.recheck", path)
+        return ensemble, record
     write_json(report_path, report)
     return ensemble, report
 
@@ -264,12 +288,14 @@ def ensure_meta_policy(
 
     folder = run_dir(out, cfg, seed)
     model_path = policy_path(out, cfg, seed)
-    if model_path.exists() and _check_saved_config(folder, cfg, seed):
+    has_record = _check_saved_config(folder, cfg, seed) and (folder / "train.json").exists()
+    if model_path.exists() and has_record:
         if progress is not None:
             progress(cfg.timesteps or 0)
         _write_manifest(out, cfg, seed, model_path)
         return load_meta_policy(model_path)
-    (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
+    if not has_record:
+        (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
     assert cfg.timesteps is not None  # resolved by ExperimentConfig
     from stable_baselines3.common.callbacks import CallbackList
 
@@ -308,20 +334,28 @@ def ensure_meta_policy(
         save_ensemble(ensemble.net, folder / RUN_ENSEMBLE, metadata={"env": cfg.env, "seed": seed, "joint": True})
     model_path = folder / POLICY_FILE
     save_meta_policy(model.policy, model_path, {"env": cfg.env, "seed": seed, "timesteps": cfg.timesteps})
-    write_json(
-        folder / "train.json",
-        {
-            "seed": seed,
-            "timesteps": cfg.timesteps,
-            "wall_time_s": wall,
-            "steps_per_s": cfg.timesteps / wall,
-            "plan_cache": {"hits": env.plans.hits, "misses": env.plans.misses},
-            "reactive_cache": {"hits": env.reactive.hits, "misses": env.reactive.misses},
-            "joint_updates": trainer.updates if trainer is not None else 0,
-            "episodes": curve.records,
-        },
-    )
-    write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
+    learned = learning_curve(curve.records, cfg.timesteps)
+    if has_record:  # re-derived bulk: the committed train.json stays the record
+        if json.loads((folder / "train.json").read_text()).get("curve") != learned:
+            log.warning(
+                "re-derived meta-policy %s differs from its record (learning curve); see training.recheck", folder
+            )
+    else:
+        write_json(
+            folder / "train.json",
+            {
+                "seed": seed,
+                "timesteps": cfg.timesteps,
+                "wall_time_s": wall,
+                "steps_per_s": cfg.timesteps / wall,
+                "plan_cache": {"hits": env.plans.hits, "misses": env.plans.misses},
+                "reactive_cache": {"hits": env.reactive.hits, "misses": env.reactive.misses},
+                "joint_updates": trainer.updates if trainer is not None else 0,
+                "machine": machine_description(),
+                "curve": learned,
+            },
+        )
+        write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
     _write_manifest(out, cfg, seed, model_path)
     return load_meta_policy(model_path)
 
@@ -519,7 +553,13 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
         methods[name] = evaluate(env, fixed_option(option), cfg.episodes, seed)
     if has_oracle(cfg):
         methods["oracle"] = oracle_evaluation(cfg, ensemble, methods["meta"]["tasks"])
-    result = {"seed": seed, "episodes": cfg.episodes, "wall_time_s": time.perf_counter() - t0, "methods": methods}
+    result = {
+        "seed": seed,
+        "episodes": cfg.episodes,
+        "wall_time_s": time.perf_counter() - t0,
+        "machine": machine_description(),
+        "methods": methods,
+    }
     write_json(path, result)
     return result
 
@@ -533,24 +573,76 @@ def _episode_tasks(env, episodes: int, seed: int) -> list[list[int]]:
     return tasks
 
 
-def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | None = None) -> dict[str, Any]:
-    """All stages for one seed; returns the evaluation and the ensemble report."""
-    set_single_thread()
-    t0 = time.perf_counter()
-    pretrained, report = ensure_ensemble(out, cfg, seed)
-    acting = run_ensemble(out, cfg, seed, pretrained) if cfg.joint_training else pretrained
-    model = ensure_meta_policy(out, cfg, seed, acting, progress)
-    ensemble = run_ensemble(out, cfg, seed, pretrained)
-    evaluation = ensure_evaluation(out, cfg, seed, ensemble, model)
-    if cfg.worsen > 0.0:
-        evaluation = _add_worsening_baselines(out, cfg, seed, pretrained, ensemble, evaluation)
+def finished_run(out: Path, cfg: ExperimentConfig, seed: int) -> bool:
+    """Whether the run's record is complete (its bulk may be absent): config, learning curve, the
+    ensemble's report and an evaluation of ``cfg.episodes`` episodes with every method it owes."""
+    folder = run_dir(out, cfg, seed)
+    if not _check_saved_config(folder, cfg, seed) or not (folder / "train.json").exists():
+        return False
+    if not ensemble_path(out, cfg, seed).with_suffix(".json").exists() or not (folder / "eval.json").exists():
+        return False
+    return evaluation_complete(json.loads((folder / "eval.json").read_text()), cfg)
+
+
+def evaluation_complete(saved: dict[str, Any], cfg: ExperimentConfig) -> bool:
+    """Whether an ``eval.json`` holds everything ``cfg`` evaluates (the oracle at noise 0, worsening's baselines)."""
+    methods = saved.get("methods", {})
+    return (
+        saved.get("episodes") == cfg.episodes
+        and (not has_oracle(cfg) or "oracle" in methods)
+        and (cfg.worsen == 0.0 or "meta_before" in methods)
+    )
+
+
+def seed_record(out: Path, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
+    """A finished run's record: its evaluation, the ensemble's report and its training record."""
+    folder = run_dir(out, cfg, seed)
     return {
         "env": cfg.env,
         "seed": seed,
-        "evaluation": evaluation,
-        "ensemble": report,
-        "wall_time_s": time.perf_counter() - t0,
+        "evaluation": json.loads((folder / "eval.json").read_text()),
+        "ensemble": json.loads(ensemble_path(out, cfg, seed).with_suffix(".json").read_text()),
+        "train": json.loads((folder / "train.json").read_text()),
     }
+
+
+def run_reads(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[str, ...]:
+    """What :func:`run_seed` may read below ``out``, relative to it (what a Ray node is sent)."""
+    paths = [demos_path(out, cfg), ensemble_path(out, cfg, seed), ensemble_path(out, cfg, seed).with_suffix(".json")]
+    paths.append(run_dir(out, cfg, seed))
+    if cfg.worsen > 0.0:
+        base = base_config(cfg)
+        paths += [
+            run_dir(out, base, seed),
+            ensemble_path(out, base, seed),
+            ensemble_path(out, base, seed).with_suffix(".json"),
+        ]
+    return tuple(str(p.relative_to(out)) for p in paths)
+
+
+def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | None = None) -> dict[str, Any]:
+    """All stages for one seed (none for a finished record); returns the seed's record (:func:`seed_record`)."""
+    if finished_run(out, cfg, seed):
+        if progress is not None:
+            progress(cfg.timesteps or 0)
+        return seed_record(out, cfg, seed)
+    pretrained, ensemble, model = ensure_bulk(out, cfg, seed, progress)
+    evaluation = ensure_evaluation(out, cfg, seed, ensemble, model)
+    if cfg.worsen > 0.0:
+        _add_worsening_baselines(out, cfg, seed, pretrained, ensemble, evaluation)
+    return seed_record(out, cfg, seed)
+
+
+def ensure_bulk(
+    out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | None = None
+) -> tuple[ReactiveEnsemble, ReactiveEnsemble, MetaPolicyModel]:
+    """The run's pretrained ensemble, the ensemble its meta-policy acts with, and the meta-policy,
+    each made (or, for a record without its bulk, re-derived) if missing; records are kept."""
+    set_single_thread()
+    pretrained, _ = ensure_ensemble(out, cfg, seed)
+    acting = run_ensemble(out, cfg, seed, pretrained) if cfg.joint_training else pretrained
+    model = ensure_meta_policy(out, cfg, seed, acting, progress)
+    return pretrained, run_ensemble(out, cfg, seed, pretrained), model
 
 
 def _add_worsening_baselines(

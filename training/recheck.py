@@ -6,7 +6,9 @@ given; only the envs' default configurations, or runs whose tag contains one of 
 texts), its ensemble and meta-policy (a legacy ``meta_policy.zip`` included), plays the same
 evaluation episodes with the current code, and reports per method whether every episode's return
 is identical. Use it after a change that must not change results (exit status 1 on any
-difference).
+difference). A run whose bulk is absent (a fresh clone holds only the records) has its ensemble
+and meta-policy re-derived first by the stages that made them, so the check also confirms that
+the re-derived models reproduce the committed record.
 """
 
 from __future__ import annotations
@@ -17,18 +19,7 @@ import sys
 from pathlib import Path
 
 from training.config import ExperimentConfig
-from training.pipeline import (
-    evaluate,
-    fixed_option,
-    greedy,
-    make_meta_env,
-    memo_caches,
-    policy_path,
-    run_ensemble_path,
-    set_single_thread,
-)
-from wtp_meta.arbiter import load_meta_policy
-from wtp_reactive import load_ensemble
+from training.pipeline import ensure_bulk, evaluate, fixed_option, greedy, make_meta_env, memo_caches, set_single_thread
 from wtp_sim import env_names
 from wtp_sim.records import OPTIONS
 
@@ -54,8 +45,7 @@ def recheck(
             continue
         reference = json.loads(eval_path.read_text())
         # the ensemble the run was evaluated with: its own after joint training or worsening
-        ensemble, _ = load_ensemble(run_ensemble_path(results, cfg, seed))
-        model = load_meta_policy(policy_path(results, cfg, seed))
+        _, ensemble, model = ensure_bulk(results, cfg, seed)
         env = make_meta_env(cfg, ensemble, **memo_caches(cfg))  # as ensure_evaluation runs it
         choices = {"meta": greedy(model), **{name: fixed_option(o) for o, name in enumerate(OPTIONS)}}
         for method, choose in choices.items():

@@ -10,16 +10,22 @@ from __future__ import annotations
 import json
 import logging
 import os
-import platform
-import time
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from training.config import ExperimentConfig
-from training.pipeline import ArtefactError, ensure_demonstrations, run_dir, run_seed, set_single_thread
-from training.runner import Job, run_jobs
+from training.pipeline import (
+    ArtefactError,
+    ensure_demonstrations,
+    finished_run,
+    machine_description,
+    run_dir,
+    run_reads,
+    run_seed,
+    seed_record,
+    set_single_thread,
+)
+from training.runner import Job, progress_bar, run_jobs
 from training.stats import gain_share, outlier_seeds, summarise_methods, table1, table2
 from wtp_meta.atomic import write_json, write_text
 from wtp_sim import env_names
@@ -27,17 +33,35 @@ from wtp_sim import env_names
 log = logging.getLogger(__name__)
 
 
-def machine_description() -> str:
-    """One line naming the machine results were produced on."""
-    return (
-        f"{platform.node() or 'host'}: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    )
+__all__ = ["machine_description", "records_machine", "reproduce", "summarise", "tables_text", "write_tables"]
 
 
-def _demos_job(out: str, cfg: ExperimentConfig, ticks=None) -> str:
+def _demos_job(out: str, cfg: ExperimentConfig) -> str:
     set_single_thread()
     ensure_demonstrations(Path(out), cfg)
-    return cfg.env
+    return cfg.demo_tag()
+
+
+def collect_demonstrations(
+    out: Path, configs: list[ExperimentConfig], workers: int, executor: str, address: str | None, bulk: bool
+) -> None:
+    """The demonstrations of every config, once per (env, demo tag), before the seeds that share them.
+
+    On Ray without ``bulk`` they would stay on the node that collected them, so each seed's task
+    collects its own there instead (deterministic: the same set)."""
+    if executor == "ray" and not bulk:
+        return
+    unique = {(cfg.env, cfg.demo_tag()): cfg for cfg in configs}
+    demos = [
+        Job(f"{env} demonstrations {tag}", _demos_job, (str(out), cfg), results=True)
+        for (env, tag), cfg in unique.items()
+    ]
+    run_jobs(demos, workers, executor, address, progress=False, bulk=bulk)
+
+
+def seed_job(out: Path, cfg: ExperimentConfig, seed: int, label: str) -> Job:
+    """The runner's job for one run (its records come back from a Ray node)."""
+    return Job(label, _seed_job, (str(out), cfg, seed), results=True, reads=run_reads(out, cfg, seed))
 
 
 class _QueueProgress:
@@ -63,6 +87,7 @@ def reproduce(
     progress: bool = True,
     executor: str = "local",
     address: str | None = None,
+    bulk: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every config for every seed and write ``summary.json`` per config plus the two tables.
 
@@ -78,6 +103,7 @@ def reproduce(
         workers: parallel processes (default: the machine's cores; 1 runs in this process).
         progress: show a progress bar (in PPO timesteps over all jobs).
         executor, address: ``local`` process pool or ``ray`` (:mod:`training.runner`).
+        bulk: with Ray, also bring the models back from the nodes (else only the records).
 
     Returns:
         The summaries, in the order of ``configs``.
@@ -85,34 +111,29 @@ def reproduce(
     Raises:
         training.runner.StoppedError: SIGTERM/SIGINT; finished seeds and stages are kept.
     """
-    t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     workers = max(1, workers or os.cpu_count() or 1)
-    total = sum(cfg.timesteps or 0 for cfg in configs) * len(seeds)
-    results: dict[tuple[str, int], dict[str, Any]] = {}
-    jobs = [(cfg, seed) for cfg in configs for seed in seeds]
-    if workers == 1 and executor == "local":
-        bar = tqdm(
-            total=total, desc="reproduce", unit="step", unit_scale=True, disable=not progress, dynamic_ncols=True
-        )
-        for cfg in configs:
+    # Finished records are read back, never sent to a worker (nor their demonstrations collected).
+    jobs = [(cfg, seed) for cfg in configs for seed in seeds if not finished_run(out, cfg, seed)]
+    open_configs = list({id(cfg): cfg for cfg, _ in jobs}.values())
+    total = sum(cfg.timesteps or 0 for cfg, _ in jobs)
+    if jobs and workers == 1 and executor == "local":
+        bar = progress_bar(total=total, desc="reproduce", unit="step", disable=not progress)
+        for cfg in open_configs:
             bar.set_postfix_str(f"{cfg.env}: demonstrations")
             _demos_job(str(out), cfg)
         for cfg, seed in jobs:
             bar.set_postfix_str(f"{cfg.env} seed {seed}")
-            results[(cfg.env, seed)] = run_seed(out, cfg, seed, bar.update)
+            run_seed(out, cfg, seed, bar.update)
         bar.close()
-    else:
-        demos = [Job(f"{cfg.env} demonstrations", _demos_job, (str(out), cfg)) for cfg in configs]
-        run_jobs(demos, workers, executor, address, progress=False)
-        seed_jobs = [Job(f"{cfg.env} seed {seed}", _seed_job, (str(out), cfg, seed)) for cfg, seed in jobs]
+    elif jobs:
+        collect_demonstrations(out, open_configs, workers, executor, address, bulk)
+        seed_jobs = [seed_job(out, cfg, seed, f"{cfg.env} seed {seed}") for cfg, seed in jobs]
         units = ("step", total) if executor == "local" else None
-        done = run_jobs(seed_jobs, workers, executor, address, progress, "reproduce", units=units)
-        for (cfg, seed), job in zip(jobs, seed_jobs, strict=True):
-            results[(cfg.env, seed)] = done[job.label]
-    wall = time.perf_counter() - t0
-    summaries = [_summarise(out, cfg, seeds, [results[(cfg.env, s)] for s in seeds], wall) for cfg in configs]
+        run_jobs(seed_jobs, workers, executor, address, progress, "reproduce", units=units, bulk=bulk)
+    summaries = [summarise(out, cfg, seeds) for cfg in configs]
     for cfg, summary in zip(configs, summaries, strict=True):
+        write_json(run_dir(out, cfg, seeds[0]).parent / "summary.json", summary)
         if cfg.is_default():  # Table 1 and Table 2 report the default configuration only
             write_json(out / cfg.env / "summary.json", summary)
         else:
@@ -122,33 +143,53 @@ def reproduce(
     return summaries
 
 
-def _write_tables(out: Path, summaries: list[dict[str, Any]]) -> str:
+def _tables_of(summaries: list[dict[str, Any]]) -> tuple[str, str]:
     first = "# Table 1: average episode return\n\n" + table1(summaries)
     second = "# Table 2: meta-action percentages\n\n" + table2(summaries)
+    return first, second
+
+
+def _write_tables(out: Path, summaries: list[dict[str, Any]]) -> str:
+    first, second = _tables_of(summaries)
     write_text(out / "table1.md", first)
     write_text(out / "table2.md", second)
     return first + "\n" + second
 
 
-def write_tables(out: Path, envs: list[str] | None = None) -> str:
-    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out`` (the
+def tables_text(out: Path, envs: list[str] | None = None) -> tuple[str, str]:
+    """``table1.md`` and ``table2.md`` as the ``<env>/summary.json`` files in ``out`` give them (the
     default configuration of every env reproduced there, in registry order)."""
+    if out.exists() and not out.is_dir():
+        raise ArtefactError(f"--out {out} is a file, not a results folder")
     names = envs or [name for name in env_names() if (out / name / "summary.json").is_file()]
     paths = [out / name / "summary.json" for name in names]
     missing = [str(p) for p in paths if not p.is_file()]
     if missing or not paths:
         raise ArtefactError(f"no summary.json for {', '.join(missing) or 'any env'} in {out}: run 'reproduce' first")
-    return _write_tables(out, [json.loads(p.read_text()) for p in paths])
+    return _tables_of([json.loads(p.read_text()) for p in paths])
 
 
-def _summarise(
-    out: Path, cfg: ExperimentConfig, seeds: list[int], runs: list[dict[str, Any]], wall: float
-) -> dict[str, Any]:
+def write_tables(out: Path, envs: list[str] | None = None) -> str:
+    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out`` (:func:`tables_text`)."""
+    first, second = tables_text(out, envs)
+    write_text(out / "table1.md", first)
+    write_text(out / "table2.md", second)
+    return first + "\n" + second
+
+
+def summarise(out: Path, cfg: ExperimentConfig, seeds: list[int]) -> dict[str, Any]:
+    """``summary.json`` of ``cfg`` over ``seeds``, from their records alone (the same on any machine)."""
+    runs = [seed_record(out, cfg, seed) for seed in seeds]
     splits = ("in_distribution", "in_distribution_seen", "in_distribution_unseen", "out_of_distribution")
 
     def per_split(key: str) -> dict[str, float | None]:
         return {split: _mean_or_none([r["ensemble"].get(split, {}).get(key) for r in runs]) for split in splits}
 
+    stages = {
+        "behaviour_cloning": [r["ensemble"].get("bc_wall_time_s") for r in runs],
+        "ppo": [r["train"].get("wall_time_s") for r in runs],
+        "evaluation": [r["evaluation"].get("wall_time_s") for r in runs],
+    }
     summary: dict[str, Any] = {
         "env": cfg.env,
         "config": {
@@ -175,31 +216,21 @@ def _summarise(
                 for r in runs
             ],
         },
-        "wall_time_s": wall,
         "outlier_seeds": [],
-        "seed_wall_time_s": {str(r["seed"]): r["wall_time_s"] for r in runs},
-        "stage_time_s": _stage_times(out, cfg, runs),
-        "machine": machine_description(),
-        "run_dir": str(run_dir(out, cfg, seeds[0]).parent),
+        "seed_wall_time_s": {str(r["seed"]): sum(t[i] or 0.0 for t in stages.values()) for i, r in enumerate(runs)},
+        "stage_time_s": stages,
+        "machine": records_machine([r["evaluation"] for r in runs] + [r["train"] for r in runs]),
+        "run_dir": str(run_dir(Path("."), cfg, seeds[0]).parent),
     }
     summary["gain_share"] = gain_share(summary["methods"])
     summary["outlier_seeds"] = outlier_seeds(seeds, summary["methods"]["meta"]["per_seed_mean"])
-    write_json(run_dir(out, cfg, seeds[0]).parent / "summary.json", summary)
     return summary
 
 
-def _stage_times(out: Path, cfg: ExperimentConfig, runs: list[dict[str, Any]]) -> dict[str, list[float]]:
-    """Compute time of each stage per seed, as recorded when the stage ran (a rerun that reuses
-    finished work has a short ``wall_time_s`` but keeps these)."""
-    train = []
-    for r in runs:
-        path = run_dir(out, cfg, r["seed"]) / "train.json"
-        train.append(json.loads(path.read_text())["wall_time_s"] if path.exists() else None)
-    return {
-        "behaviour_cloning": [r["ensemble"].get("bc_wall_time_s") for r in runs],
-        "ppo": train,
-        "evaluation": [r["evaluation"].get("wall_time_s") for r in runs],
-    }
+def records_machine(records: list[dict[str, Any]]) -> str:
+    """The machines named by ``records`` (``"; "``-joined; 'not recorded' for records older than the field)."""
+    names = sorted({str(r["machine"]) for r in records if r.get("machine")})
+    return "; ".join(names) or "not recorded"
 
 
 def _mean_or_none(values: list[float | None]) -> float | None:

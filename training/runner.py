@@ -11,9 +11,13 @@ Executors:
   its parent (``prctl(PR_SET_PDEATHSIG)``), so even a SIGKILLed runner leaves no worker computing;
   workers ignore SIGINT, so Ctrl-C reaches only the runner, which then stops them itself.
 * ``ray``: the same jobs as Ray tasks (``ray`` is an optional extra: ``requirements-ray.txt``);
-  ``address`` is a cluster's address or ``"local"`` for a Ray instance on this machine. The
-  workers import the project from this process's ``sys.path``, so every node needs the
-  repository and its ``.venv`` at the same path (a shared file system, as on most clusters).
+  ``address`` is a cluster's address or ``"local"`` for a Ray instance on this machine. No file
+  system is shared: the code (``training/`` and the ``wtp_*`` packages) travels in Ray's
+  ``runtime_env`` (every node needs only the pinned requirements installed), and a job whose
+  first argument is the results folder (``Job.results``) runs in a node-local copy that holds
+  the files it reads (``Job.reads``, sent by the driver); the records it writes come back with
+  its result and the driver writes them into the real folder, atomically. Bulk (models,
+  demonstrations) stays on the node unless ``bulk=True``, and is re-derived where needed.
 
 Stopping: SIGTERM or SIGINT to the runner cancels the jobs not started, stops the running ones
 (their finished stages are kept, the stage in progress is discarded), prints one line saying so
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import logging
 import multiprocessing
 import os
@@ -35,6 +40,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing.managers import SyncManager
+from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
@@ -46,7 +52,12 @@ EXECUTORS = ("local", "ray")
 
 
 class StoppedError(RuntimeError):
-    """The runner was stopped by a signal; finished jobs are kept."""
+    """The runner was stopped by a signal; finished jobs are kept. ``exit_status`` is the shell's
+    for that signal (128 + its number: 130 for SIGINT, 143 for SIGTERM, as batch schedulers expect)."""
+
+    def __init__(self, message: str, signum: int = signal.SIGINT) -> None:
+        super().__init__(message)
+        self.exit_status = 128 + int(signum)
 
 
 @dataclass(frozen=True)
@@ -56,6 +67,23 @@ class Job:
     label: str
     function: Callable[..., Any]
     args: tuple[Any, ...]
+    results: bool = False
+    """``args[0]`` is the results folder the job reads and writes (on Ray: a node-local copy)."""
+    reads: tuple[str, ...] = ()
+    """Files and folders below the results folder the job may read (sent to a Ray node if they exist)."""
+
+
+RECORD_SUFFIXES = (".json", ".md", ".tex", ".png")
+"""What a Ray node sends back of the files a job wrote: its records (docs/records.md); the rest is bulk."""
+
+
+def progress_bar(**kwargs: Any) -> tqdm:
+    """A tqdm bar on stderr; when stderr is not a terminal (a log file, a batch job) it writes a line
+    every 10 s instead of redrawing many times a second."""
+    interactive = sys.stderr.isatty()
+    return tqdm(
+        dynamic_ncols=True, unit_scale=True, mininterval=0.1 if interactive else 10.0, **kwargs, file=sys.stderr
+    )
 
 
 def _die_with_parent() -> None:
@@ -103,8 +131,11 @@ def run_jobs(
     description: str = "runs",
     on_result: Callable[[Job, Any], None] | None = None,
     units: tuple[str, int] | None = None,
+    bulk: bool = False,
 ) -> dict[str, Any]:
     """Run every job; returns ``label -> result``. A failed job raises after the others are stopped.
+
+    ``bulk`` (Ray): also bring back the bulk files a job wrote, not only its records.
 
     The progress bar counts jobs (done / running / left, with tqdm's estimate of the time left).
     With ``units = (name, total)`` (local executor) it counts those instead: each job gets a
@@ -117,11 +148,11 @@ def run_jobs(
         raise ValueError("job labels must be unique")
     workers = max(1, workers or os.cpu_count() or 1)
     unit, total = units if units is not None and executor == "local" else ("run", len(jobs))
-    bar = tqdm(total=total, desc=description, unit=unit, disable=not progress, dynamic_ncols=True, unit_scale=True)
+    bar = progress_bar(total=total, desc=description, unit=unit, disable=not progress)
     results: dict[str, Any] = {}
     try:
         if executor == "ray":
-            _run_ray(jobs, address, bar, results, on_result)
+            _run_ray(jobs, address, bar, results, on_result, bulk)
         else:
             _run_local(jobs, workers, bar, results, on_result, units is not None)
     finally:
@@ -188,8 +219,8 @@ def _stop_local(pool: ProcessPoolExecutor, signum: int, finished: int, running: 
         f"stopped by {name}: {finished} run(s) finished and kept, {running} running run(s) discarded "
         f"(their finished stages are kept), {left} not started; run the same command again to continue"
     )
-    print(message, file=sys.stderr, flush=True)
-    raise StoppedError(message)
+    print("\n" + message, file=sys.stderr, flush=True)  # on its own line, after the progress bar's
+    raise StoppedError(message, signum)
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
@@ -206,22 +237,37 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_EXCLUDES = [".git", ".venv", "results", "ros_ws", "**/__pycache__", "*.pyc", ".*_cache", "docs"]
+
+
+def ray_runtime_env() -> dict[str, Any]:
+    """What every Ray worker imports: the repository's ``training/`` (``working_dir``) and the
+    ``wtp_*`` Python packages (``py_modules``), uploaded by the driver; nothing read from a shared path."""
+    packages = sorted(p for p in (ROOT / "ros_ws" / "src").glob("wtp_*/wtp_*") if (p / "__init__.py").is_file())
+    return {"working_dir": str(ROOT), "excludes": SHIPPED_EXCLUDES, "py_modules": [str(p) for p in packages]}
+
+
 def _run_ray(
-    jobs: Sequence[Job], address: str | None, bar: tqdm, results: dict[str, Any], on_result: Callable | None
+    jobs: Sequence[Job],
+    address: str | None,
+    bar: tqdm,
+    results: dict[str, Any],
+    on_result: Callable | None,
+    bulk: bool,
 ) -> None:
     try:
         import ray
     except ImportError:
         raise RuntimeError("the ray executor needs the optional extra: pip install -r requirements-ray.txt") from None
     started_here = not ray.is_initialized()
-    if started_here:  # workers import the project from the same paths as this process (a shared file system)
-        runtime_env = {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}}
+    if started_here:
         if address in (None, "", "local"):
-            ray.init(include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+            ray.init(include_dashboard=False, log_to_driver=False, runtime_env=ray_runtime_env())
         else:
-            ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
+            ray.init(address=address, log_to_driver=False, runtime_env=ray_runtime_env())
     remote = ray.remote(num_cpus=1)(_ray_call)
-    refs = {remote.remote(job.function, job.args): job for job in jobs}
+    refs = {remote.remote(job.function, job.args, _inputs(job), bulk): job for job in jobs}
     with _StopSignal() as stop:
         try:
             while refs:
@@ -233,17 +279,19 @@ def _run_ray(
                         f"stopped by {name}: {len(results)} run(s) finished and kept, {len(refs)} open run(s) "
                         "discarded (their finished stages are kept); run the same command again to continue"
                     )
-                    print(message, file=sys.stderr, flush=True)
-                    raise StoppedError(message)
+                    print("\n" + message, file=sys.stderr, flush=True)
+                    raise StoppedError(message, stop.signal)
                 done, _ = ray.wait(list(refs), num_returns=1, timeout=0.25)
                 for ref in done:
                     job = refs.pop(ref)
                     try:
-                        results[job.label] = ray.get(ref)
+                        result, files = ray.get(ref)
                     except Exception as exc:
                         for other in refs:
                             ray.cancel(other, force=True)
                         raise RuntimeError(f"{job.label} failed: {exc}") from exc
+                    _write_back(job, files)
+                    results[job.label] = result
                     if on_result is not None:
                         on_result(job, results[job.label])
                     bar.update(1)
@@ -253,8 +301,61 @@ def _run_ray(
                 ray.shutdown()
 
 
-def _ray_call(function: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+def _inputs(job: Job) -> dict[str, bytes] | None:
+    """The files below the job's results folder that it reads, as ``relative path -> content``."""
+    if not job.results:
+        return None
+    root = Path(job.args[0])
+    files: dict[str, bytes] = {}
+    for relative in job.reads:
+        path = root / relative
+        found = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else []
+        for file in found:
+            if not file.name.startswith("."):
+                files[str(file.relative_to(root))] = file.read_bytes()
+    return files
+
+
+def _write_back(job: Job, files: dict[str, bytes]) -> None:
+    """Write what a node sent back into the job's results folder (each file atomically)."""
+    from wtp_meta.atomic import write_with
+
+    if not files:
+        return
+    root = Path(job.args[0])
+    for relative, data in files.items():
+        target = (root / relative).resolve()
+        if root.resolve() not in target.parents:
+            raise RuntimeError(f"{job.label}: a node sent back {relative!r}, which lies outside {root}")
+        write_with(target, functools.partial(_write_bytes, data=data))
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    path.write_bytes(data)
+
+
+def _ray_call(
+    function: Callable[..., Any], args: tuple[Any, ...], inputs: dict[str, bytes] | None, bulk: bool
+) -> tuple[Any, dict[str, bytes]]:
+    """On a Ray node: run the job (in a node-local results folder holding ``inputs``, if it has one)
+    and return its result with the files it wrote (records; with ``bulk``, everything)."""
+    import tempfile
+
     import torch
 
     torch.set_num_threads(1)
-    return function(*args)
+    if inputs is None:
+        return function(*args), {}
+    with tempfile.TemporaryDirectory(prefix="wtp-ray-") as tmp:
+        root = Path(tmp)
+        for relative, data in inputs.items():
+            (root / relative).parent.mkdir(parents=True, exist_ok=True)
+            (root / relative).write_bytes(data)
+        result = function(str(root), *args[1:])
+        written = {}
+        for path in sorted(p for p in root.rglob("*") if p.is_file() and not p.name.startswith(".")):
+            relative = str(path.relative_to(root))
+            data = path.read_bytes()
+            if inputs.get(relative) != data and (bulk or path.suffix in RECORD_SUFFIXES):
+                written[relative] = data
+        return result, written

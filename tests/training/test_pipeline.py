@@ -45,7 +45,7 @@ def test_summary_has_the_documented_schema(tiny_results):
     assert saved["methods"]["long"]["option_pct"]["long"] == 100.0
     for split in ("in_distribution", "in_distribution_seen", "in_distribution_unseen", "out_of_distribution"):
         assert split in saved["uncertainty"]
-    assert saved["wall_time_s"] > 0
+    assert all(t > 0 for stage in saved["stage_time_s"].values() for t in stage)  # from the records
     share = saved["gain_share"]
     assert set(share) == {"share", "best_fixed", "room", "per_seed"} and len(share["per_seed"]) == 2
     oracle = saved["methods"]["oracle"]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import math
+import json
 import os
 import signal
 import subprocess
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from training.runner import Job, run_jobs
+from training.runner import Job, ray_runtime_env, run_jobs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -48,7 +48,7 @@ RUNNER_SCRIPT = textwrap.dedent(
     import os, sys, time
     from pathlib import Path
     sys.path.insert(0, {root!r})
-    from training.runner import Job, run_jobs, StoppedError
+    from training.runner import Job, ray_runtime_env, run_jobs, StoppedError
 
     def work(folder, i, seconds, ticks=None):
         Path(folder, f"started_{{i}}_{{os.getpid()}}").write_text("")
@@ -61,8 +61,8 @@ RUNNER_SCRIPT = textwrap.dedent(
         jobs = [Job("quick", work, (folder, 0, 0.0))] + [Job(f"slow {{i}}", work, (folder, i, 120.0)) for i in (1, 2, 3)]
         try:
             run_jobs(jobs, workers=2, progress=False, units=("step", 4))  # with the progress queue's server
-        except StoppedError:
-            sys.exit(130)
+        except StoppedError as exc:
+            sys.exit(exc.exit_status)
     """
 )
 
@@ -113,9 +113,9 @@ def test_a_signal_to_the_runner_stops_its_workers_and_says_what_it_kept(tmp_path
     pids = [p for p in worker_pids(folder) if p != process.pid]
     process.send_signal(signum)
     _, stderr = process.communicate(timeout=30)
-    assert process.returncode == 130, stderr
+    assert process.returncode == 128 + signum, stderr  # 143 for SIGTERM, 130 for SIGINT
     name = signal.Signals(signum).name
-    assert f"stopped by {name}: 1 run(s) finished and kept, 2 running run(s) discarded" in stderr, stderr
+    assert f"\nstopped by {name}: 1 run(s) finished and kept, 2 running run(s) discarded" in stderr, stderr
     assert wait_until_gone(pids) == []
     assert not any((folder / f"finished_{i}").exists() for i in (1, 2, 3))
 
@@ -141,9 +141,63 @@ def test_workers_die_with_a_sigkilled_runner(tmp_path):
     assert wait_until_gone(children) == []
 
 
-def test_the_ray_executor_runs_the_same_jobs_on_a_local_ray_instance():
+def _where_code_comes_from(_i: int) -> tuple[str, str, str]:
+    import ray
+
+    import training
+    import wtp_sim
+
+    time.sleep(1.0)  # long enough that the two nodes both take a probe
+    return ray.get_runtime_context().get_node_id(), training.__file__, wtp_sim.__file__
+
+
+def _comparable(path: Path) -> object:
+    """A record with what differs between two runs of the same computation left out: wall times."""
+    if path.suffix != ".json":
+        return path.read_bytes()
+    timing = {"wall_time_s", "steps_per_s", "bc_wall_time_s", "stage_time_s", "seed_wall_time_s"}
+
+    def drop(value: object) -> object:
+        if isinstance(value, dict):
+            return {k: drop(v) for k, v in value.items() if k not in timing}
+        return [drop(v) for v in value] if isinstance(value, list) else value
+
+    return drop(json.loads(path.read_text()))
+
+
+def test_the_ray_executor_runs_a_grid_on_two_nodes_without_a_shared_file_system(tmp_path):
+    """A simulated two-node cluster: the code travels in the runtime_env, each run works in a node-local
+    folder, and the records it sends back equal the local executor's (wall times aside)."""
     pytest.importorskip("ray", reason="the Ray extra is not installed (make setup-ray)")
-    jobs = [Job(f"factorial {i}", math.factorial, (i,)) for i in range(4)]  # importable in every Ray worker
-    assert run_jobs(jobs, executor="ray", address="local", progress=False) == {
-        f"factorial {i}": math.factorial(i) for i in range(4)
-    }
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from training.config import ExperimentConfig
+    from training.records import record_files
+    from training.reproduce import reproduce
+
+    cfg = ExperimentConfig(env="maze", timesteps=1024, n_steps=256, episodes=3, demo_steps=300, bc_epochs=2)
+    local = tmp_path / "local"
+    reproduce([cfg], [0, 1], local, workers=2, progress=False)
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster.add_node(num_cpus=1)
+    try:
+        ray.init(address=cluster.address, runtime_env=ray_runtime_env(), log_to_driver=False)
+        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the probe travels with its task
+        probes = [Job(f"probe {i}", _where_code_comes_from, (i,)) for i in range(4)]
+        where = list(run_jobs(probes, executor="ray", progress=False).values())
+        assert len({node for node, _, _ in where}) == 2
+        for _, training_file, package_file in where:  # imported from the uploaded copy, not the repository
+            assert not training_file.startswith(str(ROOT)) and not package_file.startswith(str(ROOT))
+        remote = tmp_path / "ray"
+        reproduce([cfg], [0, 1], remote, progress=False, executor="ray")
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    mine, theirs = record_files(local), record_files(remote)
+    assert [p.relative_to(local) for p in mine] == [p.relative_to(remote) for p in theirs]
+    assert len(mine) >= 10  # configs, curves, evaluations, ensemble reports, manifests, summary, tables
+    for a, b in zip(mine, theirs, strict=True):
+        assert _comparable(a) == _comparable(b), a.relative_to(local)
+    assert not list(remote.rglob("*.pt")) and not list(remote.rglob("*.npz"))  # bulk stayed on the nodes

@@ -33,14 +33,34 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def write_json(path: str | os.PathLike, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically (a ``/dev/fd/N`` pipe is written directly)."""
-    text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
+    """Write ``data`` as indented JSON, atomically (a ``/dev/fd/N`` pipe is written directly).
+
+    A list that holds no list or object is written on one line, so per-episode arrays stay
+    compact (records are committed; one number per line made them several times larger).
+    """
+    text = dumps(data) + "\n"
     if Path(path).parent == Path("/dev/fd"):
         with open(path, "w") as pipe:
             pipe.write(text)
         return
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def dumps(data: Any, indent: int = 2) -> str:
+    """``data`` as JSON: objects and nested lists indented, flat lists of scalars on one line."""
+    return _dumps(json.loads(json.dumps(data, default=_json_default)), indent, 0)
+
+
+def _dumps(value: Any, indent: int, level: int) -> str:
+    pad, inner = " " * (indent * level), " " * (indent * (level + 1))
+    if isinstance(value, dict) and value:
+        items = [f"{inner}{json.dumps(k)}: {_dumps(v, indent, level + 1)}" for k, v in value.items()]
+        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
+    if isinstance(value, list) and any(isinstance(v, (list, dict)) and v for v in value):
+        items = [f"{inner}{_dumps(v, indent, level + 1)}" for v in value]
+        return "[\n" + ",\n".join(items) + "\n" + pad + "]"
+    return json.dumps(value, separators=(", ", ": "))
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:
