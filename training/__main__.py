@@ -143,6 +143,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_results_folder(out: Path | None) -> None:
+    """``--out`` must be a folder (or not exist yet), and nothing in its path a file: said before any work starts."""
+    if out is None:
+        return
+    for path in (out, *out.parents):
+        if path.exists():
+            if not path.is_dir():
+                raise ConfigError(f"--out {out}: {path} is a file, not a folder; give a results folder")
+            break
+
+
 def _check_documents(out: Path, documents: list[Path], write: bool) -> int:
     missing = [str(d) for d in documents if not d.is_file()]
     if missing:
@@ -159,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
     try:
+        _check_results_folder(getattr(args, "out", None))
         if args.command == "reproduce":
             if args.seeds < 1:
                 raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")

@@ -64,6 +64,14 @@ def test_corrupt_or_mismatched_models_stop_bringup(files, no_graph, capsys, tmp_
     assert "but maze has {'grid': (3, 11, 11)}" in capsys.readouterr().err
     assert bringup.main(["--env", "maze", "--artefacts", str(tmp_path / "empty")]) == 2
     assert "no run of maze with seed 0" in capsys.readouterr().err
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    argv = ["--env", "maze", "--ensemble", str(files["maze"].ensemble), "--meta-policy", str(files["maze"].meta_policy)]
+    assert bringup.main([*argv, "--record-dir", str(afile / "bags")]) == 2  # refused before any node starts
+    assert (
+        capsys.readouterr().err.strip()
+        == f"error: --record-dir {afile / 'bags'}: {afile} is a file, not a folder; give a folder for the bags"
+    )
     assert bringup.main(["--env", "mars"]) == 2
     assert "unknown env 'mars'" in capsys.readouterr().err
     assert bringup.main(["--env", "maze", "--alpha", "-1", "--artefacts", str(tmp_path)]) == 2

@@ -129,6 +129,27 @@ def test_bad_input_gives_one_line_error_and_nonzero_exit(args, message, tmp_path
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").rglob("*.json"))
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["reproduce", "--envs", "maze", "--seeds", "1"],
+        ["experiment", "run", "alpha", "--envs", "maze", "--seeds", "1"],
+        ["experiment", "report", "alpha"],
+        ["train", "--env", "maze"],
+        ["tables"],
+        ["records", "check"],
+    ],
+)
+def test_an_out_that_is_a_file_is_refused_in_one_line_before_any_work(command, tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    for out in (afile, afile / "below"):
+        assert main([*command, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == f"error: --out {out}: {afile} is a file, not a folder; give a results folder", err
+    assert afile.read_text() == "not a folder" and list(tmp_path.iterdir()) == [afile]
+
+
 def test_missing_and_corrupt_model_files_fail_cleanly(tiny_results, tmp_path, capsys):
     out, cfg, _ = tiny_results
     ensemble = next((out / "maze" / "ensembles").glob("*.pt"))

@@ -147,7 +147,8 @@ def load_meta_policy(path: str | os.PathLike) -> MetaPolicyModel:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a corrupt or crafted file
         raise MetaPolicyFileError(
-            f"meta-policy file {path} is corrupt or unreadable ({type(exc).__name__}: {str(exc)[:200]})"
+            f"meta-policy file {path} is corrupt or unreadable: not a complete meta_policy.pt written by "
+            f"training ({type(exc).__name__}); make it again with 'python -m training train'"
         ) from None
     if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
         raise MetaPolicyFileError(f"{path} is not a wtp meta-policy (expected format {FILE_FORMAT!r})")

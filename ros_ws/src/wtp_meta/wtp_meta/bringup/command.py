@@ -276,6 +276,13 @@ def _graph_meta_config(artefacts: Artefacts, requested: MetaConfig) -> MetaConfi
 def _check_record_dir(folder: Path, env: str, episodes: int) -> None:
     from wtp_meta.recording import episode_bag_path
 
+    for path in (folder, *folder.parents):  # before any node starts: the arbiter would fail on it
+        if path.exists():
+            if not path.is_dir():
+                raise ValueError(f"--record-dir {folder}: {path} is a file, not a folder; give a folder for the bags")
+            if not os.access(path, os.W_OK):
+                raise ValueError(f"--record-dir {folder}: {path} is not writable")
+            break
     taken = [p for p in (episode_bag_path(folder, env, e) for e in range(episodes)) if p.exists()]
     if taken:
         raise ValueError(f"{taken[0]} exists already (bags are never overwritten): choose another --record-dir")
