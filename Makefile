@@ -3,7 +3,7 @@
 PY := .venv/bin/python
 SEEDS ?= 5
 EPISODES ?= 300
-ENVS ?= boxpush,doorkey,fetch,maze,navigation
+ENVS ?=
 OUT ?= results
 
 .PHONY: setup setup-ray demo test test-ray reproduce experiments bench bringup lint typecheck
@@ -28,9 +28,9 @@ test: setup-ray
 	scripts/ros_env.sh $(PY) -m mypy
 	scripts/ros_env.sh $(PY) -m pytest
 
-# The paper's Table 1 and Table 2, all five envs (resumable; see README for timing).
+# The paper's Table 1 and Table 2, every registered env unless ENVS=a,b (resumable; committed records are reused).
 reproduce: setup
-	$(PY) -m training reproduce --envs $(ENVS) --seeds $(SEEDS) --episodes $(EPISODES) --out $(OUT)
+	$(PY) -m training reproduce $(if $(ENVS),--envs $(ENVS),) --seeds $(SEEDS) --episodes $(EPISODES) --out $(OUT)
 
 # The experiments of the paper's section 5 (EXPERIMENT=alpha, ablations, ...; resumable; docs/experiments.md).
 experiments: setup

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_training.py [--envs boxpush,doorkey,maze] [--timesteps 20480] [--repeats 3] [--joint-training]
+    python benchmarks/bench_training.py [--envs boxpush,doorkey,...] [--timesteps 20480] [--repeats 3] [--joint-training]
 
 Each repeat trains a meta-policy from scratch with ``training.pipeline.ensure_meta_policy`` (the
 stage ``reproduce`` and ``experiment run`` use: PPO on the meta-env with the plan and reactive
@@ -53,7 +53,9 @@ def steps_per_second(env_name: str, timesteps: int, joint_training: bool = False
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", default="boxpush,doorkey,maze", help=f"comma-separated, of {', '.join(env_names())}")
+    parser.add_argument(
+        "--envs", default=",".join(env_names()), help=f"comma-separated, of {', '.join(env_names())} (default: all)"
+    )
     parser.add_argument("--timesteps", type=int, default=20_480, help="PPO steps per repeat (2,048 per rollout)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--joint-training", action="store_true", help="time joint-training runs")

@@ -31,7 +31,6 @@ from wtp_sim import TaskEnv
 from wtp_sim.records import Action
 
 BUFFER_SIZE = 10_000
-TRAIN_EVERY = 2_048
 JOINT_BC = BCConfig(epochs=3, batch_size=64, learning_rate=1e-4)
 
 

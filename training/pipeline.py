@@ -432,10 +432,6 @@ class _EpisodeLog:
 # -- evaluation -------------------------------------------------------------------------------
 
 
-METHODS = ("meta", *OPTIONS)
-"""The meta-policy and the four fixed-option baselines (always reactive / short / medium / long)."""
-
-
 def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, seed: int) -> dict[str, Any]:
     """Run ``episodes`` episodes with ``choose(obs) -> option``; per-method statistics.
 
@@ -456,7 +452,14 @@ def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, s
                 steps.append(summary.steps)
                 counts += np.asarray(summary.option_counts)
                 break
-    total = max(int(counts.sum()), 1)
+    return method_statistics(returns, successes, steps, counts, tasks)
+
+
+def method_statistics(
+    returns: list[float], successes: list[bool], steps: list[int], counts: np.ndarray, tasks: list[list[int]]
+) -> dict[str, Any]:
+    """One method's evaluation record: mean return, success rate and steps, option shares, every return."""
+    total = max(int(np.sum(counts)), 1)
     return {
         "mean_return": float(np.mean(returns)),
         "success_rate": float(np.mean(successes)),
@@ -491,16 +494,9 @@ def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: 
     table = oracle_table(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config())
     episodes = [table[(task, variant)] for task, variant in tasks]
     counts = np.sum([e.option_counts for e in episodes], axis=0)
-    total = max(int(counts.sum()), 1)
-    return {
-        "mean_return": float(np.mean([e.episode_return for e in episodes])),
-        "success_rate": 1.0,
-        "mean_steps": float(np.mean([e.steps for e in episodes])),
-        "option_pct": {name: 100.0 * float(c) / total for name, c in zip(OPTIONS, counts, strict=True)},
-        "returns": [round(e.episode_return, 4) for e in episodes],
-        "tasks": tasks,
-        "wall_time_s": time.perf_counter() - t0,
-    }
+    returns = [e.episode_return for e in episodes]
+    result = method_statistics(returns, [True] * len(episodes), [e.steps for e in episodes], counts, tasks)
+    return {**result, "wall_time_s": time.perf_counter() - t0}
 
 
 CONTINUOUS_MEMO = 50_000

@@ -9,14 +9,21 @@ import numpy as np
 import pytest
 import torch
 
+from training.aggregate import table3
 from training.config import ConfigError, ExperimentConfig
-from training.experiments import EXPERIMENTS, Experiment, grid, report, run_experiment, table3
+from training.experiments import EXPERIMENTS, Experiment, joint_outputs, report, run_experiment, sweep_outputs
 from training.joint import JointTrainer, degrade
 from training.pipeline import ensemble_path, make_meta_env, run_dir, run_seed
 from training.recheck import recheck
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import make_env
 from wtp_sim.records import OPTIONS
+
+
+def _only(*names: str):
+    """An experiment's env predicate that keeps exactly ``names``."""
+    return lambda env: env.name in names
+
 
 TINY = {"timesteps": 512, "episodes": 3, "demo_steps": 300, "bc_epochs": 1}
 
@@ -32,14 +39,14 @@ def test_every_experiment_of_the_paper_is_declared_and_picks_up_every_registered
 
 
 def test_runs_that_differ_in_meta_settings_share_demonstrations_and_ensembles():
-    runs = grid(EXPERIMENTS["alpha"], ["maze"], 2, TINY)
+    runs = EXPERIMENTS["alpha"].grid(["maze"], 2, TINY)
     assert len(runs) == 8 and len({cfg.run_tag() for cfg, _ in runs}) == 4
     assert len({cfg.ensemble_tag(seed) for cfg, seed in runs}) == 2  # one per seed, whatever alpha
-    noise = grid(EXPERIMENTS["noise"], ["maze"], 1, TINY)
+    noise = EXPERIMENTS["noise"].grid(["maze"], 1, TINY)
     assert len({cfg.demo_tag() for cfg, _ in noise}) == 1
-    id_fraction = grid(EXPERIMENTS["id_fraction"], ["maze"], 1, TINY)
+    id_fraction = EXPERIMENTS["id_fraction"].grid(["maze"], 1, TINY)
     assert len({cfg.demo_tag() for cfg, _ in id_fraction}) == 4  # new demonstrations per ID fraction
-    default = grid(EXPERIMENTS["alpha"], ["maze"], 1, {})
+    default = EXPERIMENTS["alpha"].grid(["maze"], 1, {})
     assert [cfg.is_default() for cfg, _ in default] == [False, False, True, False]  # alpha 0.5 is Table 1's run
 
 
@@ -154,7 +161,7 @@ def test_unknown_experiment_and_bad_seeds_are_refused():
 
 
 def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tmp_path):
-    from training.experiments import estimate
+    from training.cost import estimate
 
     def write(path: Path, data: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -163,8 +170,8 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
     stages = {"behaviour_cloning": [50.0, 70.0], "ppo": [100.0, 5000.0, 100.0], "evaluation": [10.0]}
     for env in ("maze", "doorkey"):
         write(tmp_path / env / "summary.json", {"stage_time_s": stages, "config": {"timesteps": 60_000}})
-    experiment = Experiment("alpha", "two values", "alpha", (0.25, 1.0), envs=("maze",), seeds=2)
-    (slow, _), (fast, _) = grid(experiment, None, 1)
+    experiment = Experiment("alpha", "two values", "alpha", (0.25, 1.0), sweep_outputs, envs=_only("maze"), seeds=2)
+    (slow, _), (fast, _) = experiment.grid(None, 1)
     for seed in (0, 1):  # alpha 0.25 fully measured: 1000 s + 20 s a run
         write(run_dir(tmp_path, slow, seed) / "train.json", {"wall_time_s": 1000.0})
         write(run_dir(tmp_path, slow, seed) / "eval.json", {"wall_time_s": 20.0})
@@ -176,8 +183,8 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
     assert "| maze | 6 | 4 | 1 from finished seeds of its config, 3 from the default runs |" in text
     assert f"| all | | | | {(1020 + 3 * 110 + 3 * 60) / 3600:.1f} |" in text
 
-    joint = Experiment("joint_training", "joint", "joint_training", (True,), envs=("maze",), seeds=1)
-    (doorkey_joint, _), (maze_joint, _) = grid(joint, ["doorkey", "maze"], 1)
+    joint = Experiment("joint_training", "joint", "joint_training", (True,), joint_outputs, envs=_only("maze"), seeds=1)
+    (doorkey_joint, _), (maze_joint, _) = joint.grid(["doorkey", "maze"], 1)
     write(run_dir(tmp_path, doorkey_joint, 0) / "train.json", {"wall_time_s": 400.0})  # 4x the default PPO
     text = estimate(joint, tmp_path, ["maze"], 1, cores=1)
     assert "joint/default PPO ratio 4.0 measured on doorkey" in text
@@ -186,8 +193,8 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
     # a continuous env's noisy runs memoise nothing: an unmeasured noise value costs what the
     # finished noisy runs of the env took (here 900 + 100 s), not its cheap default run
     write(tmp_path / "navigation" / "summary.json", {"stage_time_s": stages, "config": {"timesteps": 60_000}})
-    noise = Experiment("noise", "two values", "noise", (0.1, 0.3), envs=("navigation",), seeds=1)
-    (low, _), (high, _) = grid(noise, None, 1)
+    noise = Experiment("noise", "two values", "noise", (0.1, 0.3), sweep_outputs, envs=_only("navigation"), seeds=1)
+    (low, _), (high, _) = noise.grid(None, 1)
     write(run_dir(tmp_path, low, 0) / "config.json", {"config": low.to_dict(), "seed": 0})
     write(run_dir(tmp_path, low, 0) / "train.json", {"wall_time_s": 900.0})
     write(run_dir(tmp_path, low, 0) / "eval.json", {"wall_time_s": 100.0})
@@ -200,15 +207,17 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
 
 
 def test_spent_adds_up_finished_runs_and_only_the_ensembles_the_grid_made(tmp_path):
-    from training.experiments import spent
+    from training.cost import spent
     from training.pipeline import ensemble_path
 
     def write(path: Path, data: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(data))
 
-    experiment = Experiment("id_fraction", "two values", "id_fraction", (0.5, 1.0), envs=("maze",), seeds=2)
-    (default, _), (_, _), (full, _), (_, _) = grid(experiment, None, 2)
+    experiment = Experiment(
+        "id_fraction", "two values", "id_fraction", (0.5, 1.0), sweep_outputs, envs=_only("maze"), seeds=2
+    )
+    (default, _), (_, _), (full, _), (_, _) = experiment.grid(None, 2)
     for cfg in (default, full):
         write(run_dir(tmp_path, cfg, 0) / "train.json", {"wall_time_s": 3000.0})
         write(run_dir(tmp_path, cfg, 0) / "eval.json", {"wall_time_s": 600.0})
@@ -221,7 +230,9 @@ def test_spent_adds_up_finished_runs_and_only_the_ensembles_the_grid_made(tmp_pa
 
 
 def test_a_tiny_sweep_runs_end_to_end_and_resumes_without_recomputing(tmp_path):
-    experiment = Experiment("alpha", "tiny", "alpha", (0.5, 1.0), envs=("maze", "doorkey", "boxpush"), seeds=1)
+    experiment = Experiment(
+        "alpha", "tiny", "alpha", (0.5, 1.0), sweep_outputs, envs=_only("maze", "doorkey", "boxpush"), seeds=1
+    )
     run_experiment(experiment, tmp_path, envs=["maze"], overrides=TINY, workers=2, progress=False)
     data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
     assert set(data["envs"]) == {"maze"} and set(data["envs"]["maze"]) == {"0.5", "1.0"}

@@ -60,15 +60,6 @@ class SearchProblem(Protocol[S, A_co]):
         ...
 
 
-class Planner(Protocol):
-    """A depth-limited planner: :func:`plan` is one (A* over any :class:`SearchProblem`, which covers
-    the grid world models and the continuous envs' lattices alike)."""
-
-    def __call__(self, problem: SearchProblem, start: Hashable, horizon: int, max_expansions: int = ...) -> Plan:
-        """Search from ``start`` to at most ``horizon`` actions deep (see :func:`plan`)."""
-        ...
-
-
 class PlanStatus(enum.Enum):
     """How a search ended (see the module docstring for the rule)."""
 

@@ -90,8 +90,6 @@ FIXED_QPOS = {
 """Non-arm joints, frozen at FetchReach-v4's values after a reset (every other joint stays 0)."""
 
 TABLE_TOP_Z = 0.40
-TABLE_X = (1.05, 1.55)
-TABLE_Y = (0.40, 1.10)
 GOAL_MARKER_RADIUS = 0.035
 """Radius of the drawn goal sphere (visual only): about 20 px per 64x64 view."""
 OBSTACLE_RGBA = (0.85, 0.25, 0.10, 1.0)
