@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -101,7 +102,35 @@ def make_run(
         default=default,
     )
     write_json(folder / MANIFEST, manifest.to_dict())
+    for model in (folder / manifest.ensemble, folder / manifest.meta_policy):  # placeholders: chosen, not loaded
+        model.parent.mkdir(parents=True, exist_ok=True)
+        model.touch()
     return folder
+
+
+def test_a_manifest_cannot_point_outside_the_artefacts_folder(tmp_path):
+    root, elsewhere = tmp_path / "results", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "x.pt").touch()
+    for tag, path in (("absolute", str(elsewhere / "x.pt")), ("parent", "../../../../../elsewhere/x.pt")):
+        folder = make_run(root, tag)
+        manifest = json.loads((folder / MANIFEST).read_text())
+        write_json(folder / MANIFEST, {**manifest, "ensemble": path})
+        with pytest.raises(ArtefactsError, match="outside the artefacts folder"):
+            choose_run(root, "maze", 0, MetaConfig(), EnvConfig())
+        (folder / MANIFEST).unlink()
+    folder = make_run(root, "link")  # a symlink inside the folder to a file outside it
+    (folder / "meta_policy.pt").unlink()
+    (folder / "meta_policy.pt").symlink_to(elsewhere / "x.pt")
+    with pytest.raises(ArtefactsError, match="meta_policy 'meta_policy.pt' resolves to .*elsewhere"):
+        choose_run(root, "maze", 0, MetaConfig(), EnvConfig())
+
+
+def test_a_run_with_its_record_but_not_its_models_says_how_to_rederive_them(tmp_path):
+    folder = make_run(tmp_path, "default", default=True)
+    (folder / "meta_policy.pt").unlink()  # a fresh clone: records are committed, models are not
+    with pytest.raises(ArtefactsError, match="the run's record is here but not its models .*'python -m training train"):
+        choose_run(tmp_path, "maze", 0, MetaConfig(), EnvConfig())
 
 
 def test_the_run_with_exactly_the_requested_settings_is_chosen_and_the_reason_given(tmp_path):

@@ -449,6 +449,44 @@ def test_replay_rejects_bad_input_with_one_line_and_status_2(recorded, tmp_path,
     assert replay.main([str(recorded[0]), "--rate", "0"]) == 2
 
 
+def test_bags_carry_chunk_crcs_and_replay_refuses_a_flipped_byte_or_a_changed_count(recorded, tmp_path, capsys):
+    from mcap.reader import make_reader
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    bag = recorded[0]
+    mcap_file = next(bag.glob("*.mcap"))
+    with open(mcap_file, "rb") as stream:
+        chunks = [r for r in StreamReader(stream, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.uncompressed_crc != 0 for c in chunks)  # computed, not left 0
+    with open(mcap_file, "rb") as stream:  # and they hold
+        assert sum(1 for _ in make_reader(stream, validate_crcs=True).iter_messages()) > 0
+
+    flipped = tmp_path / "flipped"
+    shutil.copytree(bag, flipped)
+    data = bytearray(next(flipped.glob("*.mcap")).read_bytes())
+    offset = data.find(bytes(chunks[0].data[:16])) + len(chunks[0].data) // 2  # a byte inside the chunk's data
+    data[offset] ^= 0x01
+    next(flipped.glob("*.mcap")).write_bytes(bytes(data))
+    assert replay.main([str(flipped)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "corrupt or unreadable" in err and "\n" not in err, err
+
+    recount = tmp_path / "recount"
+    shutil.copytree(bag, recount)
+    meta = recount / "metadata.yaml"
+    info = YAML(typ="safe").load(meta.read_text())
+    topic = info["rosbag2_bagfile_information"]["topics_with_message_count"][0]
+    topic["message_count"] += 1
+    info["rosbag2_bagfile_information"]["message_count"] += 1
+    with open(meta, "w") as handle:
+        YAML(typ="safe").dump(info, handle)
+    assert replay.main([str(recount)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "metadata.yaml does not match the recording" in err and topic["topic_metadata"]["name"] in err, err
+    assert replay.main([str(bag)]) == 0  # the undamaged bag still replays
+
+
 def test_render_draws_the_trajectory_over_the_start_frame(recorded, tmp_path):
     from PIL import Image
 

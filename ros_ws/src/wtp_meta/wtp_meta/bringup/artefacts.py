@@ -109,11 +109,30 @@ def _settings(meta: MetaConfig, world: EnvConfig) -> dict[str, Any]:
     return values
 
 
-def _artefacts(path: Path, manifest: Manifest, source: str) -> Artefacts:
+def _artefacts(path: Path, manifest: Manifest, source: str, root: Path | None = None) -> Artefacts:
+    """The run of the manifest at ``path``. With ``root`` (the ``--artefacts`` folder), its model paths
+    must resolve, symlinks followed, to files inside ``root``: a manifest cannot point bringup elsewhere."""
     folder = path.parent
     meta = MetaConfig(**{**manifest.meta_config, "horizons": tuple(manifest.meta_config.get("horizons") or ())})
     world = EnvConfig(**manifest.env_config)
-    return Artefacts(folder / manifest.ensemble, folder / manifest.meta_policy, meta, world, source)
+    models = {"ensemble": folder / manifest.ensemble, "meta_policy": folder / manifest.meta_policy}
+    if root is not None:
+        inside = Path(root).resolve()
+        for field_name, model in models.items():
+            target = model.resolve()
+            if target != inside and inside not in target.parents:
+                raise ArtefactsError(
+                    f"{path}: its {field_name} {getattr(manifest, field_name)!r} resolves to {target}, outside "
+                    f"the artefacts folder {inside}; refusing to load it"
+                )
+        missing = [str(m) for m in models.values() if not m.is_file()]
+        if missing:
+            raise ArtefactsError(
+                f"{path.parent}: the run's record is here but not its models ({', '.join(missing)}): "
+                f"re-derive them with 'python -m training train --env {manifest.env} --seed {manifest.seed} "
+                f"--out {root}' and the run's settings (docs/records.md)"
+            )
+    return Artefacts(models["ensemble"], models["meta_policy"], meta, world, source)
 
 
 def choose_run(
@@ -155,7 +174,7 @@ def choose_run(
                 f"settings, then {folder}/{env}/runs over folders below it, then the first by path; "
                 f"also matching: {', '.join(str(p.parent) for p, _ in exact[1:4])}{' ...' if len(exact) > 4 else ''})"
             )
-        return _artefacts(path, manifest, f"{path.parent}: exact match of the requested settings{note}")
+        return _artefacts(path, manifest, f"{path.parent}: exact match of the requested settings{note}", folder)
     cost_only = [
         (p, m) for p, m in runs if all(d.startswith(("planning_cost", "control_period")) for d in differences(m))
     ]
@@ -166,6 +185,7 @@ def choose_run(
             manifest,
             f"{path.parent}: no run trained with planning_cost {wanted.planning_cost!r}; this one differs only in "
             f"{'; '.join(differences(manifest))}",
+            folder,
         )
     listing = "; ".join(f"{p.parent} differs in {', '.join(differences(m))}" for p, m in runs[:5])
     raise ArtefactsError(f"no run of {env} seed {seed} in {folder} matches the requested settings: {listing}")

@@ -326,6 +326,8 @@ class EpisodeBag:
         assert writer is not None
         try:
             writer.close()
+            for mcap_file in self._staging.glob("*.mcap"):
+                add_crcs(mcap_file)
             os.rename(self._staging, self.path)
         except BaseException:
             self._remove_staging()
@@ -409,3 +411,44 @@ def rosbags_message(msgtype: str, fields: dict[str, Any]) -> Any:
                 value = np.asarray(value, dtype=_NUMPY_NAMES.get(element_spec[0], element_spec[0]))
         values[name] = value
     return store.types[msgtype](**values)
+
+
+def add_crcs(path: Path) -> None:
+    """Rewrite the MCAP file at ``path`` with a CRC-32 over every chunk and over the data section.
+
+    rosbags' writer leaves every CRC 0 (no check); the ``mcap`` package's writer computes them.
+    The records are copied as they are, in file order, with the same schema and channel ids, the
+    profile and library of the header and every metadata record (rosbag2's ``serialized_metadata``),
+    so readers see the same bag; replay then verifies the CRCs (:func:`wtp_meta.replay.check.verify_bag`).
+    """
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+
+    rewritten = path.with_name(f".{path.name}.crc")
+    with open(path, "rb") as source, open(rewritten, "wb") as target:
+        reader = make_reader(source)
+        header, summary = reader.get_header(), reader.get_summary()
+        writer = McapWriter(target, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
+        writer.start(profile=header.profile, library=header.library)
+        schemas = summary.schemas if summary is not None else {}
+        channels = summary.channels if summary is not None else {}
+        for schema_id in sorted(schemas):
+            schema = schemas[schema_id]
+            if writer.register_schema(schema.name, schema.encoding, schema.data) != schema_id:
+                raise RecordingError(f"{path}: schema ids are not 1..n; cannot add CRCs")
+        for channel_id in sorted(channels):
+            channel = channels[channel_id]
+            new_id = writer.register_channel(
+                channel.topic, channel.message_encoding, channel.schema_id, channel.metadata
+            )
+            if new_id != channel_id:
+                raise RecordingError(f"{path}: channel ids are not 1..n; cannot add CRCs")
+        for _, _, message in reader.iter_messages(log_time_order=False):
+            writer.add_message(
+                message.channel_id, message.log_time, message.data, message.publish_time, message.sequence
+            )
+        for metadata in reader.iter_metadata():
+            writer.add_metadata(metadata.name, dict(metadata.metadata))
+        writer.finish()
+    os.replace(rewritten, path)

@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import sys
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,6 +83,7 @@ def read_episode(path: Path) -> RecordedEpisode:
         raise BagError(f"{path} is not a rosbag2 bag (no metadata.yaml)")
     wanted = {topics.STATE.name, topics.DECISION.name, topics.EPISODE.name}
     try:
+        verify_bag(path)
         with AnyReader([path]) as reader:
             episode = RecordedEpisode(
                 path=path,
@@ -103,6 +105,44 @@ def read_episode(path: Path) -> RecordedEpisode:
     except Exception as exc:  # rosbags raises several unrelated types for damaged files
         raise BagError(f"{path} is corrupt or unreadable ({type(exc).__name__}: {exc})") from None
     return episode
+
+
+def verify_bag(path: Path) -> None:
+    """Check a bag's integrity: every chunk's CRC-32 and the data section's (where the writer stored
+    them: bags recorded before CRCs were added have 0, which means unchecked), and the message counts
+    of ``metadata.yaml`` (total and per topic) against the messages actually in the file.
+
+    Raises:
+        BagError: a CRC does not match, a chunk cannot be read, or a count differs.
+    """
+    from mcap.reader import make_reader
+    from ruamel.yaml import YAML
+
+    info = YAML(typ="safe").load((path / "metadata.yaml").read_text()).get("rosbag2_bagfile_information", {})
+    counted: Counter[str] = Counter()
+    files = [path / f for f in info.get("relative_file_paths", [])] or sorted(path.glob("*.mcap"))
+    for file in files:
+        try:
+            with open(file, "rb") as stream:
+                reader = make_reader(stream, validate_crcs=True)
+                for _, channel, _ in reader.iter_messages(log_time_order=False):
+                    counted[channel.topic] += 1
+        except Exception as exc:  # the mcap reader raises several types for a damaged file
+            raise BagError(f"{file} is corrupt or unreadable ({type(exc).__name__}: {exc})") from None
+    recorded = {
+        str(t["topic_metadata"]["name"]): int(t["message_count"]) for t in info.get("topics_with_message_count", [])
+    }
+    differing = [
+        f"{t} {recorded.get(t, 0)} in metadata.yaml, {counted.get(t, 0)} in the file"
+        for t in sorted(set(recorded) | set(counted))
+        if recorded.get(t, 0) != counted.get(t, 0)
+    ]
+    if int(info.get("message_count", sum(counted.values()))) != sum(counted.values()):
+        differing.append(
+            f"message_count {info.get('message_count')} in metadata.yaml, {sum(counted.values())} in the file"
+        )
+    if differing:
+        raise BagError(f"{path}: metadata.yaml does not match the recording ({'; '.join(differing)})")
 
 
 def _custom_data(bag: Path) -> dict[str, str]:
