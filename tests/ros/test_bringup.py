@@ -99,10 +99,12 @@ def test_ctrl_c_stops_every_child(artefacts):
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
 
 
-def start_bringup(files, domain: int, episodes: int, env: dict[str, str]) -> tuple[subprocess.Popen, list[str]]:
+def start_bringup(
+    files, domain: int, episodes: int, env: dict[str, str], extra: tuple[str, ...] = ()
+) -> tuple[subprocess.Popen, list[str]]:
     command = [sys.executable, "-m", "wtp_meta.bringup", "--env", "maze", "--episodes", str(episodes)]
     command += ["--mode", "processes", "--ensemble", str(files.ensemble), "--meta-policy", str(files.meta_policy)]
-    command += ["--domain-id", str(domain), "--run-timeout", "110"]
+    command += ["--domain-id", str(domain), "--run-timeout", "110", *extra]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
@@ -138,7 +140,7 @@ def test_a_killed_planner_is_respawned_the_run_completes_and_plans_again(artefac
             proc.kill()
             proc.wait(timeout=10)
     text = "".join(lines)
-    assert "respawning it (1 of 3)" in text, text[-3000:]
+    assert "respawning it (1 of 3 within 60 s)" in text, text[-3000:]
     rows = [
         line.split("|") for line in text.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()
     ]
@@ -149,6 +151,54 @@ def test_a_killed_planner_is_respawned_the_run_completes_and_plans_again(artefac
     plans = sum(int(last[column[o]]) for o in ("short", "medium", "long"))
     assert plans > 0 and int(last[column["fallbacks"]]) == 0, "the respawned planner is not used again"
     assert all(row[column["complete"]].strip() == "yes" for row in rows)
+    assert not node_processes(domain)
+
+
+def kill_planner_repeatedly(domain: int, proc: subprocess.Popen, kills: int, spacing_s: float) -> None:
+    """SIGKILL the planner ``kills`` times, each time once its respawn is up and ``spacing_s`` after the last kill."""
+    killed: set[int] = set()
+    last = 0.0
+    for _ in range(kills):
+        deadline = time.monotonic() + PROCESS_TIMEOUT_S
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                pid = module_pid(domain, NODE_MODULES["planner"])
+            except AssertionError:
+                pid = None
+            if pid is not None and pid not in killed and time.monotonic() - last >= spacing_s:
+                os.kill(pid, signal.SIGKILL)
+                killed.add(pid)
+                last = time.monotonic()
+                break
+            time.sleep(0.05)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("spacing_s, ends", [(0.0, True), (2.5, False)], ids=["crash-loop", "spaced-kills"])
+def test_the_respawn_budget_is_per_window(artefacts, spacing_s, ends):
+    """Burst 2 in a 2 s window: three kills in quick succession are a crash loop that ends the run in
+    one line; three kills 2.5 s apart are three separate failures, and the run finishes."""
+    env = ros_environment()
+    files = artefacts("maze")
+    domain = 100 - DOMAIN_ID % 50 - 5 - int(spacing_s > 0)
+    budget = ("--respawn-burst", "2", "--respawn-window", "2")
+    proc, lines = start_bringup(files, domain, 400 if ends else 300, env, budget)
+    try:
+        wait_for_line(proc, lines, "episode 1:")
+        kill_planner_repeatedly(domain, proc, 3, spacing_s)
+        status = proc.wait(timeout=PROCESS_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    text = "".join(lines)
+    errors = [line for line in text.splitlines() if line.startswith("error:")]
+    if ends:
+        assert status == 1 and len(errors) == 1, text[-3000:]
+        assert "crash loop: wtp_planner.planner_node exited" in errors[0] and "--respawn-burst 2" in errors[0], errors
+    else:
+        assert status == 0 and not errors, text[-3000:]
+        assert text.count("respawning it (1 of 2 within 2 s)") == 3, text[-3000:]
     assert not node_processes(domain)
 
 

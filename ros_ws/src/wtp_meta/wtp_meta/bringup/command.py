@@ -87,8 +87,10 @@ class BringupConfig:
     """Record one MCAP bag per episode in this folder."""
     run_timeout: float | None = None
     """Give up after this many seconds."""
-    respawn_limit: int = 3
-    """processes mode: how often each serving node may be respawned after it exits."""
+    respawn_burst: int = 3
+    """processes mode: respawns of one serving node allowed within --respawn-window (more: a crash loop ends the run)."""
+    respawn_window: float = 60.0
+    """processes mode: seconds of the respawn budget's sliding window."""
     log_level: str = "info"
     """Node log level in processes mode."""
 
@@ -102,8 +104,10 @@ class BringupConfig:
             raise ValueError(f"--domain-id must be in [0, 101], got {self.domain_id}")
         if (self.ensemble is None) != (self.meta_policy is None):
             raise ValueError("give both --ensemble and --meta-policy, or --artefacts")
-        if self.respawn_limit < 0:
-            raise ValueError(f"--respawn-limit must be >= 0, got {self.respawn_limit}")
+        if self.respawn_burst < 0:
+            raise ValueError(f"--respawn-burst must be >= 0, got {self.respawn_burst}")
+        if not self.respawn_window > 0 or self.respawn_window == float("inf"):
+            raise ValueError(f"--respawn-window must be a finite number of seconds > 0, got {self.respawn_window}")
 
 
 ARBITER_OPTIONS = ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout", "planner_wait")
@@ -250,7 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         if bring.mode == "processes":
-            episodes = run_processes(parameters, bring.run_timeout, bring.log_level, bring.respawn_limit)
+            episodes = run_processes(
+                parameters, bring.run_timeout, bring.log_level, bring.respawn_burst, bring.respawn_window
+            )
         else:
             episodes = run_composed_here(parameters, bring.run_timeout)
     except KeyboardInterrupt:

@@ -8,8 +8,11 @@ environment). The children:
 * die with the supervisor: each asks the kernel for SIGKILL when its parent dies
   (``prctl(PR_SET_PDEATHSIG)``), so even a SIGKILLed supervisor leaves no node behind;
 * are respawned when one of the serving nodes (sim, planner, reactive) exits while the run goes
-  on, at most ``respawn_limit`` times per node, with a log line each time (the arbiter falls
-  back or ends the open episode incomplete meanwhile);
+  on, with a log line each time (the arbiter falls back or ends the open episode incomplete
+  meanwhile), within a restart budget per time window, as systemd's ``StartLimitBurst`` /
+  ``StartLimitIntervalSec``: a node may be respawned ``respawn_burst`` times within any
+  ``respawn_window`` seconds. A node that crashes once an hour never ends a long run; a crash
+  loop (more restarts than that within the window) ends it with one line;
 * never share a temporary file with the supervisor: the arbiter's episode records come back
   through a pipe.
 """
@@ -98,9 +101,11 @@ class Supervisor:
 
     parameters: Mapping[str, Mapping[str, Any]]
     log_level: str = "info"
-    respawn_limit: int = 3
+    respawn_burst: int = 3
+    respawn_window: float = 60.0
     children: dict[str, subprocess.Popen] = field(default_factory=dict)
-    respawns: dict[str, int] = field(default_factory=dict)
+    respawns: dict[str, list[float]] = field(default_factory=dict)
+    """Per node, the monotonic times of its respawns."""
 
     def spawn(self, role: str, extra: Mapping[str, Any] | None = None, pass_fds: Sequence[int] = ()) -> None:
         command = [sys.executable, "-m", NODE_MODULES[role], *ros_args({**self.parameters[role], **(extra or {})})]
@@ -110,23 +115,26 @@ class Supervisor:
         )
 
     def watch(self) -> None:
-        """Respawn a serving node that exited (within the limit); GraphError past the limit."""
+        """Respawn a serving node that exited, within the budget; GraphError for a crash loop."""
         for role, child in list(self.children.items()):
             if role == "arbiter" or child.poll() is None:
                 continue
-            used = self.respawns.get(role, 0)
-            if used >= self.respawn_limit:
+            now = time.monotonic()
+            recent = [t for t in self.respawns.get(role, []) if now - t < self.respawn_window]
+            if len(recent) >= self.respawn_burst:
                 raise GraphError(
-                    f"{NODE_MODULES[role]} exited with status {child.returncode} and was respawned "
-                    f"{used} time(s) already (--respawn-limit {self.respawn_limit})"
+                    f"crash loop: {NODE_MODULES[role]} exited with status {child.returncode} after {len(recent)} "
+                    f"respawn(s) within {self.respawn_window:g} s (--respawn-burst {self.respawn_burst} "
+                    f"--respawn-window {self.respawn_window:g})"
                 )
-            self.respawns[role] = used + 1
+            self.respawns[role] = [*recent, now]
             log.warning(
-                "%s exited with status %s: respawning it (%d of %d)",
+                "%s exited with status %s: respawning it (%d of %d within %g s)",
                 NODE_MODULES[role],
                 child.returncode,
-                used + 1,
-                self.respawn_limit,
+                len(recent) + 1,
+                self.respawn_burst,
+                self.respawn_window,
             )
             self.spawn(role)
 
@@ -152,10 +160,11 @@ def run_processes(
     parameters: Mapping[str, Mapping[str, Any]],
     timeout_s: float | None = None,
     log_level: str = "info",
-    respawn_limit: int = 3,
+    respawn_burst: int = 3,
+    respawn_window: float = 60.0,
 ) -> list[dict[str, Any]]:
     """Each node in its own child process (module docstring); returns the episode records of the arbiter."""
-    supervisor = Supervisor(parameters, log_level, respawn_limit)
+    supervisor = Supervisor(parameters, log_level, respawn_burst, respawn_window)
     read_end, write_end = os.pipe()
     try:
         for role in NODE_MODULES:
