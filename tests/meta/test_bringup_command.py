@@ -201,8 +201,34 @@ def test_summary_table():
         "complete": True,
     }
     table = bringup.summary_table([episode, {**episode, "episode": 1, "episode_return": -20.5, "success": False}])
-    assert "| 0 | 3 | -12.50 | 10 | yes | 4 | 1 | 0 | 1 | 0 | yes |" in table
-    assert "| mean |  | -16.50 | 10.0 | 50% |" in table
+    assert "| 0 | 3 | -12.50 | 10 | yes | 4 | 1 | 0 | 1 | 0 | complete |" in table
+    assert "| mean of 2 complete |  | -16.50 | 10.0 | 50% |" in table
+
+
+def test_the_summary_averages_complete_valid_episodes_only_and_says_why_the_others_are_not():
+    """An episode lost to a sim kill (return 0 so far) or answered for another episode must not move the mean."""
+    episode = {
+        "episode": 0,
+        "task": 3,
+        "episode_return": -12.0,
+        "steps": 10,
+        "success": True,
+        "option_counts": {"reactive": 4, "short": 1, "medium": 0, "long": 1},
+        "fallbacks": 0,
+        "complete": True,
+        "invalid_reason": "",
+    }
+    lost = {**episode, "episode": 1, "episode_return": 0.0, "success": False, "complete": False}
+    lost["invalid_reason"] = "the simulator was lost"
+    hijacked = {**episode, "episode": 2, "episode_return": -100.0, "success": False}
+    hijacked["invalid_reason"] = "the simulator answered with episode 424242"
+    table = bringup.summary_table([episode, lost, hijacked])
+    assert "| 1 | 3 | 0.00 | 10 | no | 4 | 1 | 0 | 1 | 0 | incomplete: the simulator was lost |" in table
+    assert "| invalid: the simulator answered with episode 424242 |" in table
+    assert "| mean of 1 complete |  | -12.00 | 10.0 | 100% |" in table
+    assert table.splitlines()[-1].endswith("| 1 complete, 1 incomplete, 1 invalid |")
+    only_lost = bringup.summary_table([lost])
+    assert "| mean |  | n/a |" in only_lost and "1 incomplete" in only_lost
 
 
 def test_untrained_artefacts_are_deterministic(tmp_path):

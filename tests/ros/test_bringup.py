@@ -150,7 +150,7 @@ def test_a_killed_planner_is_respawned_the_run_completes_and_plans_again(artefac
     last = rows[-1]
     plans = sum(int(last[column[o]]) for o in ("short", "medium", "long"))
     assert plans > 0 and int(last[column["fallbacks"]]) == 0, "the respawned planner is not used again"
-    assert all(row[column["complete"]].strip() == "yes" for row in rows)
+    assert all(row[column["status"]].strip() == "complete" for row in rows)
     assert not node_processes(domain)
 
 

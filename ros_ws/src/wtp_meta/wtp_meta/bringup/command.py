@@ -169,9 +169,19 @@ def run_composed_here(parameters: dict[str, dict], timeout_s: float | None = Non
     return [e.to_dict() for e in run.episodes]
 
 
+def episode_status(episode: dict[str, Any]) -> str:
+    """``complete``, ``incomplete: <reason>`` (cut short by a lost node) or ``invalid: <reason>``
+    (not an episode of this run: the simulator answered for another episode, ...)."""
+    reason = str(episode.get("invalid_reason", "")).replace("|", "/")
+    if not episode.get("complete", True):
+        return f"incomplete: {reason}" if reason else "incomplete"
+    return f"invalid: {reason}" if reason else "complete"
+
+
 def summary_table(episodes: list[dict[str, Any]]) -> str:
-    """A Markdown table: one row per episode and the mean."""
-    header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", "complete"]
+    """A Markdown table: one row per episode with its status, and the mean over the complete, valid
+    episodes (the others are counted beside it, never averaged in)."""
+    header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", "status"]
     rows = []
     for e in episodes:
         counts = e["option_counts"]
@@ -184,30 +194,38 @@ def summary_table(episodes: list[dict[str, Any]]) -> str:
                 "yes" if e["success"] else "no",
                 *(str(counts[o]) for o in OPTIONS),
                 str(e["fallbacks"]),
-                "yes" if e.get("complete", True) else "no",
+                episode_status(e),
             ]
         )
-    if episodes:
-        n = len(episodes)
+    valid = [e for e in episodes if episode_status(e) == "complete"]
+    if valid:
+        n = len(valid)
 
         def mean(key):
-            return sum(e[key] for e in episodes) / n
+            return sum(e[key] for e in valid) / n
 
         rows.append(
             [
-                "mean",
+                f"mean of {n} complete",
                 "",
                 f"{mean('episode_return'):.2f}",
                 f"{mean('steps'):.1f}",
                 f"{100 * mean('success'):.0f}%",
-                *(f"{sum(e['option_counts'][o] for e in episodes) / n:.1f}" for o in OPTIONS),
+                *(f"{sum(e['option_counts'][o] for e in valid) / n:.1f}" for o in OPTIONS),
                 f"{mean('fallbacks'):.1f}",
-                f"{sum(bool(e.get('complete', True)) for e in episodes)}/{n}",
+                _status_counts(episodes),
             ]
         )
+    elif episodes:
+        rows.append(["mean", "", "n/a", "", "", *("" for _ in OPTIONS), "", _status_counts(episodes)])
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def _status_counts(episodes: list[dict[str, Any]]) -> str:
+    kinds = [episode_status(e).split(":")[0] for e in episodes]
+    return ", ".join(f"{kinds.count(k)} {k}" for k in ("complete", "incomplete", "invalid") if kinds.count(k))
 
 
 def build_parser() -> argparse.ArgumentParser:
