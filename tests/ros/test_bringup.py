@@ -97,6 +97,7 @@ def test_ctrl_c_stops_every_child(artefacts):
     assert not node_processes(domain), "bringup left node processes behind after Ctrl-C"
     text = "".join(lines)
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
+    assert "[FATAL]" not in text and "context is invalid" not in text, text[-3000:]  # no callback cut off mid-way
 
 
 def start_bringup(

@@ -584,7 +584,7 @@ def main(args: list[str] | None = None) -> int:
     """Run the episodes, then exit: 0 all finished, 1 the run stopped with an error, 2 a bad parameter
     or model file, 128 + n on signal n (130 for Ctrl-C; the open episode's bag is discarded)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals(rclpy.try_shutdown)
+    stop = stop_on_signals()
     logger = rclpy.logging.get_logger("wtp_arbiter")
     node = None
     status = 0

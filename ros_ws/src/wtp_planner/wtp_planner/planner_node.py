@@ -80,7 +80,7 @@ class PlannerNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals(rclpy.try_shutdown)
+    stop = stop_on_signals()
     logger = rclpy.logging.get_logger("wtp_planner")
     node = None
     try:

@@ -116,7 +116,7 @@ class ReactiveNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals(rclpy.try_shutdown)
+    stop = stop_on_signals()
     logger = rclpy.logging.get_logger("wtp_reactive")
     node = None
     try:

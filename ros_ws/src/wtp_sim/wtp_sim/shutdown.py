@@ -3,8 +3,11 @@
 rclpy's own handlers raise ``KeyboardInterrupt`` wherever the interpreter happens to be, inside
 rclpy's C calls too, where it surfaces as a ``SystemError`` traceback. The nodes instead start
 rclpy with ``signal_handler_options=NO`` and install :func:`stop_on_signals`: the first signal
-calls ``stop`` (``rclpy.try_shutdown``), the executor returns, the node logs one line and exits;
-a repeated signal changes nothing.
+only records itself; the spin loop sees it within one slice, the callback that was running
+finishes normally, the node logs one line, destroys itself and then shuts rclpy down; a repeated
+signal changes nothing. Shutting the context down from the handler itself would pull it from
+under a callback that is still running (a publish into the closed context: a ``[FATAL]``
+traceback on every Ctrl-C that lands mid-callback).
 
 A Python signal handler runs only when the main thread is back in Python, and an idle
 executor blocks inside ``rcl_wait``: a node whose graph had gone quiet (its supervisor
@@ -39,8 +42,8 @@ class StopRequest:
         return 128 + int(self.signal or 0)
 
 
-def stop_on_signals(stop: Callable[[], object]) -> StopRequest:
-    """Call ``stop()`` once on the first SIGINT or SIGTERM; returns what was received."""
+def stop_on_signals(stop: Callable[[], object] = lambda: None) -> StopRequest:
+    """Record the first SIGINT or SIGTERM (and call ``stop()`` once then); returns what was received."""
     request = StopRequest()
 
     def handler(signum: int, _frame: object) -> None:
