@@ -246,15 +246,16 @@ def test_a_planner_timeout_falls_back_then_planning_resumes(artefacts, ros_conte
     check_messages_add_up(listener)
 
 
-def test_an_arbiter_waiting_for_a_plan_leaves_its_core_idle(artefacts, ros_context):
+def test_an_arbiter_waiting_for_a_plan_leaves_its_core_idle(artefacts, ros_context, monkeypatch):
     """The episodes' coroutine sleeps while it waits (rclpy 7.1.6's own ``await future`` polls a core)."""
+    monkeypatch.setattr(SlowFirstPlanner, "delay_s", 3.0)  # long beside the episode's own 0.2-0.5 s of CPU
     files = artefacts("maze")
     task, seed, *_ = pick_episode("maze", files)
     run, listener, cpu = run_with_slow_first_plan(ros_context, files, task, seed, plan_timeout=5.0)
     first = next(d for d in run.decisions if d.option != 0)
     assert not first.fallback and first.round_trip_s >= SlowFirstPlanner.delay_s
-    # The whole episode costs well under 0.3 s of CPU; polling through the 1 s wait would add about 1 s.
-    assert cpu < 0.5 * SlowFirstPlanner.delay_s, f"the graph's thread used {cpu:.2f} s of CPU during the run"
+    # The whole episode costs 0.2-0.5 s of CPU; polling through the 3 s wait would add about 3 s.
+    assert cpu < SlowFirstPlanner.delay_s / 3, f"the graph's thread used {cpu:.2f} s of CPU during the run"
     check_messages_add_up(listener)
 
 
