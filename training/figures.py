@@ -27,6 +27,19 @@ def _caption(fig: Any, text: str) -> None:
     fig.text(0.01, 0.0, textwrap.fill(text, width), fontsize=7, va="top", ha="left")
 
 
+def _finish(fig: Any, out: Path, name: str, footer: str | None = None) -> Path:
+    """Lay the figure out, caption it with its provenance, write ``figures/<name>.png`` and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    if footer is not None:
+        _caption(fig, footer)
+    path = _figure_path(out, name)
+    _save(fig, path)
+    plt.close(fig)
+    return path
+
+
 def _save(fig: Any, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     write_with(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
@@ -76,12 +89,7 @@ def sweep_figure(data: dict[str, Any], out: Path, footer: str) -> Path:
         if column == 1:
             ax.set_ylabel("episode return")
             ax.legend(fontsize=7)
-    fig.tight_layout()
-    _caption(fig, footer)
-    path = _figure_path(out, f"sweep_{data['parameter']}")
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _finish(fig, out, f"sweep_{data['parameter']}", footer)
 
 
 def joint_figure(curves: list[dict[str, Any]], out: Path, footer: str) -> Path:
@@ -112,12 +120,7 @@ def joint_figure(curves: list[dict[str, Any]], out: Path, footer: str) -> Path:
                 ax.set_ylabel(label)
             if row == len(keys) - 1:
                 ax.set_xlabel("PPO meta-steps")
-    fig.tight_layout()
-    _caption(fig, footer)
-    path = _figure_path(out, "joint_training")
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _finish(fig, out, "joint_training", footer)
 
 
 def worsening_figure(results: list[dict[str, Any]], out: Path, footer: str) -> Path:
@@ -142,12 +145,7 @@ def worsening_figure(results: list[dict[str, Any]], out: Path, footer: str) -> P
         ax.set_title(title(data["env"]), fontsize=10)
         if column == 0:
             ax.legend(fontsize=7)
-    fig.tight_layout()
-    _caption(fig, footer)
-    path = _figure_path(out, "worsening")
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _finish(fig, out, "worsening", footer)
 
 
 def environments_figure(out: Path, envs: Sequence[str] | None = None) -> Path:
@@ -168,8 +166,4 @@ def environments_figure(out: Path, envs: Sequence[str] | None = None) -> Path:
         ax.set_title(title(name), fontsize=11)
         ax.axis("off")
         env.close()
-    fig.tight_layout()
-    path = _figure_path(out, "environments")
-    _save(fig, path)
-    plt.close(fig)
-    return path
+    return _finish(fig, out, "environments")
