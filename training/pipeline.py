@@ -86,23 +86,53 @@ def set_single_thread() -> None:
 
 
 @contextlib.contextmanager
-def unchecked_distributions():
-    """Within the block, torch distributions do not check their arguments (restored after).
+def fast_ppo_update():
+    """Within the block, PPO's per-step Python overhead is cut without changing a bit (restored after).
 
-    SB3 builds a ``Categorical`` for every PPO step and minibatch, and torch checks its logits
-    and every sampled action against their constraints by default: about 5% of a Box Push
-    training step (cProfile of 20k steps). The checks only raise on invalid input; a NaN logit
-    still fails in the sampling. The trained weights are bit for bit the same
+    - torch distributions do not check their arguments. SB3 builds a ``Categorical`` for every
+      PPO step and minibatch, and torch checks its logits and every sampled action against their
+      constraints by default: about 5% of a Box Push training step (cProfile of 20k steps). The
+      checks only raise on invalid input; a NaN logit still fails in the sampling.
+    - ``torch.nn.utils.clip_grad_norm_``, which SB3's update calls after every minibatch, is
+      :func:`_clip_grad_norm`: the same foreach kernels torch runs on CPU, without its grouping
+      of the tensors by device and dtype (5% of a Maze training step).
+
+    The trained weights are bit for bit those of SB3 without the block
     (``tests/training/test_pipeline.py``).
     """
+    import torch
     from torch.distributions import Distribution
 
-    before = Distribution._validate_args
+    before = Distribution._validate_args, torch.nn.utils.clip_grad_norm_
     Distribution.set_default_validate_args(False)
+    torch.nn.utils.clip_grad_norm_ = _clip_grad_norm(before[1])
     try:
         yield
     finally:
-        Distribution.set_default_validate_args(before)
+        Distribution.set_default_validate_args(before[0])
+        torch.nn.utils.clip_grad_norm_ = before[1]
+
+
+def _clip_grad_norm(torch_clip: Callable[..., Any]) -> Callable[..., Any]:
+    """``clip_grad_norm_`` for SB3's call (CPU tensors, 2-norm): torch's own steps, or torch's function otherwise."""
+    import torch
+
+    def clip(parameters: Any, max_norm: float, norm_type: float = 2.0, *args: Any, **kwargs: Any) -> Any:
+        parameters = [parameters] if isinstance(parameters, torch.Tensor) else list(parameters)
+        grads = [p.grad for p in parameters if p.grad is not None]
+        if args or kwargs or float(norm_type) != 2.0 or not grads or any(g.device.type != "cpu" for g in grads):
+            return torch_clip(parameters, max_norm, norm_type, *args, **kwargs)
+        total_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+        torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total_norm + 1e-6), max=1.0))
+        return total_norm
+
+    return clip
+
+
+PPO_OPTIMIZER = {"eps": 1e-5, "foreach": True}
+"""The meta-policy's Adam: SB3's default (``eps`` 1e-5) with torch's foreach kernels, which torch
+uses by default on GPUs only. The same arithmetic as the per-tensor loop, bit for bit
+(``tests/training/test_pipeline.py``), at a third of its cost (cProfile of a Maze run)."""
 
 
 # -- demonstrations ---------------------------------------------------------------------------
@@ -321,13 +351,13 @@ def ensure_meta_policy(
         ent_coef=cfg.ent_coef,
         gamma=cfg.gamma,
         n_steps=cfg.n_steps,
-        policy_kwargs=None if cfg.net_width == 64 else {"net_arch": [cfg.net_width, cfg.net_width]},
+        policy_kwargs=ppo_policy_kwargs(cfg),
     )
     if warm_start is not None:
         model.policy.load_state_dict(warm_start.policy.state_dict())
     callbacks = [curve.callback()] + ([trainer.callback()] if trainer is not None else [])
     t0 = time.perf_counter()
-    with unchecked_distributions():
+    with fast_ppo_update():
         model.learn(total_timesteps=cfg.timesteps, callback=CallbackList(callbacks))
     wall = time.perf_counter() - t0
     if trainer is not None:  # the ensemble as joint training left it: what the policy is evaluated with
@@ -358,6 +388,12 @@ def ensure_meta_policy(
         write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
     _write_manifest(out, cfg, seed, model_path)
     return load_meta_policy(model_path)
+
+
+def ppo_policy_kwargs(cfg: ExperimentConfig) -> dict[str, Any]:
+    """The meta-policy's ``policy_kwargs``: SB3's default MLP (or ``net_width`` wide) and :data:`PPO_OPTIMIZER`."""
+    widths = {} if cfg.net_width == 64 else {"net_arch": [cfg.net_width, cfg.net_width]}
+    return {**widths, "optimizer_kwargs": dict(PPO_OPTIMIZER)}
 
 
 def _training_env(env: MetaEnv, cfg: ExperimentConfig) -> Any:

@@ -9,13 +9,13 @@ same tensor operations in the same order (``float()``, ``flatten``, ``functional
 layer, the value head, the logits normalised by ``logsumexp`` as ``Categorical`` does, its
 ``softmax`` probabilities, ``torch.multinomial`` with replacement, the ``gather`` of the
 normalised logits), so the actions, values and log-probabilities, and the random numbers drawn,
-are the same bit for bit (``tests/training/test_rollout_policy.py``), and so are the trained
+are the same bit for bit; PPO's update step, ``evaluate_actions``, takes the same short cut (``tests/training/test_rollout_policy.py``), and so are the trained
 weights (``tests/training/test_pipeline.py``). ``benchmarks/bench_training.py`` measures the gain
 (docs/benchmarks.md: about 10-18% more training steps per second).
 
 Only the sampling step of the default architecture takes this path: a greedy call, another
 action space, a separate feature extractor or layers other than ``Linear``/``Tanh`` go to SB3's
-``forward``. Everything else (``evaluate_actions`` in the PPO update, ``predict``, saving) is
+``forward`` (and ``evaluate_actions``). Everything else (``predict``, saving) is
 SB3's own; a saved policy loads as a plain ``ActorCriticPolicy`` (``wtp_meta.arbiter``).
 """
 
@@ -80,3 +80,20 @@ class RolloutPolicy(ActorCriticPolicy):
         actions = torch.multinomial(probs.reshape(-1, logits.shape[-1]), 1, True).T.reshape(logits.shape[:-1])
         log_prob = logits.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
         return actions.reshape(-1), values, log_prob  # a Discrete action: SB3's reshape((-1, *shape))
+
+    def evaluate_actions(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """SB3's ``evaluate_actions`` (the PPO update's forward pass) without module dispatch.
+
+        The same operations in the same order: the observation as ``extract_features`` leaves it,
+        the two MLPs and their heads, and the log-probability and entropy of torch's
+        ``Categorical`` over the logits, so the losses and their gradients are SB3's bit for bit.
+        """
+        if not self._direct or obs.dim() < 2:
+            return super().evaluate_actions(obs, actions)
+        features = obs.float().flatten(1)
+        distribution = torch.distributions.Categorical(logits=_run(features, self._pi))
+        log_prob = distribution.log_prob(actions)
+        values = _run(features, self._vf)
+        return values, log_prob, distribution.entropy()

@@ -270,8 +270,8 @@ def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(ti
 
 
 def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tmp_path, monkeypatch):
-    """Unchecked torch distributions, the direct rollout step and records that copy as themselves train
-    the same policy, bit for bit."""
+    """Unchecked torch distributions, the lean gradient clip, foreach Adam, the direct rollout and update
+    steps and records that copy as themselves train the same policy as SB3's own, bit for bit."""
     import contextlib
     import copy
 
@@ -287,16 +287,23 @@ def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tm
     ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
     cfg = ExperimentConfig(env="maze", timesteps=2048)
     fast = pipeline.ensure_meta_policy(tmp_path / "fast", cfg, 0, ensemble).policy.state_dict()
-    monkeypatch.setattr(pipeline, "unchecked_distributions", contextlib.nullcontext)
+    clip = torch.nn.utils.clip_grad_norm_
+    monkeypatch.setattr(pipeline, "fast_ppo_update", contextlib.nullcontext)
+    monkeypatch.setattr(pipeline, "ppo_policy_kwargs", lambda cfg: None)  # SB3's default MLP and Adam
     monkeypatch.setattr(rollout_policy, "RolloutPolicy", ActorCriticPolicy)  # SB3's "MlpPolicy"
     checked = pipeline.ensure_meta_policy(tmp_path / "checked", cfg, 0, ensemble).policy.state_dict()
     assert fast.keys() == checked.keys() and all(torch.equal(fast[k], checked[k]) for k in fast)
     assert torch.distributions.Distribution._validate_args  # restored after training
+    assert torch.nn.utils.clip_grad_norm_ is clip
 
     meta = pipeline.make_meta_env(cfg, ensemble)
     meta.reset(seed=0)
     _, _, _, _, info = meta.step(1)
     copied = copy.deepcopy(info)
     assert copied == info and copied["decision"] is info["decision"]  # immutable: the copy is the record
+    info["terminal_observation"] = obs = np.zeros(3)  # what DummyVecEnv adds is still copied
+    copied = copy.deepcopy(info)
+    assert copied["terminal_observation"] is not obs and np.array_equal(copied["terminal_observation"], obs)
+    assert copied["decision"] is info["decision"] and copied.keys() == info.keys()
     with pytest.raises(AttributeError):
         info["decision"].option = 0  # frozen, so sharing it is safe

@@ -24,7 +24,7 @@ Action = DiscreteAction | ContinuousAction
 """One world action: an index for ``Discrete`` action spaces, a float vector for ``Box`` ones."""
 
 
-class _Immutable:
+class Immutable:
     """A record is immutable all the way down (frozen, with tuples, numbers and strings), so a copy is itself.
 
     SB3's ``DummyVecEnv`` deep-copies every step's ``info``, which holds a :class:`DecisionRecord`
@@ -48,7 +48,7 @@ REACTIVE = 0
 
 
 @dataclass(frozen=True)
-class WorldSnapshot(_Immutable):
+class WorldSnapshot(Immutable):
     """The world after a reset or a step (``wtp_msgs/msg/WorldState``)."""
 
     env: str
@@ -72,7 +72,7 @@ class WorldSnapshot(_Immutable):
 
 
 @dataclass(frozen=True)
-class ReactiveOutput(_Immutable):
+class ReactiveOutput(Immutable):
     """The reactive policy's action and uncertainty for one state (``wtp_msgs/msg/ReactiveAction``)."""
 
     action: Action
@@ -81,7 +81,7 @@ class ReactiveOutput(_Immutable):
 
 
 @dataclass(frozen=True)
-class PlanOutcome(_Immutable):
+class PlanOutcome(Immutable):
     """What came back for a plan request (the content of a ``Plan`` response, as the arbiter sees it).
 
     Attributes:
@@ -114,7 +114,7 @@ class PlanOutcome(_Immutable):
 
 
 @dataclass(frozen=True)
-class DecisionRecord(_Immutable):
+class DecisionRecord(Immutable):
     """One meta-step (``wtp_msgs/msg/MetaDecision``)."""
 
     episode: int
@@ -148,7 +148,7 @@ class DecisionRecord(_Immutable):
 
 
 @dataclass(frozen=True)
-class EpisodeRecord(_Immutable):
+class EpisodeRecord(Immutable):
     """One finished episode (``wtp_msgs/msg/EpisodeSummary``)."""
 
     env: str

@@ -12,6 +12,7 @@ last step of an episode carries ``info["episode_summary"]``, its
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Any
 
@@ -32,12 +33,30 @@ from wtp_meta.mdp.option import (
 )
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.records import OPTIONS, Action, PlanOutcome, ReactiveOutput
+from wtp_sim.records import OPTIONS, Action, Immutable, PlanOutcome, ReactiveOutput
 
 WorldStepHook = Callable[[TaskEnv, Action, Action, dict[str, Any]], None]
 """``hook(world, action, executed_action, world_info)`` after every world step."""
 PlannedStepHook = Callable[[TaskEnv, Action], None]
 """``hook(world, action)`` before each world step of a plan (the state the planner chose ``action`` for)."""
+
+
+_SHARED_ON_COPY = (int, float, bool, str, type(None), Immutable)
+
+
+class StepInfo(dict):
+    """A step's ``info``: a dict whose deep copy shares its immutable values instead of copying them.
+
+    SB3's ``DummyVecEnv`` deep-copies every step's ``info``; through ``copy.deepcopy``'s general
+    machinery its numbers and records cost 7% of a Maze training step (cProfile of 10k PPO steps).
+    A value SB3 or a wrapper adds (``terminal_observation``, Monitor's ``episode``) is still deep-copied.
+    """
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> StepInfo:
+        return StepInfo(
+            (key, value if isinstance(value, _SHARED_ON_COPY) else copy.deepcopy(value, memo))
+            for key, value in self.items()
+        )
 
 
 class MetaEnv(gym.Env):
@@ -145,11 +164,11 @@ class MetaEnv(gym.Env):
                 break
         return Execution(tuple(rewards), terminated, truncated)
 
-    def _info(self) -> dict[str, Any]:
-        return {
+    def _info(self) -> StepInfo:
+        return StepInfo({
             "task": self.world.task_index,
             "variant": self.world.variant_index,
             "in_distribution": self.world.in_distribution,
             "uncertainty": self.reactive_output.uncertainty,
             "distance": self.distance,
-        }
+        })
