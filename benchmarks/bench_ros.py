@@ -11,8 +11,11 @@ caches, DDS matching) and is left out of the timings; the next ``--episodes`` ar
 
 * offline, the gym bridge as training uses it (plan and reactive caches on);
 * offline, without caches (every meta-step searches and runs the ensemble, as the graph does);
-* through the composed graph (all nodes in this process, one executor);
-* through the multi-process graph (bringup's processes mode; skipped with ``--no-processes``).
+* through the composed graph (all nodes in this process, one executor), authenticated as
+  bringup runs it (a per-run key: every episode-changing message signed and checked,
+  ``wtp_sim.auth``);
+* the same without a key ("no key": nothing signed), so the difference is the MACs' cost;
+* through the multi-process graph (bringup's processes mode, authenticated; skipped with ``--no-processes``).
 
 With ``--repeats R`` all of it is played R times: the tables sum the repeats, and ``--json`` writes
 per env the median of the R ratios beside each repeat's (one run of Maze moves by 10-50%).
@@ -51,7 +54,7 @@ from wtp_meta.bringup.artefacts import Artefacts, choose_run, untrained_artefact
 from wtp_meta.bringup.processes import run_processes
 from wtp_meta.mdp import MetaConfig, MetaEnv, NoPlanCache
 from wtp_reactive import load_ensemble
-from wtp_sim import EnvConfig, env_names, make_env
+from wtp_sim import EnvConfig, auth, env_names, make_env
 from wtp_sim.records import OPTIONS
 
 WARM_UP = 1
@@ -78,7 +81,7 @@ def offline(env_name: str, ensemble, policy, config: MetaConfig, episodes: int, 
 def graph_parameters(env_name: str, files: Artefacts, episodes: int, seed: int) -> dict:
     bring = bringup.BringupConfig(env=env_name, episodes=episodes, seed=seed)
     timeouts = {"plan_timeout": 5.0, "startup_timeout": 120.0}
-    params = bringup.node_parameters(bring, files, files.meta_config, timeouts, token="bench")
+    params = bringup.node_parameters(bring, files, files.meta_config, timeouts)
     params["arbiter"]["keep_decisions"] = True
     return params
 
@@ -113,23 +116,39 @@ class Subject:
     seed: int
 
 
-def play(subject: Subject, domain: int, run_composed, processes: bool) -> tuple[dict, list[dict]]:
-    """One repeat: the same episodes every way; returns the ways' figures and the composed graph's plans."""
+def play(subject: Subject, domain: int, run_composed, processes: bool, repeat: int = 0) -> tuple[dict, list[dict]]:
+    """One repeat: the same episodes every way; returns the ways' figures and the composed graph's plans.
+
+    The authenticated and the keyless composed graph alternate which goes first from repeat to repeat
+    (the second of two runs in one process is faster: warm caches)."""
     s = subject
 
     def bridge(cached: bool) -> dict:
         return figures(offline(s.env, s.ensemble, s.policy, s.config, s.episodes, s.seed, cached), WARM_UP)
 
     ways = {"offline (cached)": bridge(True), "offline (no caches)": bridge(False)}
+
+    def keyless() -> Any:
+        key_file = os.environ.pop(auth.KEY_FILE_ENV)
+        try:
+            return run_composed(s.params, domain_id=domain)
+        finally:
+            os.environ[auth.KEY_FILE_ENV] = key_file
+
+    unsigned = keyless() if repeat % 2 else None
     run = run_composed(s.params, domain_id=domain)
+    unsigned = unsigned or keyless()
     ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
+    ways["graph (composed, no key)"] = figures([e.to_dict() for e in unsigned.episodes], WARM_UP)
     decisions = [
         {"horizon": d.horizon, "planning_time_s": d.planning_time_s, "round_trip_s": d.round_trip_s}
         for d in run.decisions
         if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
     ]
     if processes:
-        ways["graph (processes)"] = figures(run_processes(s.params, timeout_s=1800, log_level="warn"), WARM_UP)
+        ways["graph (processes)"] = figures(
+            run_processes(s.params, timeout_s=1800, log_level="warn")["episodes"], WARM_UP
+        )
     return ways, decisions
 
 
@@ -147,12 +166,14 @@ def ratios(ways: dict, decisions: list[dict]) -> dict[str, float | None]:
         return way["wall_s"] / way["meta_steps"]
 
     uncached = per_step(ways["offline (no caches)"])
+    mac_ms = 1e3 * (per_step(ways["graph (composed)"]) - per_step(ways["graph (composed, no key)"]))
     overheads = [1e3 * (d["round_trip_s"] - d["planning_time_s"]) for d in decisions]
     processes = ways.get("graph (processes)")
     return {
         "composed_vs_offline": per_step(ways["graph (composed)"]) / uncached,
         "processes_vs_offline": per_step(processes) / uncached if processes else None,
         "plan_overhead_p50_ms": percentile(overheads, 50) if overheads else None,
+        "mac_ms_per_meta_step": mac_ms,
     }
 
 
@@ -183,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=None,
         metavar="FILE",
-        help="also write per env {composed_vs_offline, processes_vs_offline, plan_overhead_p50_ms} to FILE",
+        help="also write per env {composed_vs_offline, processes_vs_offline, plan_overhead_p50_ms, mac_ms_per_meta_step} to FILE",
     )
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -197,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     from wtp_meta.bringup.composed_node import run_composed
 
     tmp = Path(tempfile.mkdtemp(prefix="wtp_bench_ros_"))
+    os.environ[auth.KEY_FILE_ENV] = str(auth.create_key_file(tmp))  # as bringup does
     print(f"# ROS 2 graph benchmark ({platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()})")
     print(f"command: {' '.join(['benchmarks/bench_ros.py', *(argv if argv is not None else sys.argv[1:])])}")
     print(f"models: {'trained, from ' + str(args.artefacts) if args.artefacts else 'untrained (fixed seeds)'}\n")
@@ -213,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         subject = Subject(
             env_name, ensemble, policy, config, graph_parameters(env_name, files, total, args.seed), total, args.seed
         )
-        repeats = [play(subject, domain, run_composed, not args.no_processes) for _ in range(args.repeats)]
+        repeats = [play(subject, domain, run_composed, not args.no_processes, r) for r in range(args.repeats)]
         ways = {name: merged([r[0][name] for r in repeats]) for name in repeats[0][0]}
         decisions = [d for r in repeats for d in r[1]]
         per_repeat = [ratios(r[0], r[1]) for r in repeats]
@@ -235,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
         summary[env_name] = {
             key: (statistics.median(values) if (values := [r[key] for r in per_repeat if r[key] is not None]) else None)
-            for key in ("composed_vs_offline", "processes_vs_offline", "plan_overhead_p50_ms")
+            for key in ("composed_vs_offline", "processes_vs_offline", "plan_overhead_p50_ms", "mac_ms_per_meta_step")
         }
         summary[env_name]["same_returns"] = float(agree)
         summary[env_name]["repeats"] = per_repeat
@@ -244,7 +266,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {env_name} | "
                 + " | ".join(
                     spread([r[key] for r in per_repeat], summary[env_name][key])
-                    for key in ("composed_vs_offline", "processes_vs_offline", "plan_overhead_p50_ms")
+                    for key in (
+                        "composed_vs_offline",
+                        "processes_vs_offline",
+                        "plan_overhead_p50_ms",
+                        "mac_ms_per_meta_step",
+                    )
                 )
                 + " |"
             )
@@ -275,8 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(rate_rows))
     if ratio_rows:
         print(f"\n## Ratios over {args.repeats} repeats: median (min-max)\n")
-        print("| env | composed / offline | processes / offline | plan overhead p50 ms |")
-        print("|---|---|---|---|")
+        print("| env | composed / offline | processes / offline | plan overhead p50 ms | MACs ms per meta-step |")
+        print("|---|---|---|---|---|")
         print("\n".join(ratio_rows))
     if args.json is not None:
         write_json(args.json, {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "envs": summary})

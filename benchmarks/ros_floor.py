@@ -128,9 +128,7 @@ class Prebuilt:
         key = (n, last)
         if key not in self._step_requests:
             actions = self.action * (1 if self.smallest else n)
-            self._step_requests[key] = StepSim.Request(
-                token="floor", actions=actions, action_dim=self.dim, observe=not last
-            )
+            self._step_requests[key] = StepSim.Request(actions=actions, action_dim=self.dim, observe=not last)
         return self._step_requests[key]
 
     def plan_request(self, n: int) -> Plan.Request:
@@ -213,7 +211,7 @@ class NullArbiter:
     def start(self) -> None:
         self._t0 = time.perf_counter()
         self._step, self._reactive, self._answered = 0, False, False
-        self._call(self.reset_client, ResetSim.Request(token="floor"), self._on_answer)
+        self._call(self.reset_client, ResetSim.Request(), self._on_answer)
 
     @staticmethod
     def _call(client: Any, request: Any, done: Any) -> None:

@@ -82,7 +82,7 @@ class RolloutPolicy(ActorCriticPolicy):
         return actions.reshape(-1), values, log_prob  # a Discrete action: SB3's reshape((-1, *shape))
 
     def evaluate_actions(
-        self, obs: torch.Tensor, actions: torch.Tensor
+        self, obs: torch.Tensor | dict[str, torch.Tensor], actions: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """SB3's ``evaluate_actions`` (the PPO update's forward pass) without module dispatch.
 
@@ -90,7 +90,7 @@ class RolloutPolicy(ActorCriticPolicy):
         the two MLPs and their heads, and the log-probability and entropy of torch's
         ``Categorical`` over the logits, so the losses and their gradients are SB3's bit for bit.
         """
-        if not self._direct or obs.dim() < 2:
+        if not self._direct or not isinstance(obs, torch.Tensor) or obs.dim() < 2:
             return super().evaluate_actions(obs, actions)
         features = obs.float().flatten(1)
         distribution = torch.distributions.Categorical(logits=_run(features, self._pi))

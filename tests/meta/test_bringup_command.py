@@ -181,10 +181,11 @@ def test_node_parameters_come_from_the_node_configs():
 
     found = Artefacts(Path("e.pt"), Path("m.pt"), MetaConfig.for_env("maze"), EnvConfig(noise=0.1), "test")
     bring = bringup.BringupConfig(env="maze", episodes=3, seed=2)
-    params = bringup.node_parameters(bring, found, found.meta_config, {"plan_timeout": 0.5}, "token")
-    assert params["sim"] == {"env": "maze", "id_fraction": 0.5, "noise": 0.1, "seed": 2, "run_token": "token"}
+    params = bringup.node_parameters(bring, found, found.meta_config, {"plan_timeout": 0.5})
+    assert params["sim"] == {"env": "maze", "id_fraction": 0.5, "noise": 0.1, "seed": 2}
     assert params["arbiter"]["horizons"] == [2, 4, 6] and params["arbiter"]["plan_timeout"] == 0.5
-    assert params["arbiter"]["run_token"] == "token" and params["reactive"]["ensemble"] == "e.pt"
+    assert params["reactive"]["ensemble"] == "e.pt"
+    assert not any("key" in name or "token" in name for node in params.values() for name in node)  # none to leak
     args = processes.ros_args({"env": "maze", "alpha": 0.5, "horizons": [2, 4, 6], "on": True, "record_dir": ""})
     assert args == ["--ros-args", "-p", "env:=maze", "-p", "alpha:=0.5", "-p", "horizons:=[2, 4, 6]", "-p", "on:=true"]
 

@@ -239,3 +239,24 @@ def test_observations_are_assembled_from_parts_in_any_order_with_bounded_memory(
     assert assembler.dropped == 1
     vector_only = assembler.add_observation(50, 1, 0, (), np.arange(2, dtype=np.float32))
     assert vector_only is not None and set(vector_only.parts) == {"vector"}
+
+
+def test_an_authenticated_assembly_uses_only_the_images_its_observation_lists():
+    """With digests, an image whose digest is not listed is refused whether it comes before or after the
+    Observation; without, the latest image of a camera is used."""
+    from wtp_reactive.assembly import ObservationAssembler
+
+    genuine, forged = np.ones((1, 2, 2), np.float32), np.zeros((1, 2, 2), np.float32)
+    assembler = ObservationAssembler()
+    assert assembler.add_image(7, "grid", forged, b"F" * 32) is None  # first: a candidate
+    assert assembler.add_observation(7, 0, 3, ("grid",), np.zeros(0, np.float32), (b"G" * 32,)) is None
+    assert assembler.add_image(7, "grid", forged, b"X" * 32) is None and assembler.refused == 1  # after: refused
+    done = assembler.add_image(7, "grid", genuine, b"G" * 32)
+    assert done is not None and done.parts["grid"] is genuine and assembler.refused == 2
+    with pytest.raises(ValueError, match="2 image digests for 1 cameras"):
+        assembler.add_observation(8, 0, 4, ("grid",), np.zeros(0, np.float32), (b"G" * 32, b"H" * 32))
+    plain = ObservationAssembler()
+    plain.add_image(9, "grid", forged)
+    plain.add_image(9, "grid", genuine)
+    done = plain.add_observation(9, 0, 5, ("grid",), np.zeros(0, np.float32))
+    assert done is not None and done.parts["grid"] is genuine and plain.refused == 0

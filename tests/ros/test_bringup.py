@@ -62,10 +62,11 @@ def test_processes_mode_runs_an_episode_like_the_gym_bridge(artefacts, tmp_path)
 
 
 @pytest.mark.ros
-def test_ctrl_c_stops_every_child(artefacts):
+@pytest.mark.parametrize("stop, expected", [(signal.SIGINT, 130), (signal.SIGTERM, 143)], ids=["SIGINT", "SIGTERM"])
+def test_ctrl_c_stops_every_child(artefacts, stop, expected):
     env = ros_environment()
     files = artefacts("maze")
-    domain = 100 - DOMAIN_ID % 50 - 1
+    domain = 100 - DOMAIN_ID % 50 - 1 - 10 * (stop == signal.SIGTERM)
     command = [sys.executable, "-m", "wtp_meta.bringup", "--env", "maze", "--episodes", "1000", "--mode", "processes"]
     command += ["--ensemble", str(files.ensemble), "--meta-policy", str(files.meta_policy)]
     command += ["--domain-id", str(domain), "--run-timeout", "90"]
@@ -79,22 +80,22 @@ def test_ctrl_c_stops_every_child(artefacts):
             time.sleep(0.1)
         assert any("episode 0:" in line for line in lines), "".join(lines)[-2000:]
         assert len(node_processes(domain)) == 4
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(stop)
         try:
             status = proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
             alive = node_processes(domain)
             raise AssertionError(
-                f"bringup still running 60 s after Ctrl-C; nodes alive: {alive}; its output ends:\n"
+                f"bringup still running 60 s after {stop.name}; nodes alive: {alive}; its output ends:\n"
                 + "".join(lines)[-3000:]
             ) from None
-        assert status == 130, "".join(lines)[-3000:]
+        assert status == expected, "".join(lines)[-3000:]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
     reader.join(timeout=10)
-    assert not node_processes(domain), "bringup left node processes behind after Ctrl-C"
+    assert not node_processes(domain), f"bringup left node processes behind after {stop.name}"
     text = "".join(lines)
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text[-3000:]
     assert "[FATAL]" not in text and "context is invalid" not in text, text[-3000:]  # no callback cut off mid-way
@@ -126,21 +127,25 @@ def module_pid(domain: int, module: str) -> int:
     raise AssertionError(f"no {module} process in domain {domain}")
 
 
-@pytest.mark.ros
-def test_a_killed_planner_is_respawned_the_run_completes_and_plans_again(artefacts):
+def run_killing_once(files, role: str, domain: int, episodes: int, extra: tuple[str, ...] = ()) -> str:
+    """bringup's output for a Maze run whose ``role`` node is SIGKILLed once, after episode 1 (the run must succeed)."""
     env = ros_environment()
-    files = artefacts("maze")
-    domain = 100 - DOMAIN_ID % 50 - 2
-    proc, lines = start_bringup(files, domain, 25, env)
+    proc, lines = start_bringup(files, domain, episodes, env, extra)
     try:
         wait_for_line(proc, lines, "episode 1:")
-        os.kill(module_pid(domain, NODE_MODULES["planner"]), signal.SIGKILL)
+        os.kill(module_pid(domain, NODE_MODULES[role]), signal.SIGKILL)
         assert proc.wait(timeout=PROCESS_TIMEOUT_S) == 0, "".join(lines)[-3000:]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-    text = "".join(lines)
+    return "".join(lines)
+
+
+@pytest.mark.ros
+def test_a_killed_planner_is_respawned_the_run_completes_and_plans_again(artefacts):
+    domain = 100 - DOMAIN_ID % 50 - 2
+    text = run_killing_once(artefacts("maze"), "planner", domain, 25)
     assert "respawning it (1 of 3 within 60 s)" in text, text[-3000:]
     rows = [
         line.split("|") for line in text.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()
@@ -175,18 +180,19 @@ def kill_planner_repeatedly(domain: int, proc: subprocess.Popen, kills: int, spa
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize("spacing_s, ends", [(0.0, True), (2.5, False)], ids=["crash-loop", "spaced-kills"])
+@pytest.mark.parametrize("spacing_s, ends", [(0.0, True), (3.5, False)], ids=["crash-loop", "spaced-kills"])
 def test_the_respawn_budget_is_per_window(artefacts, spacing_s, ends):
-    """Burst 2 in a 2 s window: three kills in quick succession are a crash loop that ends the run in
-    one line; three kills 2.5 s apart are three separate failures, and the run finishes."""
+    """The default budget's shape (3 respawns per window) with a 6 s window: the planner killed 5
+    times as fast as it comes back is a crash loop that ends the run in one line; killed 5 times
+    3.5 s apart (at most 2 respawns in any window) it is five separate failures, and the run finishes."""
     env = ros_environment()
     files = artefacts("maze")
     domain = 100 - DOMAIN_ID % 50 - 5 - int(spacing_s > 0)
-    budget = ("--respawn-burst", "2", "--respawn-window", "2")
-    proc, lines = start_bringup(files, domain, 400 if ends else 300, env, budget)
+    budget = ("--respawn-burst", "3", "--respawn-window", "6")
+    proc, lines = start_bringup(files, domain, 1000 if ends else 300, env, budget)
     try:
         wait_for_line(proc, lines, "episode 1:")
-        kill_planner_repeatedly(domain, proc, 3, spacing_s)
+        kill_planner_repeatedly(domain, proc, 5, spacing_s)
         status = proc.wait(timeout=PROCESS_TIMEOUT_S)
     finally:
         if proc.poll() is None:
@@ -196,10 +202,10 @@ def test_the_respawn_budget_is_per_window(artefacts, spacing_s, ends):
     errors = [line for line in text.splitlines() if line.startswith("error:")]
     if ends:
         assert status == 1 and len(errors) == 1, text[-3000:]
-        assert "crash loop: wtp_planner.planner_node exited" in errors[0] and "--respawn-burst 2" in errors[0], errors
+        assert "crash loop: wtp_planner.planner_node exited" in errors[0] and "--respawn-burst 3" in errors[0], errors
     else:
         assert status == 0 and not errors, text[-3000:]
-        assert text.count("respawning it (1 of 2 within 2 s)") == 3, text[-3000:]
+        assert text.count("respawning it (") == 5 and "(3 of 3" not in text, text[-3000:]
     assert not node_processes(domain)
 
 
@@ -221,3 +227,86 @@ def test_a_sigkilled_bringup_leaves_no_node_alive(artefacts):
     while node_processes(domain) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not node_processes(domain), "nodes outlived their SIGKILLed supervisor"
+
+
+def node_parameter_values(domain: int, node_names: list[str]) -> dict[str, list[str]]:
+    """Every parameter of the named nodes, as text, read through the standard parameter services."""
+    import rclpy
+    from rcl_interfaces.srv import GetParameters, ListParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from ros_helpers import call
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = Node("test_parameter_reader", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    values: dict[str, list[str]] = {}
+    try:
+        for name in node_names:
+            listed = call(
+                executor, node.create_client(ListParameters, f"/{name}/list_parameters"), ListParameters.Request()
+            )
+            names = list(listed.result.names)
+            got = call(
+                executor,
+                node.create_client(GetParameters, f"/{name}/get_parameters"),
+                GetParameters.Request(names=names),
+            )
+            values[name] = [f"{n}={v}" for n, v in zip(names, got.values, strict=True)]
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return values
+
+
+@pytest.mark.ros
+def test_no_parameter_and_no_command_line_of_the_graph_holds_key_material(artefacts, monkeypatch):
+    """The key is only in a 0600 file named by an environment variable; the parameter services and
+    /proc/<pid>/cmdline of every child show none of it, and the file is gone after the run."""
+    env = ros_environment()
+    files = artefacts("maze")
+    domain = 100 - DOMAIN_ID % 50 - 7
+    proc, lines = start_bringup(files, domain, 1000, env)
+    try:
+        wait_for_line(proc, lines, "episode 1:")
+        pids = node_processes(domain)
+        assert len(pids) == 4
+        key_files = set()
+        for pid in pids:
+            environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+            (entry,) = [e for e in environ if e.startswith(b"WTP_GRAPH_KEY_FILE=")]
+            key_files.add(entry.split(b"=", 1)[1].decode())
+        (key_file,) = key_files  # one key for the whole graph
+        assert (Path(key_file).stat().st_mode & 0o777) == 0o600 and (Path(key_file).parent.stat().st_mode & 0o077) == 0
+        key = Path(key_file).read_text().strip()
+        assert len(key) == 64
+        for pid in [*pids, proc.pid]:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+            assert key not in cmdline and key[:16] not in cmdline and "token" not in cmdline, cmdline
+        monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        values = node_parameter_values(domain, ["wtp_sim", "wtp_planner", "wtp_reactive", "wtp_arbiter"])
+        assert all(values.values()), values  # each node answered with its parameters
+        text = repr(values)
+        assert key not in text and key[:16] not in text and "token" not in text, text
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert not Path(key_file).parent.exists(), "bringup left its key behind"
+
+
+@pytest.mark.ros
+def test_a_killed_simulator_leaves_one_incomplete_episode_outside_the_mean(artefacts):
+    text = run_killing_once(artefacts("maze"), "sim", 100 - DOMAIN_ID % 50 - 8, 12, ("--timeout", "2"))
+    table = [line for line in text.splitlines() if line.startswith("| ")]
+    statuses = [row.split("|")[-2].strip() for row in table[1:-1]]  # below the header, above the mean
+    assert len(statuses) == 12 and statuses.count("complete") == 11, "\n".join(table)
+    (lost,) = [s for s in statuses if s != "complete"]
+    assert lost.startswith("incomplete"), lost
+    assert table[-1].startswith("| mean of 11 complete") and "11 complete, 1 incomplete" in table[-1], table[-1]
+    assert "refused as forged or replayed: sim 0, planner 0, reactive 0, arbiter 0" in text

@@ -14,7 +14,7 @@ import time
 import pytest
 from conftest import GRAPH_TIMEOUT_S
 
-pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready")]
+pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready", "graph_key")]  # authenticated, as bringup runs it
 
 pytest.importorskip("rclpy", reason="rclpy is not importable: run via scripts/ros_env.sh")
 pytest.importorskip("wtp_msgs.msg", reason="wtp_msgs is not built/sourced: run via scripts/ros_env.sh")
@@ -23,13 +23,14 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from ros_helpers import offline_episode, spin_until  # noqa: E402
+from sensor_msgs.msg import Image  # noqa: E402
 
 from wtp_meta.arbiter import load_meta_policy  # noqa: E402
 from wtp_meta.arbiter_node import parameters_from  # noqa: E402
 from wtp_meta.bringup.composed_node import run_composed  # noqa: E402
 from wtp_meta.mdp import MetaConfig  # noqa: E402
-from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction  # noqa: E402
-from wtp_msgs.srv import ResetSim  # noqa: E402
+from wtp_msgs.msg import EpisodeSummary, MetaDecision, Observation, ReactiveAction  # noqa: E402
+from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
 from wtp_sim import env_class, env_names, topics  # noqa: E402
@@ -276,41 +277,115 @@ def test_latency_mode_charges_server_planning_time(artefacts, ros_context):
 
 
 class Intruder(Node):
-    """Another client on the graph: a NaN reactive action and a reset without the run's token, mid-run."""
+    """Another process on the domain without the run's key, mid-run: it forges well-formed messages
+    of every episode-changing type (signed with a guessed key, or not at all) and replays every
+    genuine observation, image and reactive action it sees."""
 
-    def __init__(self, context) -> None:
+    def __init__(self, context, stranger) -> None:
         super().__init__("test_intruder", context=context)
+        self.stranger = stranger
         self.action_pub = self.create_publisher(
             ReactiveAction, topics.REACTIVE_ACTION.name, QoSProfile(**topics.REACTIVE_ACTION.qos.rclpy_kwargs())
         )
+        self.observation_pub = self.create_publisher(
+            Observation, topics.OBSERVATION.name, QoSProfile(**topics.OBSERVATION.qos.rclpy_kwargs())
+        )
+        camera = topics.camera("grid")
+        self.image_pub = self.create_publisher(Image, camera.name, QoSProfile(**camera.qos.rclpy_kwargs()))
         self.reset = self.create_client(ResetSim, topics.RESET.name)
-        self.reset_answers: list = []
+        self.step = self.create_client(StepSim, topics.STEP.name)
+        self.plan = self.create_client(Plan, topics.PLAN.name)
+        self.answers: list = []
+        self.replayed = 0
         qos = QoSProfile(**topics.DECISION.qos.rclpy_kwargs())
         self.create_subscription(MetaDecision, topics.DECISION.name, self._on_decision, qos)
+        for kind, topic, publisher in [
+            (ReactiveAction, topics.REACTIVE_ACTION, self.action_pub),
+            (Observation, topics.OBSERVATION, self.observation_pub),
+            (Image, camera, self.image_pub),
+        ]:
+            self.create_subscription(
+                kind, topic.name, self._replayer(publisher), QoSProfile(**topic.qos.rclpy_kwargs())
+            )
+
+    def _replayer(self, publisher):
+        def replay(msg) -> None:
+            if msg.header.frame_id != "intruder":  # not its own
+                self.replayed += 1
+                publisher.publish(msg)
+
+        return replay
+
+    def _call(self, client, request) -> None:
+        if client.service_is_ready():
+            client.call_async(request).add_done_callback(lambda f: self.answers.append(f.result()))
 
     def _on_decision(self, decision: MetaDecision) -> None:
-        if decision.meta_step == 1:  # once, mid-episode
-            self.action_pub.publish(
-                ReactiveAction(episode=decision.episode, step=99, action=[math.nan], uncertainty=0.1)
-            )
-            self.action_pub.publish(ReactiveAction(episode=7, step=0, action=[1.0], uncertainty=0.1))
-            future = self.reset.call_async(ResetSim.Request(episode=0, task=3, seed=1))
-            future.add_done_callback(lambda f: self.reset_answers.append(f.result()))
+        episode, step = decision.episode, decision.meta_step
+        for upcoming in range(step, step + 40):  # the next steps' reactive actions, forged
+            forged = ReactiveAction(episode=episode, step=upcoming, action=[0.0], uncertainty=0.0)
+            forged.header.frame_id = "intruder"
+            self.action_pub.publish(self.stranger.sign(forged) if upcoming % 2 else forged)
+        image = Image(height=1, width=1, encoding="mono8", step=1, data=b"\x00")
+        image.header.frame_id = "intruder"
+        self.image_pub.publish(image)
+        fake = Observation(episode=episode, step=step + 1, cameras=["grid"])
+        fake.header.frame_id = "intruder"
+        self.observation_pub.publish(self.stranger.sign(fake))
+        self._call(self.reset, self.stranger.sign(ResetSim.Request(episode=episode, task=3, seed=1)))
+        self._call(self.step, self.stranger.sign(StepSim.Request(actions=[1.0], action_dim=1)))
+        self._call(self.step, StepSim.Request(actions=[2.0], action_dim=1))
+        self._call(self.plan, self.stranger.sign(Plan.Request(env="maze", state=[0.0, 0.0, 1.0, 1.0], horizon=4)))
 
 
-def test_a_nan_reactive_message_and_a_foreign_reset_leave_the_run_unaffected(artefacts, ros_context):
+@pytest.mark.usefixtures("graph_key")
+def test_forged_and_replayed_messages_of_every_kind_leave_the_run_unaffected_and_are_counted(
+    artefacts, ros_context, stranger
+):
     files = artefacts("maze")
     task, seed, actions, offline, _ = pick_episode("maze", files)
     params = graph_parameters("maze", files, task, seed)
-    params["sim"]["run_token"] = params["arbiter"]["run_token"] = "run-under-test"
-    intruder = Intruder(ros_context)
+    intruder = Intruder(ros_context, stranger)
     try:
         run, _ = run_graph(ros_context, params, extra_nodes=[intruder])
     finally:
         intruder.destroy_node()
     (episode,) = run.episodes
+    assert episode.complete and not episode.invalid_reason and episode.episode_return == offline.episode_return
+    assert [a for d in run.decisions for a in d.actions] == actions  # the undisturbed episode, action by action
+    assert intruder.answers and not any(answer.success for answer in intruder.answers)
+    assert intruder.replayed > 0
+    assert all(run.refused[node] > 0 for node in ("sim", "planner", "reactive", "arbiter")), run.refused
+    assert run.ignored_messages == 0  # everything foreign was refused before any validation
+
+
+def test_without_a_key_a_nan_reactive_message_and_a_foreign_episode_are_ignored(artefacts, ros_context, monkeypatch):
+    """An unauthenticated graph (no WTP_GRAPH_KEY_FILE) still validates what it receives."""
+    from wtp_sim import auth
+
+    monkeypatch.delenv(auth.KEY_FILE_ENV, raising=False)
+    files = artefacts("maze")
+    task, seed, actions, offline, _ = pick_episode("maze", files)
+
+    class Sender(Node):
+        def __init__(self) -> None:
+            super().__init__("test_sender", context=ros_context)
+            qos = QoSProfile(**topics.REACTIVE_ACTION.qos.rclpy_kwargs())
+            self.pub = self.create_publisher(ReactiveAction, topics.REACTIVE_ACTION.name, qos)
+            qos = QoSProfile(**topics.DECISION.qos.rclpy_kwargs())
+            self.create_subscription(MetaDecision, topics.DECISION.name, self._on_decision, qos)
+
+        def _on_decision(self, decision: MetaDecision) -> None:
+            if decision.meta_step == 1:
+                self.pub.publish(ReactiveAction(episode=decision.episode, step=99, action=[math.nan], uncertainty=0.1))
+                self.pub.publish(ReactiveAction(episode=7, step=0, action=[1.0], uncertainty=0.1))
+
+    sender = Sender()
+    try:
+        run, _ = run_graph(ros_context, graph_parameters("maze", files, task, seed), extra_nodes=[sender])
+    finally:
+        sender.destroy_node()
+    (episode,) = run.episodes
     assert episode.complete and episode.episode_return == offline.episode_return
     assert [a for d in run.decisions for a in d.actions] == actions
-    assert run.ignored_messages >= 2  # the NaN action and the foreign episode's action
-    assert intruder.reset_answers and not intruder.reset_answers[0].success
-    assert "token" in intruder.reset_answers[0].message
+    assert run.ignored_messages >= 2 and not any(run.refused.values())

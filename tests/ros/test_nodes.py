@@ -51,8 +51,8 @@ def graph(ros_context):
     executor.shutdown()
 
 
-def step_request(*actions, observe=False, token=""):
-    return StepSim.Request(token=token, actions=[float(a) for a in actions], action_dim=1, observe=observe)
+def step_request(*actions, observe=False):
+    return StepSim.Request(actions=[float(a) for a in actions], action_dim=1, observe=observe)
 
 
 def test_sim_refuses_bad_steps_and_leaves_the_state_unchanged(graph, ros_context):
@@ -94,18 +94,6 @@ def test_sim_refuses_bad_steps_and_leaves_the_state_unchanged(graph, ros_context
     assert whole.state.terminated and whole.state.distance_to_goal == 0.0
     over = call(executor, step, step_request(0))
     assert not over.success and "episode 8 is over" in over.message and over.state.step == whole.state.step
-
-
-def test_sim_accepts_requests_only_with_the_run_token(graph, ros_context):
-    executor, client_node, add = graph
-    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "run_token": "abc"})))
-    reset = client_node.create_client(ResetSim, topics.RESET.name)
-    step = client_node.create_client(StepSim, topics.STEP.name)
-    foreign = call(executor, reset, ResetSim.Request(episode=0, task=1, seed=0))
-    assert not foreign.success and "belongs to another run" in foreign.message
-    assert call(executor, reset, ResetSim.Request(token="abc", episode=0, task=1, seed=0)).success
-    assert not call(executor, step, step_request(1, token="xyz")).success
-    assert call(executor, step, step_request(1, token="abc")).success
 
 
 def test_sim_publishes_the_observation_of_decision_states_only(graph, ros_context):
@@ -198,7 +186,8 @@ def test_planner_rejects_bad_requests_and_keeps_serving(graph, ros_context):
     assert tuple(answer.actions) == expected
 
 
-def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(graph, ros_context, artefacts):
+def maze_reactive_node(graph, ros_context, artefacts):
+    """A Maze reactive node under test, the actions it publishes, and publishers of its inputs."""
     executor, client_node, add = graph
     files = artefacts("maze")
     node = add(
@@ -212,8 +201,13 @@ def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(gr
     )
     observation_pub = client_node.create_publisher(Observation, topics.OBSERVATION.name, qos(topics.OBSERVATION))
     camera_pub = client_node.create_publisher(Image, topics.camera("grid").name, qos(topics.camera("grid")))
+    return executor, node, received, observation_pub, camera_pub
+
+
+def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(graph, ros_context, artefacts):
+    executor, node, received, observation_pub, camera_pub = maze_reactive_node(graph, ros_context, artefacts)
     env = make_env("maze")
-    ensemble, _ = load_ensemble(files.ensemble)
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
     expected = []
     env.reset(seed=3, options={"task": 4})
     for step, action in enumerate([0, 1, 2, 3]):
@@ -320,3 +314,81 @@ def test_destroy_timer_leaves_nothing_behind_in_the_callback_group(ros_context):
         assert len(group.entities) == before + 1  # what destroy_timer alone leaves (rclpy 7.1.6)
     finally:
         node.destroy_node()
+
+
+def test_sim_and_planner_answer_only_the_run_s_signed_requests_and_each_only_once(
+    graph, ros_context, graph_key, stranger
+):
+    """Unsigned, wrongly keyed and replayed resets, steps and plan requests are refused and counted;
+    the answers to the genuine ones are signed for them."""
+    executor, client_node, add = graph
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
+    add(PlannerNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    step = client_node.create_client(StepSim, topics.STEP.name)
+    planner = client_node.create_client(Plan, topics.PLAN.name)
+
+    def answered(client, request, signer=graph_key):
+        answer = call(executor, client, signer.sign(request) if signer is not None else request)
+        return answer, graph_key.check(answer, None, answers=request.sequence)
+
+    unsigned, check = answered(reset, ResetSim.Request(episode=0, task=1, seed=0), signer=None)
+    assert not unsigned.success and "forged" in unsigned.message and check == ""  # the refusal is signed too
+    guessed, _ = answered(reset, ResetSim.Request(episode=0, task=1, seed=0), signer=stranger)
+    assert not guessed.success and "forged" in guessed.message
+    genuine = graph_key.sign(ResetSim.Request(episode=0, task=1, seed=0))
+    started = call(executor, reset, genuine)
+    assert started.success and graph_key.check(started, None, answers=genuine.sequence) == ""
+    replayed = call(executor, reset, genuine)  # the very same signed request again
+    assert not replayed.success and "replayed" in replayed.message
+    moved, check = answered(step, step_request(1))
+    assert moved.success and check == "" and moved.state.step == 1 and moved.refused == 3
+    stolen, _ = answered(step, step_request(1), signer=stranger)
+    assert not stolen.success and stolen.refused == 4 and stolen.executed == 0
+    assert answered(step, step_request(1))[0].state.step == 2  # the refused step did not run
+
+    state = list(started.state.state)
+    request = messages.fill(Plan.Request(), messages.plan_request("maze", state, 4))
+    plan_answer, check = answered(planner, request)
+    assert plan_answer.success and check == "" and plan_answer.refused == 0
+    again = call(executor, planner, request)  # replayed
+    forged, _ = answered(planner, messages.fill(Plan.Request(), messages.plan_request("maze", state, 4)), stranger)
+    assert not again.success and "replayed" in again.message and not forged.success and forged.refused == 2
+
+
+def test_reactive_node_acts_only_on_signed_observations_with_their_own_images(
+    graph, ros_context, artefacts, graph_key, stranger
+):
+    """A forged or replayed Observation gets no action; an image whose digest the Observation does not
+    list is refused even when it arrives first; every ReactiveAction is signed and counts the refusals."""
+    executor, node, received, observation_pub, camera_pub = maze_reactive_node(graph, ros_context, artefacts)
+    env = make_env("maze")
+    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
+    env.reset(seed=3, options={"task": 4})
+    stamp = 5_000
+    genuine_image = messages.fill(Image(), messages.image(env.observation(), stamp, "grid"))
+    other = make_env("maze")
+    other.reset(seed=3, options={"task": 9})
+    forged_image = messages.fill(Image(), messages.image(other.observation(), stamp, "grid"))
+    digest = graph_key.digest(genuine_image)
+    observation = graph_key.sign(
+        messages.fill(Observation(), messages.observation(2, env.steps, ["grid"], None, stamp, digest))
+    )
+    camera_pub.publish(forged_image)  # first: it waits as a candidate, and is refused at assembly
+    camera_pub.publish(genuine_image)
+    observation_pub.publish(
+        stranger.sign(messages.fill(Observation(), messages.observation(2, 0, ["grid"], None, stamp, digest)))
+    )
+    observation_pub.publish(observation)
+    assert spin_until(executor, lambda: len(received) == 1)
+    observation_pub.publish(observation)  # replayed
+    camera_pub.publish(genuine_image)
+    spin_until(executor, lambda: len(received) > 1, timeout_s=0.5)
+    (action,) = received
+    expected = ensemble.act(env.observation())
+    assert (action.episode, action.step, int(action.action[0])) == (2, 0, expected.action)
+    assert action.uncertainty == pytest.approx(expected.uncertainty, abs=1e-12)
+    assert (
+        graph_key.check(action, "reactive") == "" and action.refused == 2
+    )  # the stranger's Observation, the forged image
+    assert node.refused == 3  # and the replay, after the action went out

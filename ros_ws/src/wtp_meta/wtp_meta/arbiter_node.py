@@ -20,7 +20,10 @@ stops answering ends the episode at once, marked incomplete (its bag is closed, 
 published); the run then waits up to ``startup_timeout`` for the node to be back (bringup respawns
 it) and continues, or stops with an error. Every incoming ReactiveAction is validated (running
 episode, action in the action space, finite uncertainty); an invalid or foreign one is counted,
-logged once and ignored.
+logged once and ignored. Requests are signed and answers and ReactiveActions checked
+(:mod:`wtp_sim.auth`): a forged or replayed ReactiveAction is refused; a forged answer counts as
+no answer (a step or reset: the episode ends incomplete; a plan: the fallback). The run's
+``refused`` counts come from every node's latest authenticated report.
 
 Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`.
 """
@@ -66,7 +69,7 @@ from wtp_meta.mdp import ExecuteActions, Execution, RequestPlan
 from wtp_msgs.msg import EpisodeSummary, MetaDecision, Observation, ReactiveAction
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
-from wtp_sim import make_env, messages, options, topics
+from wtp_sim import auth, make_env, messages, options, topics
 from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
@@ -153,6 +156,7 @@ class ArbiterNode(Node):
         if not cfg.meta_policy or not cfg.ensemble:
             raise ValueError("parameters meta_policy (a meta_policy.pt) and ensemble (a .pt) are required")
         torch.set_num_threads(cfg.torch_threads)
+        self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env)
         ensemble, _ = load_ensemble(cfg.ensemble)
         self.arbiter = Arbiter(
@@ -175,6 +179,8 @@ class ArbiterNode(Node):
 
         self.ignored_messages = 0
         """Incoming messages that were invalid or foreign (counted; the first one is logged)."""
+        self.refused = {"sim": 0, "planner": 0, "reactive": 0, "arbiter": 0}
+        """Forged or replayed messages refused, per node (the others' as their last answer said)."""
         self.planner_lost = False
         """True after a plan request went unanswered, until the planner answers again."""
         self._episode: int | None = None
@@ -237,7 +243,7 @@ class ArbiterNode(Node):
                 episodes.append(record)
                 if not record.complete:
                     await self._wait_for_graph(cfg.startup_timeout, f"after episode {episode} was cut short")
-            run = ArbiterRun(episodes, list(self.arbiter.decisions), self.ignored_messages)
+            run = ArbiterRun(episodes, list(self.arbiter.decisions), self.ignored_messages, dict(self.refused))
             if cfg.summary_path:
                 write_json(cfg.summary_path, run.to_dict())
             self.finished.set_result(run)
@@ -302,15 +308,15 @@ class ArbiterNode(Node):
 
     async def _reset_world(self, request: ResetWorld) -> WorldSnapshot:
         reset = ResetSim.Request(
-            token=self.config.run_token,
             episode=request.episode,
             task=request.task or 0,
             random_task=request.task is None,
             seed=request.seed,
         )
-        response = await self._call(self._reset, reset, self.config.timeout)
+        response = await self._call(self._reset, self.auth.sign(reset), self.config.timeout)
         if response is None:
             raise _LostError(f"the simulator did not answer the reset within {self.config.timeout:g} s")
+        self._check_answer(response, reset, "simulator's reset")
         if not response.success:
             raise ArbiterError(f"the simulator refused the reset of episode {request.episode}: {response.message}")
         self._record(topics.STATE, response.state)
@@ -319,15 +325,12 @@ class ArbiterNode(Node):
 
     async def _execute(self, request: ExecuteActions) -> Execution:
         dim = self.env.action_dim
-        step = StepSim.Request(
-            token=self.config.run_token,
-            actions=messages.flatten_actions(request.actions, dim),
-            action_dim=dim,
-            observe=True,
-        )
-        response = await self._call(self._step, step, self.config.timeout)
+        step = StepSim.Request(actions=messages.flatten_actions(request.actions, dim), action_dim=dim, observe=True)
+        response = await self._call(self._step, self.auth.sign(step), self.config.timeout)
         if response is None:
             raise _LostError(f"the simulator did not answer a step within {self.config.timeout:g} s")
+        self._check_answer(response, step, "simulator's step")
+        self.refused["sim"] = int(response.refused)
         if not response.success:
             raise _LostError(f"the simulator refused the step ({response.message})")
         snapshots = []
@@ -350,6 +353,7 @@ class ArbiterNode(Node):
                 f"planner unavailable: no {topics.PLAN.name} server", time.perf_counter() - t0
             )
         request = messages.fill(Plan.Request(), messages.plan_request(cfg.env, self._world.state, horizon))
+        self.auth.sign(request)
         self._record(topics.PLAN_REQUEST, request)
         timeout = cfg.lost_planner_timeout if self.planner_lost else cfg.plan_timeout
         response = await self._call(self._planner, request, timeout)
@@ -357,6 +361,11 @@ class ArbiterNode(Node):
         if response is None:
             self._planner_gone(f"no answer within {timeout:g} s")
             return PlanOutcome.unanswered(f"planner timed out after {timeout:g} s", waited)
+        reason = self.auth.check(response, None, answers=request.sequence)
+        if reason:
+            self._refuse(reason, "plan answer")
+            return PlanOutcome.unanswered(f"a {reason} plan answer was refused", waited)
+        self.refused["planner"] = int(response.refused)
         if self.planner_lost:
             self.planner_lost = False
             self.get_logger().info("the planner answers again: plan options are planned again")
@@ -377,6 +386,18 @@ class ArbiterNode(Node):
             message=str(response.message),
             round_trip_s=waited,
         )
+
+    def _check_answer(self, response: Any, request: Any, what: str) -> None:
+        """Raise _LostError for an answer that is not the authentic one to ``request`` (it counts as none)."""
+        reason = self.auth.check(response, None, answers=request.sequence)
+        if reason:
+            self._refuse(reason, what)
+            raise _LostError(f"a {reason} answer stood in for the {what} (refused)")
+
+    def _refuse(self, reason: str, what: str) -> None:
+        self.refused["arbiter"] = self.auth.refused_total
+        if self.auth.refused_total == 1:
+            self.get_logger().warning(f"refusing a {reason} {what} (further refusals are only counted)")
 
     def _planner_gone(self, why: str) -> None:
         if not self.planner_lost:
@@ -484,6 +505,10 @@ class ArbiterNode(Node):
             self.get_logger().warning(f"ignoring {what} (further ignored messages are only counted)")
 
     def _on_reactive(self, msg: ReactiveAction) -> None:
+        reason = self.auth.check(msg, "reactive")
+        if reason:
+            self._refuse(reason, f"{topics.REACTIVE_ACTION.name} message")
+            return
         try:
             episode, step = int(msg.episode), int(msg.step)
             if episode != self._episode:
@@ -499,6 +524,7 @@ class ArbiterNode(Node):
             self._ignore(f"a second {topics.REACTIVE_ACTION.name} for episode {episode} step {step}")
             return
         self._reactive[step] = ReactiveOutput(action, uncertainty)
+        self.refused["reactive"] = int(msg.refused)
         if self.recorder is not None:
             self.recorder.write(topics.REACTIVE_ACTION.name, serialize_message(msg))
         waiter = self._waiters.get(step)

@@ -12,6 +12,8 @@ Every request is answered and the node keeps serving. ``success=false`` with a m
 state of the wrong length, a NaN or out-of-range entry, an invalid state, another env, a horizon
 of 0 or above ``max_horizon``; also (with ``status`` "failed") for a search that found no action.
 ``planning_time`` is the server's steady-clock time for decoding the state and searching.
+Requests and answers are authenticated (:mod:`wtp_sim.auth`): a forged or replayed request is
+refused (``success=false``, "refused: ..."), and every answer carries the count of refused ones.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 from wtp_msgs.srv import Plan as PlanSrv
 from wtp_planner import PlannerConfig, PlannerInputError, plan_from
 from wtp_planner.node_config import PlannerNodeConfig
-from wtp_sim import make_env, messages, options, topics
+from wtp_sim import auth, make_env, messages, options, topics
 from wtp_sim.records import PlanOutcome
 from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
@@ -40,6 +42,7 @@ class PlannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_planner", **kwargs)
         cfg = options.declare_parameters(self, PlannerNodeConfig, ParameterDescriptor)
+        self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env)
         self.max_horizon = cfg.max_horizon or self.env.max_steps
         self.planner = PlannerConfig(max_expansions=cfg.max_expansions)
@@ -47,6 +50,13 @@ class PlannerNode(Node):
         self.get_logger().info(f"planning for {cfg.env} (horizon 1..{self.max_horizon})")
 
     def _plan(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
+        """Answer a plan request (authenticated: a forged or replayed one is refused, and counted)."""
+        reason = self.auth.check(request, "plan")
+        response = self._refuse(response, f"refused: a {reason} request") if reason else self._search(request, response)
+        response.refused = self.auth.refused_total
+        return self.auth.sign(response, sequence=request.sequence)
+
+    def _search(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
         dim = self.env.action_dim
         if request.env and request.env != self.env.name:
             return self._refuse(response, f"this planner serves env {self.env.name!r}, not {request.env!r}")

@@ -9,7 +9,9 @@ It renders nothing and rebuilds nothing: what the sim observed is what the polic
 
 Parameters: :class:`wtp_reactive.node_config.ReactiveNodeConfig` (``env``, ``ensemble``,
 ``torch_threads``). An observation that does not fit the ensemble, or a message that cannot be
-decoded, is counted, logged once, and ignored; the node keeps serving.
+decoded, is counted, logged once, and ignored; the node keeps serving. In an authenticated graph
+(:mod:`wtp_sim.auth`) a forged or replayed Observation, and an image whose digest is not the one
+its Observation lists, are refused; each ReactiveAction is signed and carries the refused count.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_reactive import ModelFileError, load_ensemble
 from wtp_reactive.assembly import AssembledObservation, ObservationAssembler
 from wtp_reactive.node_config import ReactiveNodeConfig
-from wtp_sim import env_class, messages, options, topics
+from wtp_sim import auth, env_class, messages, options, topics
 from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
 
@@ -50,6 +52,7 @@ class ReactiveNode(Node):
         if not cfg.ensemble:
             raise ValueError("parameter ensemble (the path of a reactive ensemble .pt file) is required")
         torch.set_num_threads(cfg.torch_threads)
+        self.auth = auth.node_authenticator(self.get_logger())
         cameras = env_class(cfg.env).camera_names
         self.ensemble, _ = load_ensemble(cfg.ensemble)
         images = [name for name, _ in self.ensemble.spec.image_inputs]
@@ -79,11 +82,30 @@ class ReactiveNode(Node):
         if self.ignored == 1:
             self.get_logger().warning(f"ignoring {what} (further ignored messages are only counted)")
 
+    @property
+    def refused(self) -> int:
+        """Messages refused as not the simulator's: forged or replayed observations, and their images."""
+        return self.auth.refused_total + self.assembler.refused
+
     def _on_observation(self, msg: Observation) -> None:
+        reason = self.auth.check(msg, "observation")
+        if reason:
+            self._ignore(f"a {reason} {topics.OBSERVATION.name} message")
+            return
         vector = np.asarray(msg.vector, dtype=np.float32)
-        done = self.assembler.add_observation(
-            messages.stamp_ns(msg.header), int(msg.episode), int(msg.step), tuple(msg.cameras), vector
-        )
+        digests = bytes(msg.image_digests) if self.auth.enabled else None
+        try:
+            done = self.assembler.add_observation(
+                messages.stamp_ns(msg.header),
+                int(msg.episode),
+                int(msg.step),
+                tuple(msg.cameras),
+                vector,
+                None if digests is None else tuple(digests[i : i + 32] for i in range(0, len(digests), 32)),
+            )
+        except ValueError as exc:
+            self._ignore(f"a {topics.OBSERVATION.name} message: {exc}")
+            return
         if done is not None:
             self._act(done)
 
@@ -99,7 +121,8 @@ class ReactiveNode(Node):
         except ValueError as exc:
             self._ignore(f"an image on camera {camera}: {exc}")
             return
-        done = self.assembler.add_image(messages.stamp_ns(msg.header), camera, image)
+        digest = self.auth.digest(msg) if self.auth.enabled else b""
+        done = self.assembler.add_image(messages.stamp_ns(msg.header), camera, image, digest)
         if done is not None:
             self._act(done)
 
@@ -110,7 +133,8 @@ class ReactiveNode(Node):
             self._ignore(f"the observation of episode {observation.episode} step {observation.step}: {exc}")
             return
         fields = messages.reactive_action(output, observation.episode, observation.step, observation.stamp_ns)
-        self.publisher.publish(messages.fill(ReactiveAction(), fields))
+        fields["refused"] = self.refused
+        self.publisher.publish(self.auth.sign(messages.fill(ReactiveAction(), fields)))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -9,7 +9,9 @@ rclpy and rosbags messages decode the same way.
 Conventions: a record field ``x_s`` (seconds) is the message's ``builtin_interfaces/Duration x``;
 stamps are integer nanoseconds; actions travel flattened (``float64[]``) with their
 ``action_dim`` (1 for a discrete action); images are ``sensor_msgs/Image`` with 8 bits per
-channel (observation images hold multiples of 1/255, so the round trip is exact).
+channel (observation images hold multiples of 1/255, so the round trip is exact). Messages that
+can change an episode carry ``sequence`` and ``mac`` (:data:`UNSIGNED`, until
+:meth:`wtp_sim.auth.Authenticator.sign` sets them).
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ import numpy as np
 from wtp_sim.records import Action, DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 
 Fields = dict[str, Any]
+
+UNSIGNED: Fields = {"sequence": 0, "mac": bytes(32)}
+"""The authentication fields of a message before it is signed (and of one the gym bridge records)."""
 
 # -- building blocks -----------------------------------------------------------------------------
 
@@ -94,6 +99,13 @@ def fill(message: Any, fields: Fields) -> Any:
             fill(getattr(message, name), value)
         elif isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype in _ARRAY_TYPECODES:
             setattr(message, name, array.array(_ARRAY_TYPECODES[value.dtype], np.ascontiguousarray(value).tobytes()))
+        elif isinstance(value, (bytes, bytearray)):  # a uint8[N] field is a numpy array, a uint8[] one an array
+            current = getattr(message, name)
+            if isinstance(current, np.ndarray):
+                value = np.frombuffer(value, dtype=current.dtype).copy()
+            elif isinstance(current, array.array):
+                value = array.array(current.typecode, value)
+            setattr(message, name, value)
         else:
             setattr(message, name, value)
     return message
@@ -183,8 +195,16 @@ def snapshot(message: Any) -> WorldSnapshot:
     )
 
 
-def observation(episode: int, step: int, cameras: Sequence[str], vector: np.ndarray | None, stamp: int) -> Fields:
-    """``wtp_msgs/Observation`` fields (the images go on their camera topics with the same stamp)."""
+def observation(
+    episode: int,
+    step: int,
+    cameras: Sequence[str],
+    vector: np.ndarray | None,
+    stamp: int,
+    image_digests: bytes = b"",
+) -> Fields:
+    """``wtp_msgs/Observation`` fields (the images go on their camera topics with the same stamp;
+    ``image_digests``: their SHA-256, 32 bytes per camera, when the graph is authenticated)."""
     flat = np.zeros(0, np.float32) if vector is None else np.asarray(vector, np.float32).reshape(-1)
     return {
         "header": header(stamp),
@@ -192,6 +212,8 @@ def observation(episode: int, step: int, cameras: Sequence[str], vector: np.ndar
         "step": step,
         "cameras": list(cameras),
         "vector": flat,
+        "image_digests": bytes(image_digests),
+        **UNSIGNED,
     }
 
 
@@ -203,6 +225,8 @@ def reactive_action(output: ReactiveOutput, episode: int, step: int, stamp: int)
         "step": step,
         "action": flatten_actions([output.action], action_dim(output.action)),
         "uncertainty": float(output.uncertainty),
+        "refused": 0,
+        **UNSIGNED,
     }
 
 
@@ -253,7 +277,7 @@ def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
 
 def plan_request(env: str, state: Sequence[float], horizon: int) -> Fields:
     """``wtp_msgs/srv/Plan_Request`` fields."""
-    return {"env": env, "state": [float(v) for v in state], "horizon": int(horizon)}
+    return {"env": env, "state": [float(v) for v in state], "horizon": int(horizon), **UNSIGNED}
 
 
 def plan_response(outcome: PlanOutcome, dim: int) -> Fields:
@@ -272,4 +296,6 @@ def plan_response(outcome: PlanOutcome, dim: int) -> Fields:
         "nodes_expanded": outcome.nodes_expanded,
         "reaches_goal": bool(outcome.reaches_goal),
         "planning_time": duration(outcome.planning_time_s if outcome.searched else 0.0),
+        "refused": 0,
+        **UNSIGNED,
     }

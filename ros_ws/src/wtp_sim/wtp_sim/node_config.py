@@ -19,5 +19,3 @@ class SimNodeConfig:
     """Action noise epsilon in [0, 1]."""
     seed: int = 0
     """Seeds the node's generator once at start-up; a reset with a negative seed continues it."""
-    run_token: str = ""
-    """When set, reset and step requests must carry this token (the run that owns the simulator)."""

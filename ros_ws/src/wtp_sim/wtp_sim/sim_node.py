@@ -4,17 +4,19 @@ There is no free-running clock: the world moves only when ``/wtp/sim/step`` is c
 episode is a deterministic function of its task, seed and actions.
 
 Parameters: :class:`wtp_sim.node_config.SimNodeConfig` (``env``, ``id_fraction``, ``noise``,
-``seed``, ``run_token``).
+``seed``); the run's key from the file named by ``WTP_GRAPH_KEY_FILE`` (:mod:`wtp_sim.auth`).
 
 Services:
     ``/wtp/sim/reset`` (wtp_msgs/srv/ResetSim): new episode (task or a random task, seed); the
     observation of the start state is published.
     ``/wtp/sim/step`` (wtp_msgs/srv/StepSim): execute a sequence of actions (one for a reactive
     step, a whole plan for a plan option), stopping when the episode ends; with ``observe`` the
-    observation of the state reached is published (a decision state). A refused request (no
-    episode yet, the episode is over, a wrong token, an action that is NaN, infinite, of the wrong
-    dimension or outside the action space) answers ``success=false`` with a message naming the
-    valid range and executes nothing: every action is checked before the first one runs.
+    observation of the state reached is published (a decision state). A refused request (forged
+    or replayed, no episode yet, the episode is over, an action that is NaN, infinite, of the
+    wrong dimension or outside the action space) answers ``success=false`` with a message naming
+    the valid range and executes nothing: every action is checked before the first one runs.
+    Requests and answers are authenticated (:mod:`wtp_sim.auth`); the step answer carries the
+    count of refused requests.
 
 Topics (names and QoS: :mod:`wtp_sim.topics`):
     ``/wtp/sim/state`` (WorldState): after every reset and every executed action. While nobody
@@ -42,7 +44,7 @@ from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, WorldState
 from wtp_msgs.srv import ResetSim, StepSim
-from wtp_sim import EnvConfig, make_env, messages, options, topics
+from wtp_sim import EnvConfig, auth, make_env, messages, options, topics
 from wtp_sim.node_config import SimNodeConfig
 from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
@@ -54,6 +56,7 @@ class SimNode(Node):
         super().__init__("wtp_sim", **kwargs)
         self.config = options.declare_parameters(self, SimNodeConfig, ParameterDescriptor)
         cfg = self.config
+        self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise))
         self.env.begin(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
         self.episode: int | None = None  # None until the first reset: steps are refused
@@ -82,16 +85,27 @@ class SimNode(Node):
         self.create_service(StepSim, topics.STEP.name, self._step)
         self.get_logger().info(
             f"serving {cfg.env} (noise {cfg.noise}, cameras {list(self.camera_pubs) or 'none'}"
-            f"{', token required' if cfg.run_token else ''})"
+            f"{', authenticated' if self.auth.enabled else ''})"
         )
 
-    def _refused_token(self, token: str) -> str:
-        if self.config.run_token and token != self.config.run_token:
-            return "refused: this simulator belongs to another run (wrong or missing token)"
-        return ""
+    def _refused(self, request: ResetSim.Request | StepSim.Request) -> str:
+        reason = self.auth.check(request, "requests")  # resets and steps: one sender, one sequence
+        return f"refused: a {reason} request (not from this run's arbiter)" if reason else ""
+
+    def _answer(self, request, response):
+        response.sequence = request.sequence
+        return self.auth.sign(response, sequence=request.sequence)
 
     def _reset(self, request: ResetSim.Request, response: ResetSim.Response) -> ResetSim.Response:
-        response.message = self._refused_token(request.token)
+        return self._answer(request, self._do_reset(request, response))
+
+    def _step(self, request: StepSim.Request, response: StepSim.Response) -> StepSim.Response:
+        response = self._do_step(request, response)
+        response.refused = self.auth.refused_total
+        return self._answer(request, response)
+
+    def _do_reset(self, request: ResetSim.Request, response: ResetSim.Response) -> ResetSim.Response:
+        response.message = self._refused(request)
         if response.message:
             return response
         options_ = None if request.random_task else {"task": int(request.task)}
@@ -106,8 +120,8 @@ class SimNode(Node):
         response.success = True
         return response
 
-    def _step(self, request: StepSim.Request, response: StepSim.Response) -> StepSim.Response:
-        response.message = self._refused_token(request.token)
+    def _do_step(self, request: StepSim.Request, response: StepSim.Response) -> StepSim.Response:
+        response.message = self._refused(request)
         if response.message:
             return response
         if self.episode is None or self.last_state is None:
@@ -160,10 +174,12 @@ class SimNode(Node):
         parts = self.env.observation_parts(self.env.observation())
         stamp = messages.stamp_ns(self.last_state.header)
         cameras = [name for name in self.env.camera_names if name in parts]
-        fields = messages.observation(self.episode, self.env.steps, cameras, parts.get("vector"), stamp)
-        for name in cameras:
-            self.camera_pubs[name].publish(messages.fill(Image(), messages.image(parts[name], stamp, name)))
-        self.observation_pub.publish(messages.fill(Observation(), fields))
+        images = [messages.fill(Image(), messages.image(parts[name], stamp, name)) for name in cameras]
+        digests = b"".join(self.auth.digest(image) for image in images) if self.auth.enabled else b""
+        fields = messages.observation(self.episode, self.env.steps, cameras, parts.get("vector"), stamp, digests)
+        for name, image in zip(cameras, images, strict=True):
+            self.camera_pubs[name].publish(image)
+        self.observation_pub.publish(self.auth.sign(messages.fill(Observation(), fields)))
 
 
 def main(args: list[str] | None = None) -> int:
@@ -175,7 +191,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         try:
             node = SimNode()
-        except ValueError as exc:
+        except ValueError as exc:  # a bad parameter or key file
             logger.fatal(str(exc))
             return 2
         executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()

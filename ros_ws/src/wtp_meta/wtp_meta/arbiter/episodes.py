@@ -197,11 +197,15 @@ class ArbiterRun:
     decisions: list[DecisionRecord]
     ignored_messages: int = 0
     """Incoming messages the arbiter refused as invalid or foreign (the ROS arbiter counts them)."""
+    refused: dict[str, int] = field(default_factory=dict)
+    """Messages refused as forged or replayed, per node (``sim``, ``planner``, ``reactive``, ``arbiter``),
+    as each last reported it (:mod:`wtp_sim.auth`)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: the episode records and, per decision, what the benchmark and replay need."""
         return {
             "ignored_messages": self.ignored_messages,
+            "refused": dict(self.refused),
             "episodes": [e.to_dict() for e in self.episodes],
             "decisions": [
                 {

@@ -51,8 +51,6 @@ class ArbiterNodeConfig:
     """Write the episode records (and, with keep_decisions, every decision) there as JSON at the end; empty: off."""
     keep_decisions: bool = False
     """Keep every decision record of the run (tests, benchmarks); off for long runs, whose memory must stay flat."""
-    run_token: str = ""
-    """Token of this run, sent with every simulator request (the sim node's run_token)."""
     torch_threads: int = 1
     """Torch threads of this process: the meta-policy's one small forward pass per decision is fastest
     single-threaded, and idle intra-op threads spin on the cores the other nodes need."""

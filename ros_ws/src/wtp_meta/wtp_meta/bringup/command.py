@@ -17,10 +17,14 @@ set of trained artefacts, runs the episodes, prints a summary table and exits (a
   (:mod:`wtp_meta.bringup.processes`: respawn, death with the supervisor, one stop per child);
   ``--mode composed`` runs all four in this process on one executor.
 * The graph stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in domain
-  ``--domain-id``; the default, ``1 + pid % 100``, keeps concurrent runs apart. The simulator
-  accepts requests only with this run's token (a fresh random one per run).
+  ``--domain-id``; the default, ``1 + pid % 100``, keeps concurrent runs apart.
+* Every episode-changing message and request is authenticated with a fresh key per run
+  (:mod:`wtp_sim.auth`): bringup writes it to a file only this user can read, in a private
+  temporary folder removed at the end, and names the file in ``WTP_GRAPH_KEY_FILE`` for the
+  nodes (never in a parameter or a command line). The summary counts what the nodes refused.
 
-Exit status: 0 all episodes ran, 1 the graph failed, 2 bad input, 130 interrupted.
+Exit status: 0 all episodes ran, 1 the graph failed, 2 bad input, 130 interrupted (SIGINT), 143
+terminated (SIGTERM; both stop every node cleanly, keep the finished episodes' bags and remove the key).
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import dataclasses
 import logging
 import math
 import os
-import secrets
+import shutil
 import signal
 import sys
 import tempfile
@@ -46,7 +50,7 @@ from wtp_meta.bringup.processes import GraphError, run_processes
 from wtp_meta.mdp import MetaConfig, MetaConfigError
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_reactive.node_config import ReactiveNodeConfig
-from wtp_sim import EnvConfig, check_env_name, env_names, options
+from wtp_sim import EnvConfig, auth, check_env_name, env_names, options
 from wtp_sim.node_config import SimNodeConfig
 from wtp_sim.records import OPTIONS
 
@@ -115,13 +119,11 @@ ARBITER_OPTIONS = ("plan_timeout", "lost_planner_timeout", "timeout", "startup_t
 
 
 def node_parameters(
-    bring: BringupConfig, artefacts: Artefacts, meta: MetaConfig, arbiter: dict[str, Any], token: str
+    bring: BringupConfig, artefacts: Artefacts, meta: MetaConfig, arbiter: dict[str, Any]
 ) -> dict[str, dict[str, Any]]:
-    """Role -> parameters of every node of the graph (from the node config dataclasses)."""
+    """Role -> parameters of every node of the graph (from the node config dataclasses; no key material)."""
     world = artefacts.env_config
-    sim = SimNodeConfig(
-        env=bring.env, noise=world.noise, id_fraction=world.id_fraction, seed=bring.seed, run_token=token
-    )
+    sim = SimNodeConfig(env=bring.env, noise=world.noise, id_fraction=world.id_fraction, seed=bring.seed)
     planner = PlannerNodeConfig(env=bring.env)
     reactive = ReactiveNodeConfig(env=bring.env, ensemble=str(artefacts.ensemble))
     arbiter_cfg = ArbiterNodeConfig(
@@ -138,7 +140,6 @@ def node_parameters(
         task=-1 if bring.task is None else bring.task,
         seed=bring.seed,
         record_dir=str(bring.record_dir or ""),
-        run_token=token,
         **arbiter,
     )
 
@@ -161,12 +162,18 @@ def graph_environment(domain_id: int) -> dict[str, str]:
     return values
 
 
-def run_composed_here(parameters: dict[str, dict], timeout_s: float | None = None) -> list[dict[str, Any]]:
-    """All nodes in this process on one executor; returns the episode records."""
+def run_composed_here(parameters: dict[str, dict], timeout_s: float | None = None) -> dict[str, Any]:
+    """All nodes in this process on one executor; returns the arbiter's run (``ArbiterRun.to_dict()``)."""
     from wtp_meta.bringup.composed_node import run_composed
 
-    run = run_composed(parameters, timeout_s=timeout_s)
-    return [e.to_dict() for e in run.episodes]
+    return run_composed(parameters, timeout_s=timeout_s).to_dict()
+
+
+def refused_line(run: dict[str, Any]) -> str:
+    """One line: what the nodes refused as forged or replayed, and what the arbiter ignored as invalid."""
+    refused = run.get("refused", {})
+    counts = ", ".join(f"{node} {refused.get(node, 0)}" for node in ("sim", "planner", "reactive", "arbiter"))
+    return f"refused as forged or replayed: {counts}; ignored as invalid or foreign: {run.get('ignored_messages', 0)}"
 
 
 def episode_status(episode: dict[str, Any]) -> str:
@@ -242,12 +249,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, stopped like Ctrl-C (Python's default for SIGTERM would end bringup without cleanup)."""
+
+
+def _terminate(_signum: int, _frame: Any) -> None:
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     # Ctrl-C must reach bringup whatever it inherited: a parent that ignores SIGINT (a background
     # job of a script, or a process whose rclpy left SIGINT ignored) would otherwise pass SIG_IGN
     # on through exec, and Python then installs no KeyboardInterrupt handler.
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _terminate)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
     try:
@@ -261,30 +277,37 @@ def main(argv: list[str] | None = None) -> int:
         log.info("artefacts: %s", artefacts.source)
         meta = _graph_meta_config(artefacts, meta)
         check_models(bring.env, artefacts, meta)
-        token = secrets.token_hex(8)
-        parameters = node_parameters(bring, artefacts, meta, arbiter, token)
+        parameters = node_parameters(bring, artefacts, meta, arbiter)
     except (ArtefactsError, MetaConfigError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     domain_id = bring.domain_id if bring.domain_id is not None else 1 + os.getpid() % 100
     os.environ.update(graph_environment(domain_id))
     log.info("%s: %d episode(s), %s mode, ROS_DOMAIN_ID=%d", bring.env, bring.episodes, bring.mode, domain_id)
+    key_folder = tempfile.mkdtemp(prefix="wtp_graph_key_")  # mode 0700: this user's only
+    os.environ[auth.KEY_FILE_ENV] = str(auth.create_key_file(key_folder))
     t0 = time.perf_counter()
     try:
         if bring.mode == "processes":
-            episodes = run_processes(
+            run = run_processes(
                 parameters, bring.run_timeout, bring.log_level, bring.respawn_burst, bring.respawn_window
             )
         else:
-            episodes = run_composed_here(parameters, bring.run_timeout)
-    except KeyboardInterrupt:
-        print("interrupted: the graph is stopped; the bags of finished episodes are kept", file=sys.stderr)
-        return 130
+            run = run_composed_here(parameters, bring.run_timeout)
+    except KeyboardInterrupt as stop:
+        how, status = ("terminated", 143) if isinstance(stop, _Terminated) else ("interrupted", 130)
+        print(f"{how}: the graph is stopped; the bags of finished episodes are kept", file=sys.stderr)
+        return status
     except (GraphError, Exception) as exc:  # the graph failed: say why in one line (details are in the node logs)
         print(f"error: the graph failed: {exc}", file=sys.stderr)
         return 1
+    finally:
+        os.environ.pop(auth.KEY_FILE_ENV, None)
+        shutil.rmtree(key_folder, ignore_errors=True)
     wall = time.perf_counter() - t0
+    episodes = run["episodes"]
     print(summary_table(episodes))
+    print(refused_line(run))
     per_minute = 60.0 * len(episodes) / wall if wall > 0 else math.inf
     print(f"{len(episodes)} episode(s) in {wall:.1f} s ({per_minute:.1f} per minute), {bring.mode} mode")
     return 0

@@ -162,8 +162,9 @@ def run_processes(
     log_level: str = "info",
     respawn_burst: int = 3,
     respawn_window: float = 60.0,
-) -> list[dict[str, Any]]:
-    """Each node in its own child process (module docstring); returns the episode records of the arbiter."""
+) -> dict[str, Any]:
+    """Each node in its own child process (module docstring); returns the arbiter's run
+    (``ArbiterRun.to_dict()``: the episode records, the refused and ignored message counts)."""
     supervisor = Supervisor(parameters, log_level, respawn_burst, respawn_window)
     read_end, write_end = os.pipe()
     try:
@@ -191,7 +192,7 @@ def run_processes(
         data = b"".join(chunks)
         if arbiter.returncode != 0 or not data:
             raise GraphError(f"arbiter_node exited with status {arbiter.returncode}")
-        return json.loads(data)["episodes"]
+        return json.loads(data)
     finally:
         supervisor.stop()
         for fd in (read_end, write_end):
