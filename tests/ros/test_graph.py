@@ -389,3 +389,32 @@ def test_without_a_key_a_nan_reactive_message_and_a_foreign_episode_are_ignored(
     assert episode.complete and episode.episode_return == offline.episode_return
     assert [a for d in run.decisions for a in d.actions] == actions
     assert run.ignored_messages >= 2 and not any(run.refused.values())
+
+
+def test_the_arbiter_reports_its_run_on_diagnostics(artefacts, ros_context):
+    """A run of a few seconds: the arbiter's DiagnosticArray counts its episodes and fallbacks."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from wtp_sim.ros_runtime import DIAGNOSTICS_TOPIC
+
+    files = artefacts("maze")
+    seen: list[dict[str, str]] = []
+
+    class Watcher(Node):
+        def __init__(self) -> None:
+            super().__init__("test_diagnostics", context=ros_context)
+            self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on, 10)
+
+        def _on(self, array: DiagnosticArray) -> None:
+            seen.extend({kv.key: kv.value for kv in s.values} for s in array.status if s.name == "wtp/wtp_arbiter")
+
+    watcher = Watcher()
+    params = graph_parameters("maze", files, -1, 0, episodes=150)
+    try:
+        run, _ = run_graph(ros_context, params, extra_nodes=[watcher])
+    finally:
+        watcher.destroy_node()
+    assert seen, "no arbiter status on /diagnostics during the run"
+    last = seen[-1]
+    assert last["of"] == "150" and 0 < int(last["episodes finished"]) <= len(run.episodes)
+    assert last["planner lost"] == "False" and last["refused by sim"] == "0"

@@ -392,3 +392,65 @@ def test_reactive_node_acts_only_on_signed_observations_with_their_own_images(
         graph_key.check(action, "reactive") == "" and action.refused == 2
     )  # the stranger's Observation, the forged image
     assert node.refused == 3  # and the replay, after the action went out
+
+
+def test_parameters_are_read_only_and_a_set_is_refused_with_the_reason(graph, ros_context):
+    """Nodes read their parameters once, so setting one later (what ``ros2 param set`` does, through
+    the parameter service) is refused, naming the parameter."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+
+    executor, client_node, add = graph
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "noise": 0.1})))
+    setter = client_node.create_client(SetParameters, "/wtp_sim/set_parameters")
+    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=5.0)  # also out of [0, 1]
+    answer = call(executor, setter, SetParameters.Request(parameters=[ParameterMsg(name="noise", value=value)]))
+    (result,) = answer.results
+    assert not result.successful and "read-only" in result.reason and "noise" in result.reason
+    describe = client_node.create_client(DescribeParameters, "/wtp_sim/describe_parameters")
+    (noise,) = call(executor, describe, DescribeParameters.Request(names=["noise"])).descriptors
+    assert noise.read_only and "[0, 1]" in noise.description
+
+
+def test_every_serving_node_publishes_its_status_on_diagnostics(graph, ros_context, artefacts):
+    """sim, planner and reactive each publish a DiagnosticArray at 1 Hz with the numbers an operator
+    watches: requests, plan latency percentiles, refusals."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from wtp_sim.ros_runtime import DIAGNOSTICS_PERIOD_S, DIAGNOSTICS_TOPIC
+
+    executor, client_node, add = graph
+    add(SimNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
+    add(PlannerNode(context=ros_context, parameter_overrides=parameters_from({"env": "maze"})))
+    files = artefacts("maze")
+    add(
+        ReactiveNode(
+            context=ros_context, parameter_overrides=parameters_from({"env": "maze", "ensemble": str(files.ensemble)})
+        )
+    )
+    statuses: dict[str, dict[str, str]] = {}
+
+    def on_diagnostics(array: DiagnosticArray) -> None:
+        for status in array.status:
+            statuses[status.name] = {kv.key: kv.value for kv in status.values}
+
+    client_node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
+    reset = client_node.create_client(ResetSim, topics.RESET.name)
+    planner = client_node.create_client(Plan, topics.PLAN.name)
+    started = call(executor, reset, ResetSim.Request(episode=0, task=1, seed=0))
+    request = messages.fill(Plan.Request(), messages.plan_request("maze", list(started.state.state), 4))
+    for _ in range(3):
+        assert call(executor, planner, request).success
+    assert not call(executor, planner, messages.fill(Plan.Request(), messages.plan_request("maze", [1.0], 4))).success
+    wanted = {"wtp/wtp_sim", "wtp/wtp_planner", "wtp/wtp_reactive"}
+    assert spin_until(
+        executor,
+        lambda: wanted <= set(statuses) and statuses["wtp/wtp_planner"].get("plans") == "3",
+        timeout_s=3 * DIAGNOSTICS_PERIOD_S + 2,
+    ), statuses
+    assert statuses["wtp/wtp_sim"]["requests accepted"] == "1" and statuses["wtp/wtp_sim"]["episode"] == "0"
+    planner_status = statuses["wtp/wtp_planner"]
+    assert float(planner_status["plan latency p95 ms"]) >= float(planner_status["plan latency p50 ms"]) > 0
+    assert planner_status["bad requests refused"] == "1" and planner_status["refused as forged or replayed"] == "none"
+    assert statuses["wtp/wtp_reactive"]["actions published"] == "1"  # the reset's observation

@@ -39,16 +39,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import rclpy
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from sensor_msgs.msg import Image
 
@@ -71,7 +67,7 @@ from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import auth, make_env, messages, options, topics
 from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
-from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
+from wtp_sim.ros_runtime import publish_diagnostics, run_node
 
 WATCHDOG_PERIOD_S = 0.01
 """Period of the timer that cancels awaited futures past their deadline (the timeouts' resolution)."""
@@ -194,11 +190,26 @@ class ArbiterNode(Node):
         self._started = False
         self._awaiting: Future | None = None  # the future the coroutine is suspended on (None: not started, or running)
         self._start_timer = self.create_timer(0.0, self._start)
+        self.episodes_done = 0
+        self.fallbacks = 0
+        publish_diagnostics(self, self._status)
         meta = self.arbiter.config
         self.get_logger().info(
             f"{cfg.env}: {cfg.episodes} episode(s), planning cost {meta.planning_cost}, horizons {meta.horizons}"
             + (f", recording to {cfg.record_dir}" if cfg.record_dir else "")
         )
+
+    def _status(self) -> tuple[int, str, dict]:
+        values = {
+            "episodes finished": self.episodes_done,
+            "of": self.config.episodes,
+            "fallbacks": self.fallbacks,
+            "planner lost": self.planner_lost,
+            "messages ignored as invalid or foreign": self.ignored_messages,
+            **{f"refused by {node}": count for node, count in self.refused.items()},
+        }
+        level = 1 if self.planner_lost or any(self.refused.values()) else 0
+        return level, "planner lost: falling back" if self.planner_lost else "running", values
 
     # -- the run -------------------------------------------------------------------------------
 
@@ -241,6 +252,8 @@ class ArbiterNode(Node):
             for episode in range(cfg.episodes):
                 record = await self._run_episode(episode)
                 episodes.append(record)
+                self.episodes_done += 1
+                self.fallbacks += record.fallbacks
                 if not record.complete:
                     await self._wait_for_graph(cfg.startup_timeout, f"after episode {episode} was cut short")
             run = ArbiterRun(episodes, list(self.arbiter.decisions), self.ignored_messages, dict(self.refused))
@@ -609,36 +622,7 @@ def parameters_from(values: dict[str, Any]) -> list[Parameter]:
 def main(args: list[str] | None = None) -> int:
     """Run the episodes, then exit: 0 all finished, 1 the run stopped with an error, 2 a bad parameter
     or model file, 128 + n on signal n (130 for Ctrl-C; the open episode's bag is discarded)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals()
-    logger = rclpy.logging.get_logger("wtp_arbiter")
-    node = None
-    status = 0
-    try:
-        try:
-            node = ArbiterNode()
-        except (RuntimeError, ValueError) as exc:  # bad parameter or model file: one clear line
-            logger.fatal(str(exc))
-            return 2
-        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
-        executor.add_node(node)
-        finished = node.finished
-        spin_until_stopped(executor, stop, lambda: rclpy.ok() and not finished.done())
-        if node.finished.done() and node.finished.exception() is not None:
-            status = 1
-    except ExternalShutdownException:
-        pass
-    except Exception:
-        if not stop.requested:
-            raise  # a failure while stopping (a callback publishing into the closed context) is no error
-    finally:
-        if stop.requested:
-            logger.info(f"signal {stop.signal}: shut down")
-            status = stop.exit_status
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node("wtp_arbiter", ArbiterNode, (RuntimeError, ValueError), args, finished=lambda node: node.finished)
 
 
 if __name__ == "__main__":

@@ -20,20 +20,17 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 
 from wtp_msgs.srv import Plan as PlanSrv
 from wtp_planner import PlannerConfig, PlannerInputError, plan_from
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_sim import auth, make_env, messages, options, topics
 from wtp_sim.records import PlanOutcome
-from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
+from wtp_sim.ros_runtime import percentiles, publish_diagnostics, run_node
 
 
 class PlannerNode(Node):
@@ -47,6 +44,10 @@ class PlannerNode(Node):
         self.max_horizon = cfg.max_horizon or self.env.max_steps
         self.planner = PlannerConfig(max_expansions=cfg.max_expansions)
         self.create_service(PlanSrv, topics.PLAN.name, self._plan)
+        self.latencies_ms: deque[float] = deque(maxlen=1000)
+        """Server-side planning time of the last 1,000 searches (ms)."""
+        self.bad_requests = 0
+        publish_diagnostics(self, self._status)
         self.get_logger().info(f"planning for {cfg.env} (horizon 1..{self.max_horizon})")
 
     def _plan(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
@@ -55,6 +56,17 @@ class PlannerNode(Node):
         response = self._refuse(response, f"refused: a {reason} request") if reason else self._search(request, response)
         response.refused = self.auth.refused_total
         return self.auth.sign(response, sequence=request.sequence)
+
+    def _status(self) -> tuple[int, str, dict]:
+        p50, p95 = percentiles(self.latencies_ms, 50, 95)
+        values = {
+            "plans": len(self.latencies_ms),
+            "plan latency p50 ms": f"{p50:.3f}",
+            "plan latency p95 ms": f"{p95:.3f}",
+            "bad requests refused": self.bad_requests,
+            "refused as forged or replayed": self.auth.summary(),
+        }
+        return (1 if self.auth.refused_total else 0), f"planning for {self.env.name}", values
 
     def _search(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
         dim = self.env.action_dim
@@ -72,6 +84,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"planning failed on state {list(request.state)}: {exc!r}")
             return self._refuse(response, f"internal planner error: {type(exc).__name__}: {exc}")
         elapsed_s = max(time.perf_counter_ns() - t0, 1) * 1e-9
+        self.latencies_ms.append(1e3 * elapsed_s)
         outcome = PlanOutcome(
             actions=result.actions,
             planning_time_s=elapsed_s,
@@ -83,37 +96,14 @@ class PlannerNode(Node):
         return messages.fill(response, messages.plan_response(outcome, dim))
 
     def _refuse(self, response: PlanSrv.Response, message: str) -> PlanSrv.Response:
+        self.bad_requests += not message.startswith("refused: a ")  # forged/replayed ones are counted by auth
         outcome = PlanOutcome((), 0.0, searched=False, message=message)
         return messages.fill(response, messages.plan_response(outcome, self.env.action_dim))
 
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals()
-    logger = rclpy.logging.get_logger("wtp_planner")
-    node = None
-    try:
-        try:
-            node = PlannerNode()
-        except ValueError as exc:
-            logger.fatal(str(exc))
-            return 2
-        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_stopped(executor, stop, rclpy.ok)
-    except ExternalShutdownException:
-        pass
-    except Exception:
-        if not stop.requested:
-            raise  # a failure while stopping (a callback publishing into the closed context) is no error
-    finally:
-        if stop.requested:
-            logger.info(f"signal {stop.signal}: shut down")
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Spin the node until SIGINT or SIGTERM (``wtp_sim.ros_runtime.run_node``: 2 for a bad parameter)."""
+    return run_node("wtp_planner", PlannerNode, (ValueError,), args)
 
 
 if __name__ == "__main__":

@@ -20,14 +20,10 @@ import sys
 from collections.abc import Callable
 
 import numpy as np
-import rclpy
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, ReactiveAction
@@ -35,7 +31,7 @@ from wtp_reactive import ModelFileError, load_ensemble
 from wtp_reactive.assembly import AssembledObservation, ObservationAssembler
 from wtp_reactive.node_config import ReactiveNodeConfig
 from wtp_sim import auth, env_class, messages, options, topics
-from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
+from wtp_sim.ros_runtime import publish_diagnostics, run_node
 
 
 class ReactiveNode(Node):
@@ -75,12 +71,23 @@ class ReactiveNode(Node):
             self.create_subscription(
                 Image, topic.name, self._image_callback(name), QoSProfile(**topic.qos.rclpy_kwargs())
             )
+        self.published = 0
+        publish_diagnostics(self, self._status)
         self.get_logger().info(f"reactive ensemble {cfg.ensemble} ({self.ensemble.spec.members} members) for {cfg.env}")
 
     def _ignore(self, what: str) -> None:
         self.ignored += 1
         if self.ignored == 1:
             self.get_logger().warning(f"ignoring {what} (further ignored messages are only counted)")
+
+    def _status(self) -> tuple[int, str, dict]:
+        values = {
+            "actions published": self.published,
+            "messages ignored as malformed": self.ignored,
+            "observations dropped incomplete": self.assembler.dropped,
+            "refused as forged or replayed": self.refused,
+        }
+        return (1 if self.refused or self.ignored else 0), f"{self.ensemble.spec.members}-member ensemble", values
 
     @property
     def refused(self) -> int:
@@ -135,35 +142,12 @@ class ReactiveNode(Node):
         fields = messages.reactive_action(output, observation.episode, observation.step, observation.stamp_ns)
         fields["refused"] = self.refused
         self.publisher.publish(self.auth.sign(messages.fill(ReactiveAction(), fields)))
+        self.published += 1
 
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals()
-    logger = rclpy.logging.get_logger("wtp_reactive")
-    node = None
-    try:
-        try:
-            node = ReactiveNode()
-        except (ModelFileError, ValueError) as exc:
-            logger.fatal(str(exc))
-            return 2
-        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_stopped(executor, stop, rclpy.ok)
-    except ExternalShutdownException:
-        pass
-    except Exception:
-        if not stop.requested:
-            raise  # a failure while stopping (a callback publishing into the closed context) is no error
-    finally:
-        if stop.requested:
-            logger.info(f"signal {stop.signal}: shut down")
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Spin the node until SIGINT or SIGTERM (``wtp_sim.ros_runtime.run_node``: 2 for a bad parameter)."""
+    return run_node("wtp_reactive", ReactiveNode, (ModelFileError, ValueError), args)
 
 
 if __name__ == "__main__":

@@ -177,7 +177,9 @@ def declare_parameters(node: Any, cls: Any, descriptor: type, *, defaults: Mappi
 
     The parameter's default is the field's (or ``defaults``); its description is the field's
     docstring; typing is dynamic, so integers are accepted where a float is declared
-    (``-p alpha:=1``). Raises ``ValueError`` naming the parameter for a value of the wrong type,
+    (``-p alpha:=1``). Every parameter is read-only: a node reads its parameters once, when it is
+    made, so a later ``set_parameters`` (``ros2 param set``) is refused with rclpy's reason
+    instead of being accepted and ignored. Raises ``ValueError`` naming the parameter for a value of the wrong type,
     and the dataclass's own ``ValueError`` for a value out of range.
     """
     docs = field_docs(cls)
@@ -189,7 +191,7 @@ def declare_parameters(node: Any, cls: Any, descriptor: type, *, defaults: Mappi
         assert not optional, f"{cls.__name__}.{field.name}: node parameters cannot be None"
         default = (defaults or {}).get(field.name, _default(field))
         assert default is not dataclasses.MISSING, f"{cls.__name__}.{field.name} needs a default"
-        described = descriptor(description=docs.get(field.name, ""), dynamic_typing=True)
+        described = descriptor(description=docs.get(field.name, ""), dynamic_typing=True, read_only=True)
         value = node.declare_parameter(field.name, parameter_value(default), described).value
         values[field.name] = _coerce(kind, element, value, field.name)
     return cls(**values)

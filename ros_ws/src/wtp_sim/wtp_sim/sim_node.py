@@ -32,21 +32,17 @@ from __future__ import annotations
 import sys
 from collections import deque
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, WorldState
 from wtp_msgs.srv import ResetSim, StepSim
 from wtp_sim import EnvConfig, auth, make_env, messages, options, topics
 from wtp_sim.node_config import SimNodeConfig
-from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
+from wtp_sim.ros_runtime import publish_diagnostics, run_node
 
 
 class SimNode(Node):
@@ -83,6 +79,9 @@ class SimNode(Node):
         }
         self.create_service(ResetSim, topics.RESET.name, self._reset)
         self.create_service(StepSim, topics.STEP.name, self._step)
+        self.answered = {"accepted": 0, "refused": 0}
+        """Reset and step requests answered, by outcome (a refusal names its reason in the answer)."""
+        publish_diagnostics(self, self._status)
         self.get_logger().info(
             f"serving {cfg.env} (noise {cfg.noise}, cameras {list(self.camera_pubs) or 'none'}"
             f"{', authenticated' if self.auth.enabled else ''})"
@@ -92,7 +91,18 @@ class SimNode(Node):
         reason = self.auth.check(request, "requests")  # resets and steps: one sender, one sequence
         return f"refused: a {reason} request (not from this run's arbiter)" if reason else ""
 
+    def _status(self) -> tuple[int, str, dict]:
+        values = {
+            "episode": self.episode,
+            "step": self.env.steps if self.episode is not None else 0,
+            "requests accepted": self.answered["accepted"],
+            "requests refused": self.answered["refused"],
+            "refused as forged or replayed": self.auth.summary(),
+        }
+        return (1 if self.auth.refused_total else 0), f"serving {self.env.name}", values
+
     def _answer(self, request, response):
+        self.answered["accepted" if response.success else "refused"] += 1
         response.sequence = request.sequence
         return self.auth.sign(response, sequence=request.sequence)
 
@@ -183,32 +193,8 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node until SIGINT, SIGTERM or an external shutdown (exit status 2 for a bad parameter)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = stop_on_signals()
-    logger = rclpy.logging.get_logger("wtp_sim")
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except ValueError as exc:  # a bad parameter or key file
-            logger.fatal(str(exc))
-            return 2
-        executor = EventsExecutor() if executor_kind() == "events" else SingleThreadedExecutor()
-        executor.add_node(node)
-        spin_until_stopped(executor, stop, rclpy.ok)
-    except ExternalShutdownException:
-        pass
-    except Exception:
-        if not stop.requested:
-            raise  # a failure while stopping (a callback publishing into the closed context) is no error
-    finally:
-        if stop.requested:
-            logger.info(f"signal {stop.signal}: shut down")
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Spin the node until SIGINT or SIGTERM (``wtp_sim.ros_runtime.run_node``: 2 for a bad parameter)."""
+    return run_node("wtp_sim", SimNode, (ValueError,), args)
 
 
 if __name__ == "__main__":

@@ -14,15 +14,15 @@ from typing import Any
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from wtp_meta.arbiter import ArbiterRun
 from wtp_meta.arbiter_node import ArbiterNode, parameters_from
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
-from wtp_sim.shutdown import StopRequest, executor_kind, spin_until_stopped
+from wtp_sim.ros_runtime import make_executor
+from wtp_sim.shutdown import StopRequest, spin_until_stopped
 from wtp_sim.sim_node import SimNode
 
 NODE_CLASSES: dict[str, Callable[..., Node]] = {
@@ -70,7 +70,7 @@ def run_composed(
         context = Context()
         rclpy.init(context=context, domain_id=domain_id)
     nodes: list[Node] = []
-    executor = _make_executor(context)
+    executor = make_executor(context)
     try:
         for role, cls in NODE_CLASSES.items():
             if role in parameters:
@@ -101,10 +101,3 @@ def run_composed(
         executor.shutdown()
         if own_context:
             rclpy.try_shutdown(context=context)
-
-
-def _make_executor(context: Context) -> Any:
-    """The composed graph's executor (:func:`wtp_sim.shutdown.executor_kind`)."""
-    if executor_kind() == "events":
-        return EventsExecutor(context=context)
-    return SingleThreadedExecutor(context=context)

@@ -165,10 +165,12 @@ class MetaEnv(gym.Env):
         return Execution(tuple(rewards), terminated, truncated)
 
     def _info(self) -> StepInfo:
-        return StepInfo({
-            "task": self.world.task_index,
-            "variant": self.world.variant_index,
-            "in_distribution": self.world.in_distribution,
-            "uncertainty": self.reactive_output.uncertainty,
-            "distance": self.distance,
-        })
+        return StepInfo(
+            {
+                "task": self.world.task_index,
+                "variant": self.world.variant_index,
+                "in_distribution": self.world.in_distribution,
+                "uncertainty": self.reactive_output.uncertainty,
+                "distance": self.distance,
+            }
+        )
