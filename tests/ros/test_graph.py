@@ -174,10 +174,14 @@ def check_bag(folder, env, episode, decisions) -> None:
     assert costs == summary.episode_return == episode.episode_return
 
 
-def test_without_a_planner_the_arbiter_falls_back_and_finishes(artefacts, ros_context):
+@pytest.mark.parametrize("planner", ["absent", "inactive"])
+def test_without_a_planner_the_arbiter_falls_back_and_finishes(artefacts, ros_context, planner):
+    """No planner node, or a managed planner that was never activated: to the arbiter the same."""
     files = artefacts("maze")
     task, seed, *_ = pick_episode("maze", files)
-    params = graph_parameters("maze", files, task, seed, planner=False, planner_wait=0.2)
+    params = graph_parameters("maze", files, task, seed, planner=planner == "inactive", planner_wait=0.2)
+    if planner == "inactive":
+        params["planner"]["autostart"] = False
     run, listener = run_graph(ros_context, params)
     plans = [d for d in listener.decisions if d.option != MetaDecision.REACTIVE]
     assert plans, "the test policy should choose to plan at least once"

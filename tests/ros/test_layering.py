@@ -27,6 +27,7 @@ ROS_MODULES = (
     "builtin_interfaces",
     "rcl_interfaces",
     "diagnostic_msgs",
+    "lifecycle_msgs",
 )
 ROS_PREFIXES = ("rosidl",)
 RUNTIME = "wtp_sim/wtp_sim/ros_runtime.py"

@@ -454,3 +454,67 @@ def test_every_serving_node_publishes_its_status_on_diagnostics(graph, ros_conte
     assert float(planner_status["plan latency p95 ms"]) >= float(planner_status["plan latency p50 ms"]) > 0
     assert planner_status["bad requests refused"] == "1" and planner_status["refused as forged or replayed"] == "none"
     assert statuses["wtp/wtp_reactive"]["actions published"] == "1"  # the reset's observation
+
+
+@pytest.mark.parametrize("role", ["sim", "planner", "reactive"])
+def test_managed_nodes_go_through_their_lifecycle_and_serve_only_while_active(graph, ros_context, artefacts, role):
+    """configure / activate / deactivate / cleanup through the lifecycle services, as ``ros2 lifecycle
+    set`` drives them: the node's service or topic exists only while it is active."""
+    from lifecycle_msgs.msg import State, Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    executor, client_node, add = graph
+    files = artefacts("maze")
+    kinds = {
+        "sim": (SimNode, {}, "wtp_sim", lambda: client_node.count_publishers(topics.OBSERVATION.name)),
+        "planner": (PlannerNode, {}, "wtp_planner", lambda: int(planner.service_is_ready())),
+        "reactive": (
+            ReactiveNode,
+            {"ensemble": str(files.ensemble)},
+            "wtp_reactive",
+            lambda: client_node.count_publishers(topics.REACTIVE_ACTION.name),
+        ),
+    }
+    cls, extra, name, serving = kinds[role]
+    planner = client_node.create_client(Plan, topics.PLAN.name)
+    add(cls(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "autostart": False, **extra})))
+    change = client_node.create_client(ChangeState, f"/{name}/change_state")
+    get = client_node.create_client(GetState, f"/{name}/get_state")
+
+    def state() -> int:
+        return call(executor, get, GetState.Request()).current_state.id
+
+    def transition(kind: int) -> bool:
+        request = ChangeState.Request()
+        request.transition.id = kind
+        return call(executor, change, request).success
+
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED and not spin_until(executor, lambda: serving() > 0, 0.3)
+    assert transition(Transition.TRANSITION_CONFIGURE) and state() == State.PRIMARY_STATE_INACTIVE
+    assert not spin_until(executor, lambda: serving() > 0, 0.3)  # configured, not serving
+    assert transition(Transition.TRANSITION_ACTIVATE) and state() == State.PRIMARY_STATE_ACTIVE
+    assert spin_until(executor, lambda: serving() > 0)
+    assert transition(Transition.TRANSITION_DEACTIVATE) and state() == State.PRIMARY_STATE_INACTIVE
+    assert spin_until(executor, lambda: serving() == 0)
+    assert transition(Transition.TRANSITION_CLEANUP) and state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert transition(Transition.TRANSITION_CONFIGURE) and transition(Transition.TRANSITION_ACTIVATE)
+    assert spin_until(executor, lambda: serving() > 0)  # and back
+
+
+def test_a_managed_node_whose_configure_fails_stays_unconfigured_and_says_why(graph, ros_context, tmp_path):
+    from lifecycle_msgs.msg import State, Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    executor, client_node, add = graph
+    missing = tmp_path / "missing.pt"
+    node = add(
+        ReactiveNode(
+            context=ros_context,
+            parameter_overrides=parameters_from({"env": "maze", "ensemble": str(missing), "autostart": False}),
+        )
+    )
+    request = ChangeState.Request()
+    request.transition.id = Transition.TRANSITION_CONFIGURE
+    assert not call(executor, client_node.create_client(ChangeState, "/wtp_reactive/change_state"), request).success
+    got = call(executor, client_node.create_client(GetState, "/wtp_reactive/get_state"), GetState.Request())
+    assert got.current_state.id == State.PRIMARY_STATE_UNCONFIGURED and str(missing) in str(node.failure)

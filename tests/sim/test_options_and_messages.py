@@ -63,6 +63,7 @@ class FakeNode:
 class Descriptor:
     description: str = ""
     dynamic_typing: bool = False
+    read_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,7 @@ def test_node_parameters_are_declared_from_the_dataclass():
     node = FakeNode({"alpha": 1, "horizons": [5, 10, 15]})
     config = options.declare_parameters(node, NodeSample, Descriptor)
     assert config == NodeSample(alpha=1.0, horizons=(5, 10, 15))
-    assert node.declared["alpha"] == (0.5, Descriptor("Planning cost.", True))
+    assert node.declared["alpha"] == (0.5, Descriptor("Planning cost.", True, True))  # read-only
     assert node.declared["horizons"][0] == []
     with pytest.raises(ValueError, match="parameter episodes must be int"):
         options.declare_parameters(FakeNode({"episodes": 1.5}), NodeSample, Descriptor)

@@ -326,9 +326,13 @@ class ArbiterNode(Node):
             random_task=request.task is None,
             seed=request.seed,
         )
-        response = await self._call(self._reset, self.auth.sign(reset), self.config.timeout)
-        if response is None:
-            raise _LostError(f"the simulator did not answer the reset within {self.config.timeout:g} s")
+        # A reset can be sent again (the same episode, task and seed): right after a respawn the dead
+        # simulator's service can still look ready, and a request sent to it is never answered.
+        deadline = time.monotonic() + max(self.config.startup_timeout, self.config.timeout)
+        while (response := await self._call(self._reset, self.auth.sign(reset), self.config.timeout)) is None:
+            if time.monotonic() >= deadline:
+                raise _LostError(f"the simulator did not answer the reset within {self.config.timeout:g} s")
+            self.get_logger().warning(f"the simulator did not answer the reset of episode {request.episode}: again")
         self._check_answer(response, reset, "simulator's reset")
         if not response.success:
             raise ArbiterError(f"the simulator refused the reset of episode {request.episode}: {response.message}")

@@ -23,32 +23,48 @@ import time
 from collections import deque
 
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 
 from wtp_msgs.srv import Plan as PlanSrv
 from wtp_planner import PlannerConfig, PlannerInputError, plan_from
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_sim import auth, make_env, messages, options, topics
+from wtp_sim.base import TaskEnv
 from wtp_sim.records import PlanOutcome
-from wtp_sim.ros_runtime import percentiles, publish_diagnostics, run_node
+from wtp_sim.ros_runtime import ManagedNode, percentiles, publish_diagnostics, run_node
 
 
-class PlannerNode(Node):
-    """The planner adapter; ``**kwargs`` go to ``rclpy.node.Node`` (context, parameter_overrides)."""
+class PlannerNode(ManagedNode):
+    """The planner adapter, a managed node (``wtp_sim.ros_runtime.ManagedNode``: configure makes the
+    env's planning problem and reads the key, activate offers ``/wtp/plan``); ``**kwargs`` go to
+    ``rclpy.node.Node`` (context, parameter_overrides)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_planner", **kwargs)
-        cfg = options.declare_parameters(self, PlannerNodeConfig, ParameterDescriptor)
-        self.auth = auth.node_authenticator(self.get_logger())
-        self.env = make_env(cfg.env)
-        self.max_horizon = cfg.max_horizon or self.env.max_steps
-        self.planner = PlannerConfig(max_expansions=cfg.max_expansions)
-        self.create_service(PlanSrv, topics.PLAN.name, self._plan)
+        self.config = options.declare_parameters(self, PlannerNodeConfig, ParameterDescriptor)
+        self.auth = auth.Authenticator(None)  # the run's, once configured
+        self.env: TaskEnv | None = None
+        self.max_horizon = 0
+        self.planner = PlannerConfig(max_expansions=self.config.max_expansions)
         self.latencies_ms: deque[float] = deque(maxlen=1000)
         """Server-side planning time of the last 1,000 searches (ms)."""
         self.bad_requests = 0
         publish_diagnostics(self, self._status)
-        self.get_logger().info(f"planning for {cfg.env} (horizon 1..{self.max_horizon})")
+
+    def configure(self) -> None:
+        self.auth = auth.node_authenticator(self.get_logger())
+        self.env = make_env(self.config.env)
+        self.max_horizon = self.config.max_horizon or self.env.max_steps
+
+    def release(self) -> None:
+        self.env = None
+
+    def open_interface(self) -> list:
+        self.get_logger().info(f"planning for {self.config.env} (horizon 1..{self.max_horizon})")
+        return [self.create_service(PlanSrv, topics.PLAN.name, self._plan)]
+
+    def _env(self) -> TaskEnv:
+        assert self.env is not None, "the planner serves only once configured"
+        return self.env
 
     def _plan(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
         """Answer a plan request (authenticated: a forged or replayed one is refused, and counted)."""
@@ -66,18 +82,21 @@ class PlannerNode(Node):
             "bad requests refused": self.bad_requests,
             "refused as forged or replayed": self.auth.summary(),
         }
-        return (1 if self.auth.refused_total else 0), f"planning for {self.env.name}", values
+        if not self.active:
+            return 0, "inactive" if self.env is not None else "unconfigured", values
+        return (1 if self.auth.refused_total else 0), f"planning for {self.config.env}", values
 
     def _search(self, request: PlanSrv.Request, response: PlanSrv.Response) -> PlanSrv.Response:
-        dim = self.env.action_dim
-        if request.env and request.env != self.env.name:
-            return self._refuse(response, f"this planner serves env {self.env.name!r}, not {request.env!r}")
+        env = self._env()
+        dim = env.action_dim
+        if request.env and request.env != env.name:
+            return self._refuse(response, f"this planner serves env {env.name!r}, not {request.env!r}")
         if not 1 <= request.horizon <= self.max_horizon:
             return self._refuse(response, f"horizon must be in [1, {self.max_horizon}], got {request.horizon}")
         t0 = time.perf_counter_ns()
         try:
-            task, variant, state = self.env.decode_state_vector(request.state)
-            result = plan_from(self.env, task, variant, state, int(request.horizon), self.planner)
+            task, variant, state = env.decode_state_vector(request.state)
+            result = plan_from(env, task, variant, state, int(request.horizon), self.planner)
         except (ValueError, PlannerInputError) as exc:
             return self._refuse(response, str(exc))
         except Exception as exc:  # a server must answer and keep serving, whatever the request
@@ -98,7 +117,7 @@ class PlannerNode(Node):
     def _refuse(self, response: PlanSrv.Response, message: str) -> PlanSrv.Response:
         self.bad_requests += not message.startswith("refused: a ")  # forged/replayed ones are counted by auth
         outcome = PlanOutcome((), 0.0, searched=False, message=message)
-        return messages.fill(response, messages.plan_response(outcome, self.env.action_dim))
+        return messages.fill(response, messages.plan_response(outcome, self._env().action_dim))
 
 
 def main(args: list[str] | None = None) -> int:

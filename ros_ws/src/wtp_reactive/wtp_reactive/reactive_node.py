@@ -22,20 +22,20 @@ from collections.abc import Callable
 import numpy as np
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, ReactiveAction
-from wtp_reactive import ModelFileError, load_ensemble
+from wtp_reactive import ModelFileError, ReactiveEnsemble, load_ensemble
 from wtp_reactive.assembly import AssembledObservation, ObservationAssembler
 from wtp_reactive.node_config import ReactiveNodeConfig
 from wtp_sim import auth, env_class, messages, options, topics
-from wtp_sim.ros_runtime import publish_diagnostics, run_node
+from wtp_sim.ros_runtime import ManagedNode, publish_diagnostics, run_node
 
 
-class ReactiveNode(Node):
-    """The reactive-policy adapter; ``**kwargs`` go to ``rclpy.node.Node``.
+class ReactiveNode(ManagedNode):
+    """The reactive-policy adapter, a managed node (configure loads the ensemble and reads the key,
+    activate subscribes and publishes); ``**kwargs`` go to ``rclpy.node.Node``.
 
     Raises:
         wtp_reactive.ModelFileError: the ensemble file is missing or corrupt.
@@ -44,36 +44,56 @@ class ReactiveNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_reactive", **kwargs)
-        cfg = options.declare_parameters(self, ReactiveNodeConfig, ParameterDescriptor)
+        self.config = cfg = options.declare_parameters(self, ReactiveNodeConfig, ParameterDescriptor)
         if not cfg.ensemble:
             raise ValueError("parameter ensemble (the path of a reactive ensemble .pt file) is required")
         torch.set_num_threads(cfg.torch_threads)
-        self.auth = auth.node_authenticator(self.get_logger())
-        cameras = env_class(cfg.env).camera_names
-        self.ensemble, _ = load_ensemble(cfg.ensemble)
-        images = [name for name, _ in self.ensemble.spec.image_inputs]
-        if len(images) != len(cameras) or (len(images) > 1 and set(images) != set(cameras)):
-            raise ValueError(f"ensemble {cfg.ensemble} takes cameras {images}; {cfg.env} has {list(cameras)}")
+        self.auth = auth.Authenticator(None)  # the run's, once configured
         self.assembler = ObservationAssembler()
         self.ignored = 0
         """Messages that could not be used (counted; the first one is logged)."""
+        self.published = 0
+        publish_diagnostics(self, self._status)
+
+    ensemble: ReactiveEnsemble
+    """The ensemble, loaded by configure (absent before and after cleanup)."""
+
+    def configure(self) -> None:
+        cfg = self.config
+        self.auth = auth.node_authenticator(self.get_logger())
+        cameras = env_class(cfg.env).camera_names
+        ensemble, _ = load_ensemble(cfg.ensemble)
+        images = [name for name, _ in ensemble.spec.image_inputs]
+        if len(images) != len(cameras) or (len(images) > 1 and set(images) != set(cameras)):
+            raise ValueError(f"ensemble {cfg.ensemble} takes cameras {images}; {cfg.env} has {list(cameras)}")
+        self.ensemble = ensemble
+        self.assembler = ObservationAssembler()
+
+    def release(self) -> None:
+        del self.ensemble
+
+    def open_interface(self) -> list:
+        cfg = self.config
         self.publisher = self.create_publisher(
             ReactiveAction, topics.REACTIVE_ACTION.name, QoSProfile(**topics.REACTIVE_ACTION.qos.rclpy_kwargs())
         )
-        self.create_subscription(
-            Observation,
-            topics.OBSERVATION.name,
-            self._on_observation,
-            QoSProfile(**topics.OBSERVATION.qos.rclpy_kwargs()),
-        )
-        for name in cameras:
-            topic = topics.camera(name)
+        subscriptions = [
             self.create_subscription(
-                Image, topic.name, self._image_callback(name), QoSProfile(**topic.qos.rclpy_kwargs())
+                Observation,
+                topics.OBSERVATION.name,
+                self._on_observation,
+                QoSProfile(**topics.OBSERVATION.qos.rclpy_kwargs()),
             )
-        self.published = 0
-        publish_diagnostics(self, self._status)
+        ]
+        for name in env_class(cfg.env).camera_names:
+            topic = topics.camera(name)
+            subscriptions.append(
+                self.create_subscription(
+                    Image, topic.name, self._image_callback(name), QoSProfile(**topic.qos.rclpy_kwargs())
+                )
+            )
         self.get_logger().info(f"reactive ensemble {cfg.ensemble} ({self.ensemble.spec.members} members) for {cfg.env}")
+        return [self.publisher, *subscriptions]
 
     def _ignore(self, what: str) -> None:
         self.ignored += 1
@@ -81,6 +101,8 @@ class ReactiveNode(Node):
             self.get_logger().warning(f"ignoring {what} (further ignored messages are only counted)")
 
     def _status(self) -> tuple[int, str, dict]:
+        if not self.active:
+            return 0, "inactive" if hasattr(self, "ensemble") else "unconfigured", {}
         values = {
             "actions published": self.published,
             "messages ignored as malformed": self.ignored,

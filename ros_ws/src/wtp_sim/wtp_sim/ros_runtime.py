@@ -8,13 +8,19 @@ names.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.publisher import Publisher
+from rclpy.service import Service
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
 from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
@@ -23,6 +29,112 @@ def make_executor(context: Any = None) -> Any:
     """The executor every node and the composed graph spin (``WTP_EXECUTOR``: events or single)."""
     kind = EventsExecutor if executor_kind() == "events" else SingleThreadedExecutor
     return kind(context=context)
+
+
+class ManagedNode(LifecycleNode):
+    """A managed (lifecycle) node whose ROS interface exists only while it is active.
+
+    ``configure`` loads what the node serves with (the env, a model, the key) and raises
+    ``ValueError`` naming what is wrong (the transition then fails and the reason is logged and
+    kept in ``failure``); ``activate`` creates the services, publishers and subscriptions
+    (:meth:`open_interface`), so an inactive node answers nothing and publishes nothing: to a
+    client it is a node that is not there; ``deactivate`` destroys them, ``cleanup`` also drops what
+    configure loaded. The read-only parameter ``autostart`` (default true) has the node configure
+    and activate itself as soon as it is made (:func:`start`, run after the subclass's
+    ``__init__``), as a node started by ``ros2 run`` must, and a failed configure then raises
+    from the constructor what configure raised; bringup starts the nodes with
+    ``autostart:=false`` and drives the transitions through the lifecycle services
+    (``wtp_meta.bringup.lifecycle``).
+    """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        init = cls.__init__
+
+        @functools.wraps(init)
+        def init_then_start(self: Any, *args: Any, **kw: Any) -> None:
+            init(self, *args, **kw)
+            if type(self) is cls:  # the most derived class: the node is complete
+                start(self)
+
+        cls.__init__ = init_then_start  # type: ignore[method-assign]
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        described = ParameterDescriptor(
+            description="Configure and activate at start-up (false: wait for a lifecycle manager).", read_only=True
+        )
+        self.autostart = bool(self.declare_parameter("autostart", True, described).value)
+        self.failure: BaseException | None = None
+        """What the last configure raised (None after a successful one)."""
+        self._interface: list[Any] = []
+
+    # -- what a managed node implements ------------------------------------------------------
+
+    def configure(self) -> None:
+        """Load what the node serves with; raise ValueError naming what is wrong."""
+
+    def release(self) -> None:
+        """Drop what :meth:`configure` loaded."""
+
+    def open_interface(self) -> list[Any]:
+        """Create the node's services, publishers and subscriptions; return them."""
+        return []
+
+    # -- the transitions ---------------------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.configure()
+        except (ValueError, RuntimeError) as exc:  # a bad key or model file, parameters that do not fit
+            self.failure = exc
+            self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.failure = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._interface = self.open_interface()
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close()
+        self.release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._close()
+        return TransitionCallbackReturn.SUCCESS
+
+    @property
+    def active(self) -> bool:
+        return bool(self._interface)
+
+    def _close(self) -> None:
+        for entity in self._interface:
+            if isinstance(entity, Service):
+                self.destroy_service(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            elif isinstance(entity, Publisher):
+                self.destroy_publisher(entity)
+        self._interface = []
+
+
+def start(node: ManagedNode) -> None:
+    """Configure and activate ``node`` if its ``autostart`` is set.
+
+    Raises:
+        What configure raised (a ValueError or RuntimeError naming the problem).
+    """
+    if node.autostart:
+        if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise node.failure or ValueError(f"{node.get_name()}: configure failed")
+        node.trigger_activate()
 
 
 def run_node(
@@ -45,7 +157,7 @@ def run_node(
     status = 0
     try:
         try:
-            node = make_node()
+            node = make_node()  # a managed node with autostart is configured and active once made
         except errors as exc:
             logger.fatal(str(exc))
             return 2

@@ -34,27 +34,26 @@ from collections import deque
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, QoSPublisherMatchedInfo
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, WorldState
 from wtp_msgs.srv import ResetSim, StepSim
 from wtp_sim import EnvConfig, auth, make_env, messages, options, topics
+from wtp_sim.base import TaskEnv
 from wtp_sim.node_config import SimNodeConfig
-from wtp_sim.ros_runtime import publish_diagnostics, run_node
+from wtp_sim.ros_runtime import ManagedNode, publish_diagnostics, run_node
 
 
-class SimNode(Node):
-    """The simulator adapter; ``**kwargs`` go to ``rclpy.node.Node`` (context, parameter_overrides)."""
+class SimNode(ManagedNode):
+    """The simulator adapter, a managed node (``wtp_sim.ros_runtime.ManagedNode``: configure makes the
+    env and reads the key, activate offers the services and topics); ``**kwargs`` go to
+    ``rclpy.node.Node`` (context, parameter_overrides)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_sim", **kwargs)
         self.config = options.declare_parameters(self, SimNodeConfig, ParameterDescriptor)
-        cfg = self.config
-        self.auth = auth.node_authenticator(self.get_logger())
-        self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise))
-        self.env.begin(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
+        self.auth = auth.Authenticator(None)  # the run's, once configured
         self.episode: int | None = None  # None until the first reset: steps are refused
         self.last_state: WorldState | None = None
         self.done = False
@@ -62,6 +61,26 @@ class SimNode(Node):
         # many as the topic's transient-local history keeps) and go out, in order, before the next
         # one or when a subscriber matches: a late subscriber gets what it would have got anyway.
         self._unsent: deque[WorldState] = deque(maxlen=topics.STATE.qos.depth)
+        self.answered = {"accepted": 0, "refused": 0}
+        """Reset and step requests answered, by outcome (a refusal names its reason in the answer)."""
+        publish_diagnostics(self, self._status)
+
+    env: TaskEnv
+    """The world, made by configure (absent before and after cleanup)."""
+
+    def configure(self) -> None:
+        cfg = self.config
+        self.auth = auth.node_authenticator(self.get_logger())
+        self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise))
+        self.env.begin(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
+        self.episode, self.last_state, self.done = None, None, False
+
+    def release(self) -> None:
+        del self.env
+        self._unsent.clear()
+
+    def open_interface(self) -> list:
+        cfg = self.config
         self.state_pub = self.create_publisher(
             WorldState,
             topics.STATE.name,
@@ -77,21 +96,23 @@ class SimNode(Node):
             )
             for name in self.env.camera_names
         }
-        self.create_service(ResetSim, topics.RESET.name, self._reset)
-        self.create_service(StepSim, topics.STEP.name, self._step)
-        self.answered = {"accepted": 0, "refused": 0}
-        """Reset and step requests answered, by outcome (a refusal names its reason in the answer)."""
-        publish_diagnostics(self, self._status)
+        services = [
+            self.create_service(ResetSim, topics.RESET.name, self._reset),
+            self.create_service(StepSim, topics.STEP.name, self._step),
+        ]
         self.get_logger().info(
             f"serving {cfg.env} (noise {cfg.noise}, cameras {list(self.camera_pubs) or 'none'}"
             f"{', authenticated' if self.auth.enabled else ''})"
         )
+        return [*services, self.state_pub, self.observation_pub, *self.camera_pubs.values()]
 
     def _refused(self, request: ResetSim.Request | StepSim.Request) -> str:
         reason = self.auth.check(request, "requests")  # resets and steps: one sender, one sequence
         return f"refused: a {reason} request (not from this run's arbiter)" if reason else ""
 
     def _status(self) -> tuple[int, str, dict]:
+        if not self.active:
+            return 0, "inactive" if hasattr(self, "env") else "unconfigured", {"episode": self.episode}
         values = {
             "episode": self.episode,
             "step": self.env.steps if self.episode is not None else 0,

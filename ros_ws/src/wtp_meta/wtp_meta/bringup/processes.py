@@ -14,7 +14,10 @@ environment). The children:
   ``respawn_window`` seconds. A node that crashes once an hour never ends a long run; a crash
   loop (more restarts than that within the window) ends it with one line;
 * never share a temporary file with the supervisor: the arbiter's episode records come back
-  through a pipe.
+  through a pipe;
+* are managed: sim, planner and reactive start with ``autostart:=false`` and bringup's lifecycle
+  manager (:mod:`wtp_meta.bringup.lifecycle_node`) configures and activates each through its
+  lifecycle services, a respawned one again.
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ from pathlib import Path
 from typing import Any
 
 log = logging.getLogger("wtp_meta.bringup")
+
+MANAGED_NODES: dict[str, str] = {"sim": "wtp_sim", "planner": "wtp_planner", "reactive": "wtp_reactive"}
+"""Role -> ROS node name of the managed (lifecycle) nodes; the arbiter is a plain node that runs its episodes."""
 
 NODE_MODULES: dict[str, str] = {
     "sim": "wtp_sim.sim_node",
@@ -106,16 +112,26 @@ class Supervisor:
     children: dict[str, subprocess.Popen] = field(default_factory=dict)
     respawns: dict[str, list[float]] = field(default_factory=dict)
     """Per node, the monotonic times of its respawns."""
+    manager: Any = None
+    """The lifecycle manager (``wtp_meta.bringup.lifecycle_node.LifecycleManager``) of the managed nodes."""
 
     def spawn(self, role: str, extra: Mapping[str, Any] | None = None, pass_fds: Sequence[int] = ()) -> None:
-        command = [sys.executable, "-m", NODE_MODULES[role], *ros_args({**self.parameters[role], **(extra or {})})]
-        command += ["--log-level", self.log_level]
+        managed = role in MANAGED_NODES and self.manager is not None
+        parameters = {**self.parameters[role], **(extra or {}), **({"autostart": False} if managed else {})}
+        command = [sys.executable, "-m", NODE_MODULES[role], *ros_args(parameters), "--log-level", self.log_level]
         self.children[role] = subprocess.Popen(
             command, env=dict(os.environ), start_new_session=True, preexec_fn=_die_with_parent, pass_fds=tuple(pass_fds)
         )
+        if managed:
+            self.manager.manage(MANAGED_NODES[role])
 
     def watch(self) -> None:
-        """Respawn a serving node that exited, within the budget; GraphError for a crash loop."""
+        """Advance the managed nodes' transitions; respawn a serving node that exited, within the budget;
+        GraphError for a crash loop or a transition that failed."""
+        if self.manager is not None:
+            self.manager.spin_once()
+            if self.manager.failures:
+                raise GraphError(f"a managed node did not come up: {self.manager.failures[0]}")
         for role, child in list(self.children.items()):
             if role == "arbiter" or child.poll() is None:
                 continue
@@ -165,7 +181,10 @@ def run_processes(
 ) -> dict[str, Any]:
     """Each node in its own child process (module docstring); returns the arbiter's run
     (``ArbiterRun.to_dict()``: the episode records, the refused and ignored message counts)."""
-    supervisor = Supervisor(parameters, log_level, respawn_burst, respawn_window)
+    from wtp_meta.bringup.lifecycle_node import LifecycleManager
+
+    manager = LifecycleManager()
+    supervisor = Supervisor(parameters, log_level, respawn_burst, respawn_window, manager=manager)
     read_end, write_end = os.pipe()
     try:
         for role in NODE_MODULES:
@@ -195,6 +214,7 @@ def run_processes(
         return json.loads(data)
     finally:
         supervisor.stop()
+        manager.close()
         for fd in (read_end, write_end):
             if fd >= 0:
                 os.close(fd)
