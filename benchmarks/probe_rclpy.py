@@ -41,11 +41,11 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
-from wtp_meta.arbiter_node import destroy_timer, parameters_from
 from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_msgs.srv import Plan
 from wtp_planner.planner_node import PlannerNode
 from wtp_sim import make_env, messages
+from wtp_sim.ros_runtime import destroy_timer, parameters_from
 
 
 def waiting_cpu(context: Context, kind: str, wait_s: float) -> float:

@@ -37,6 +37,7 @@ from wtp_planner.planner_node import PlannerNode
 from wtp_reactive import load_ensemble
 from wtp_reactive.ensemble import ReactiveEnsemble
 from wtp_reactive.reactive_node import ReactiveNode
+from wtp_sim.ros_runtime import CoroutineDriver
 from wtp_sim.sim_node import SimNode
 
 TOP_LEVEL: list[tuple[Any, str]] = [
@@ -44,9 +45,9 @@ TOP_LEVEL: list[tuple[Any, str]] = [
     (SimNode, "_reset"),
     (ReactiveNode, "_on_observation"),
     (ReactiveNode, "_on_image"),
-    (ArbiterNode, "_resume"),
+    (CoroutineDriver, "_resume"),
     (ArbiterNode, "_on_reactive"),
-    (ArbiterNode, "_expire"),
+    (CoroutineDriver, "_expire"),
     (PlannerNode, "_plan"),
 ]
 """The callbacks the executor calls; together with the time outside them they make the whole run."""

@@ -45,7 +45,6 @@ from rclpy.task import Future
 from sensor_msgs.msg import Image
 
 from wtp_meta.arbiter import load_meta_policy
-from wtp_meta.arbiter_node import _run_done_callbacks_inline
 from wtp_meta.bringup import command as bringup
 from wtp_meta.bringup.artefacts import untrained_artefacts
 from wtp_meta.bringup.processes import _die_with_parent
@@ -53,6 +52,7 @@ from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import make_env, messages, topics
+from wtp_sim.ros_runtime import run_done_callbacks_inline
 
 ROLES = ("sim", "reactive", "planner")
 
@@ -217,7 +217,7 @@ class NullArbiter:
     def _call(client: Any, request: Any, done: Any) -> None:
         """A service call whose done callback runs as the response is taken, as the arbiter's do."""
         future = client.call_async(request)
-        _run_done_callbacks_inline(future)
+        run_done_callbacks_inline(future)
         future.add_done_callback(done)
 
     def _on_reactive(self, _: ReactiveAction) -> None:

@@ -205,7 +205,9 @@ def test_the_respawn_budget_is_per_window(artefacts, spacing_s, ends):
         assert "crash loop: wtp_planner.planner_node exited" in errors[0] and "--respawn-burst 3" in errors[0], errors
     else:
         assert status == 0 and not errors, text[-3000:]
-        assert text.count("respawning it (") == 5 and "(3 of 3" not in text, text[-3000:]
+        respawns = [line for line in text.splitlines() if "respawning it (" in line]
+        crashes = text[text.find("Traceback") :][:3000] if "Traceback" in text else ""
+        assert len(respawns) == 5 and "(3 of 3" not in text, "\n".join(respawns) + "\n" + crashes
     assert not node_processes(domain)
 
 

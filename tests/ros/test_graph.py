@@ -26,7 +26,6 @@ from ros_helpers import offline_episode, spin_until  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
 from wtp_meta.arbiter import load_meta_policy  # noqa: E402
-from wtp_meta.arbiter_node import parameters_from  # noqa: E402
 from wtp_meta.bringup.composed_node import run_composed  # noqa: E402
 from wtp_meta.mdp import MetaConfig  # noqa: E402
 from wtp_msgs.msg import EpisodeSummary, MetaDecision, Observation, ReactiveAction  # noqa: E402
@@ -34,6 +33,7 @@ from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
 from wtp_sim import env_class, env_names, topics  # noqa: E402
+from wtp_sim.ros_runtime import parameters_from  # noqa: E402
 
 CANDIDATES = [(1, 5), (0, 5), (2, 5), (3, 5), (1, 6)]
 """(task, seed) pairs tried, in order, for an episode that uses more than one option."""

@@ -18,7 +18,6 @@ from rclpy.qos import QoSProfile  # noqa: E402
 from ros_helpers import call, spin_until  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
-from wtp_meta.arbiter_node import parameters_from  # noqa: E402
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState  # noqa: E402
 from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
 from wtp_planner import plan  # noqa: E402
@@ -26,6 +25,7 @@ from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
 from wtp_reactive.reactive_node import ReactiveNode  # noqa: E402
 from wtp_sim import make_env, messages, topics  # noqa: E402
+from wtp_sim.ros_runtime import parameters_from  # noqa: E402
 from wtp_sim.sim_node import SimNode  # noqa: E402
 
 
@@ -300,7 +300,7 @@ def test_fetch_nodes_refuse_bad_joint_actions_and_states_outside_the_limits(grap
 
 def test_destroy_timer_leaves_nothing_behind_in_the_callback_group(ros_context):
     """destroy_timer (used by the arbiter) forgets the timer; rclpy alone would keep its weakref forever."""
-    from wtp_meta.arbiter_node import destroy_timer
+    from wtp_sim.ros_runtime import destroy_timer
 
     node = Node("timer_probe", context=ros_context)
     try:
@@ -492,6 +492,8 @@ def test_managed_nodes_go_through_their_lifecycle_and_serve_only_while_active(gr
     assert state() == State.PRIMARY_STATE_UNCONFIGURED and not spin_until(executor, lambda: serving() > 0, 0.3)
     assert transition(Transition.TRANSITION_CONFIGURE) and state() == State.PRIMARY_STATE_INACTIVE
     assert not spin_until(executor, lambda: serving() > 0, 0.3)  # configured, not serving
+    assert not transition(Transition.TRANSITION_CONFIGURE)  # not valid when inactive: refused, the node lives on
+    assert state() == State.PRIMARY_STATE_INACTIVE
     assert transition(Transition.TRANSITION_ACTIVATE) and state() == State.PRIMARY_STATE_ACTIVE
     assert spin_until(executor, lambda: serving() > 0)
     assert transition(Transition.TRANSITION_DEACTIVATE) and state() == State.PRIMARY_STATE_INACTIVE

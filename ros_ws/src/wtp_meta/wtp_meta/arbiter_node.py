@@ -7,11 +7,9 @@ is one step request), waiting for the ``/wtp/reactive/action`` of a decision sta
 calls, and publishing ``/wtp/meta/decision`` (MetaDecision) per meta-step and ``/wtp/episode``
 (EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.messages`.
 
-The episodes run as one coroutine on the node's executor: every service call is ``call_async``
-awaited, with a deadline after which the node's watchdog timer cancels it, so no callback ever
-blocks and the subscriptions keep being served while a plan is computed. The watchdog is one
-periodic timer (``WATCHDOG_PERIOD_S``) made at start-up: creating and destroying a timer per call
-cost about 0.1 ms a call (docs/ros.md "Executor").
+The episodes run as one coroutine on the node's executor (``wtp_sim.ros_runtime.CoroutineDriver``):
+every service call is ``call_async`` awaited with a deadline, so no callback ever blocks and the
+subscriptions keep being served while a plan is computed.
 
 Faults: a planner that does not answer (unavailable, timed out) makes plan decisions fall back to
 the reactive action; the loss is logged once, later requests wait only ``lost_planner_timeout``
@@ -30,23 +28,18 @@ Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`.
 
 from __future__ import annotations
 
-import inspect
 import math
 import sys
 import time
-import weakref
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
 from rclpy.task import Future
-from sensor_msgs.msg import Image
 
 from wtp_meta.arbiter import (
     Arbiter,
@@ -62,56 +55,13 @@ from wtp_meta.arbiter import (
 from wtp_meta.arbiter.node_config import ArbiterNodeConfig
 from wtp_meta.atomic import write_json
 from wtp_meta.mdp import ExecuteActions, Execution, RequestPlan
-from wtp_msgs.msg import EpisodeSummary, MetaDecision, Observation, ReactiveAction
+from wtp_meta.recording.recorder_node import EpisodeRecorder
+from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import auth, make_env, messages, options, topics
 from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
-from wtp_sim.ros_runtime import publish_diagnostics, run_node
-
-WATCHDOG_PERIOD_S = 0.01
-"""Period of the timer that cancels awaited futures past their deadline (the timeouts' resolution)."""
-
-DRAIN_TIMEOUT_S = 1.0
-"""At an episode's end, how long to wait for the observation messages still in flight to be recorded."""
-
-
-class _Suspend:
-    """``await _Suspend(future)``: suspend the arbiter's coroutine until ``future`` is finished or cancelled.
-
-    It yields the future itself to :meth:`ArbiterNode._resume`, which continues the coroutine from
-    the future's done callback (rclpy's own ``await future`` would poll instead).
-    """
-
-    __slots__ = ("future",)
-
-    def __init__(self, future: Future) -> None:
-        self.future = future
-
-    def __await__(self):
-        if not (self.future.done() or self.future.cancelled()):
-            yield self.future
-
-
-def _no_executor(_executor: Any) -> None:
-    """Stands in for ``Future._set_executor`` on a response future (see :func:`_run_done_callbacks_inline`)."""
-
-
-def _run_done_callbacks_inline(future: Future) -> None:
-    """Have a service call's done callbacks run as the response arrives, not one executor turn later.
-
-    rclpy 7.1.6's EventsExecutor hands a client's response future to itself (``_set_executor``)
-    before completing it, and a future with an executor schedules each done callback as a new
-    task: two more executor turns per call (rclpy's ``remove_pending_request`` and the arbiter's
-    ``_resume``). Shadowing the method on this one future keeps it executor-less, so both run at
-    once; measured on Maze and DoorKey (benchmarks/bench_ros.py, composed graph), plan round trip
-    minus server time p50 0.24 -> 0.19 ms. Should a later rclpy stop calling it, or slot the
-    attribute away, the callbacks are scheduled again as before: slower, not wrong.
-    """
-    try:
-        future._set_executor = _no_executor  # type: ignore[method-assign]
-    except AttributeError:
-        pass
+from wtp_sim.ros_runtime import CoroutineDriver, publish_diagnostics, run_node
 
 
 class _LostError(Exception):
@@ -120,18 +70,6 @@ class _LostError(Exception):
 
 def _qos(topic: topics.Topic) -> QoSProfile:
     return QoSProfile(**topic.qos.rclpy_kwargs())
-
-
-def destroy_timer(node: Node, timer: Any) -> None:
-    """``node.destroy_timer(timer)``, and forget it in its callback group too.
-
-    rclpy 7.1.6's ``destroy_timer`` leaves the timer's weakref in its callback group's entity set,
-    which then grows by one entry per timer ever made: with a timer per call, about 4 KB per maze
-    episode (a soak of 1,000 episodes grew the arbiter by 5.4 MB). The entry is removed while the
-    timer is still alive (a weakref compares equal to another of the same live object).
-    """
-    node.destroy_timer(timer)
-    timer.callback_group.entities.discard(weakref.ref(timer))
 
 
 class ArbiterNode(Node):
@@ -171,7 +109,7 @@ class ArbiterNode(Node):
         self.create_subscription(
             ReactiveAction, topics.REACTIVE_ACTION.name, self._on_reactive, _qos(topics.REACTIVE_ACTION)
         )
-        self.recorder = _Recorder(self, Path(cfg.record_dir)) if cfg.record_dir else None
+        self.recorder = EpisodeRecorder(self, Path(cfg.record_dir)) if cfg.record_dir else None
 
         self.ignored_messages = 0
         """Incoming messages that were invalid or foreign (counted; the first one is logged)."""
@@ -183,13 +121,9 @@ class ArbiterNode(Node):
         self._world: WorldSnapshot | None = None
         self._reactive: dict[int, ReactiveOutput] = {}  # step -> output, for the running episode only
         self._waiters: dict[int, Future] = {}
-        self._deadlines: dict[int, tuple[Future, float]] = {}  # id(future) -> (future, monotonic deadline)
-        self._watchdog = self.create_timer(WATCHDOG_PERIOD_S, self._expire)
         self.finished = Future()
-        self._coroutine = self._run()
-        self._started = False
-        self._awaiting: Future | None = None  # the future the coroutine is suspended on (None: not started, or running)
-        self._start_timer = self.create_timer(0.0, self._start)
+        self.driver = CoroutineDriver(self, self._run())
+        self._await, self._sleep, self._call = self.driver.wait, self.driver.sleep, self.driver.call
         self.episodes_done = 0
         self.fallbacks = 0
         publish_diagnostics(self, self._status)
@@ -212,37 +146,6 @@ class ArbiterNode(Node):
         return level, "planner lost: falling back" if self.planner_lost else "running", values
 
     # -- the run -------------------------------------------------------------------------------
-
-    def _start(self) -> None:
-        destroy_timer(self, self._start_timer)
-        if self._started:  # a zero-period timer can fire again before its destruction takes effect
-            return
-        self._started = True
-        assert self.executor is not None, "the arbiter node must be added to an executor"
-        self._resume()
-
-    def _resume(self, _future: Future | None = None) -> None:
-        """Run the episodes' coroutine up to its next wait; called again when the awaited future is done.
-
-        The coroutine is not an executor task: rclpy 7.1.6's ``Future.__await__`` yields until the
-        future is done and its EventsExecutor resumes such a task at once, so a task waiting for an
-        answer kept a core busy (100% of a core, measured; in processes mode the other nodes then
-        shared the second core). Driven by done callbacks, a waiting arbiter costs no CPU, and no
-        callback runs for the length of the run (none holds a callback group).
-        """
-        # A late or repeated callback is not for what the coroutine waits on; while it runs it waits
-        # on nothing (None), so a callback fired from inside it cannot re-enter it either.
-        if _future is not self._awaiting:
-            return
-        if inspect.getcoroutinestate(self._coroutine) == inspect.CORO_CLOSED:  # finished: nothing to continue
-            return
-        self._awaiting = None
-        try:
-            awaited = self._coroutine.send(None)
-        except StopIteration:
-            return
-        self._awaiting = awaited
-        awaited.add_done_callback(self._resume)
 
     async def _run(self) -> None:
         cfg = self.config
@@ -440,41 +343,6 @@ class ArbiterNode(Node):
         if self.recorder is not None:
             self.recorder.write(topic.name, serialize_message(msg))
 
-    # -- waiting without blocking -------------------------------------------------------------
-
-    async def _await(self, future: Future, timeout_s: float) -> bool:
-        """Whether ``future`` completed within ``timeout_s`` (the watchdog cancels it otherwise; nothing blocks)."""
-        if future.done():
-            return True
-        key = id(future)
-        self._deadlines[key] = (future, time.monotonic() + timeout_s)
-        try:
-            await _Suspend(future)
-        finally:
-            self._deadlines.pop(key, None)
-        return future.done()
-
-    def _expire(self) -> None:
-        """The watchdog: cancel every awaited future whose deadline has passed."""
-        if not self._deadlines:
-            return
-        now = time.monotonic()
-        for key, (future, deadline) in list(self._deadlines.items()):
-            if now >= deadline:
-                del self._deadlines[key]
-                future.cancel()
-
-    async def _sleep(self, seconds: float) -> None:
-        await self._await(Future(), seconds)
-
-    async def _call(self, client, request, timeout_s: float):
-        future = client.call_async(request)
-        _run_done_callbacks_inline(future)
-        if await self._await(future, timeout_s):
-            return future.result()
-        client.remove_pending_request(future)
-        return None
-
     async def _await_reactive(self, step: int) -> ReactiveOutput:
         if step not in self._reactive:
             waiter = self._waiters.setdefault(step, Future())
@@ -550,77 +418,8 @@ class ArbiterNode(Node):
 
     def destroy_node(self) -> None:
         # Ctrl-C mid-episode: unwind the run so an open bag is discarded instead of left half-written.
-        self._coroutine.close()
+        self.driver.close()
         super().destroy_node()
-
-
-class _Recorder:
-    """The arbiter's episode bags: what it sends and receives, and the sim's observation topics (raw)."""
-
-    def __init__(self, node: ArbiterNode, folder: Path) -> None:
-        from wtp_meta.recording import EpisodeBag, episode_bag_path
-
-        self._bag_type, self._path_of = EpisodeBag, episode_bag_path
-        self.node, self.folder = node, folder
-        self.bag: Any = None
-        self.observations = 0
-        cameras = node.env.camera_names
-        self.sources = [topics.OBSERVATION.name, *(topics.camera(name).name for name in cameras)]
-        node.create_subscription(
-            Observation, topics.OBSERVATION.name, self._on_observation, _qos(topics.OBSERVATION), raw=True
-        )
-        for name in cameras:
-            topic = topics.camera(name)
-            node.create_subscription(Image, topic.name, self._writer(topic.name), _qos(topic), raw=True)
-
-    def _writer(self, topic: str) -> Callable[[bytes], None]:
-        def write(cdr: bytes) -> None:
-            self.write(topic, cdr)
-
-        return write
-
-    def _on_observation(self, cdr: bytes) -> None:
-        if self.bag is not None:
-            self.write(topics.OBSERVATION.name, cdr)
-            self.observations += 1
-
-    def open(self, episode: int) -> None:
-        self.bag = self._bag_type(
-            self._path_of(self.folder, self.node.config.env, episode),
-            custom_data={"recorder": "wtp_meta.arbiter_node", "clock": "system time of the arbiter"},
-        )
-        self.observations = 0
-
-    def write(self, topic: str, cdr: bytes) -> None:
-        if self.bag is not None:
-            self.bag.write_raw(topic, cdr, self.node.get_clock().now().nanoseconds)
-
-    async def drain(self, decision_states: int, sleep) -> None:
-        """Wait briefly until the observation of every decision state is in the bag."""
-        deadline = time.monotonic() + DRAIN_TIMEOUT_S
-        while self.observations < decision_states and time.monotonic() < deadline:
-            await sleep(0.01)
-
-    async def wait_for_sources(self, deadline: float, sleep) -> None:
-        while any(self.node.count_publishers(topic) == 0 for topic in self.sources):
-            if time.monotonic() > deadline:
-                raise ArbiterError(f"recording, but nothing publishes {', '.join(self.sources)}")
-            await sleep(0.05)
-
-    def close(self) -> None:
-        bag, self.bag = self.bag, None
-        if bag is not None:
-            bag.close()
-
-    def discard(self) -> None:
-        bag, self.bag = self.bag, None
-        if bag is not None:
-            bag.discard()
-
-
-def parameters_from(values: dict[str, Any]) -> list[Parameter]:
-    """``parameter_overrides`` for a node from plain values (ints, floats, strings, bools, lists)."""
-    return [Parameter(name, value=options.parameter_value(value)) for name, value in values.items()]
 
 
 def main(args: list[str] | None = None) -> int:

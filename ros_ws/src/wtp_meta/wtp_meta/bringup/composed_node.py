@@ -18,10 +18,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from wtp_meta.arbiter import ArbiterRun
-from wtp_meta.arbiter_node import ArbiterNode, parameters_from
+from wtp_meta.arbiter_node import ArbiterNode
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
-from wtp_sim.ros_runtime import make_executor
+from wtp_sim.ros_runtime import make_executor, parameters_from
 from wtp_sim.shutdown import StopRequest, spin_until_stopped
 from wtp_sim.sim_node import SimNode
 

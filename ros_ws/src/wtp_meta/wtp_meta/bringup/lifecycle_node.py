@@ -4,12 +4,13 @@ In processes mode bringup starts sim, planner and reactive with ``autostart:=fal
 unconfigured) and this manager, a node of its own in the bringup process, calls
 ``/<node>/change_state`` on each: configure, then activate, as ``ros2 lifecycle set`` would. A
 respawned node is managed again from the start. It never blocks: :meth:`LifecycleManager.spin_once`
-advances every pending node by what has arrived (the supervisor's loop calls it). A request not
-answered within ``RETRY_S`` is sent again: right after a respawn the old process's service can
-still look ready, and a request to it is never answered. A refused transition is checked against
-the node's state (a repeated request the node had already carried out is refused too) and, if
-the node is not where it should be, recorded in ``failures`` (the node's log says why): that ends
-the run.
+advances every pending node by what has arrived (the supervisor's loop calls it). It is driven
+by the node's state: each step first asks ``/<node>/get_state``, sends the transition only from
+the state it starts from, and asks again after the answer; a request not answered within
+``RETRY_S`` is replaced by a new state query. So a transition is never sent twice (rclpy 7.1.6's
+lifecycle node dies on a transition that is not valid in its state), and right after a respawn,
+when the dead process's services can still look ready and never answer, it simply asks again.
+A node found in any other state is recorded in ``failures`` (its log says why): that ends the run.
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 STEPS = (
-    ("configure", Transition.TRANSITION_CONFIGURE, State.PRIMARY_STATE_INACTIVE),
-    ("activate", Transition.TRANSITION_ACTIVATE, State.PRIMARY_STATE_ACTIVE),
+    ("configure", Transition.TRANSITION_CONFIGURE, State.PRIMARY_STATE_UNCONFIGURED, State.PRIMARY_STATE_INACTIVE),
+    ("activate", Transition.TRANSITION_ACTIVATE, State.PRIMARY_STATE_INACTIVE, State.PRIMARY_STATE_ACTIVE),
 )
-"""Each step: its name, the transition, and the state the node is in once it is done."""
+"""Each step: its name, the transition, the state it starts from and the state it ends in."""
 RETRY_S = 1.0
 
 
@@ -65,11 +66,9 @@ class LifecycleManager:
         now = time.monotonic()
         for name, (step, future, sent, client) in list(self._pending.items()):
             change, get = self._clients[name]
-            if future is None:
-                if change.service_is_ready():
-                    request = ChangeState.Request()
-                    request.transition.id = STEPS[step][1]
-                    self._pending[name] = (step, change.call_async(request), now, change)
+            if future is None:  # ask where the node is
+                if get.service_is_ready():
+                    self._pending[name] = (step, get.call_async(GetState.Request()), now, get)
                 continue
             if not future.done():
                 if now - sent > RETRY_S:  # a dead process's service: ask again
@@ -77,19 +76,23 @@ class LifecycleManager:
                     self._pending[name] = (step, None, 0.0, None)
                 continue
             answer = future.result()
-            if isinstance(answer, GetState.Response):  # after a refusal: is the node where it should be?
-                if answer.current_state.id != STEPS[step][2]:
-                    self.failures.append(f"{name}: {STEPS[step][0]} failed (its log says why)")
-                    del self._pending[name]
-                    continue
-            elif not answer.success:
-                self._pending[name] = (step, get.call_async(GetState.Request()), now, get)
+            if isinstance(answer, ChangeState.Response):  # carried out or not: see where the node is now
+                self._pending[name] = (step, None, 0.0, None)
                 continue
-            if step + 1 < len(STEPS):
+            _, transition, source, target = STEPS[step]
+            state = answer.current_state.id
+            if state == source:
+                request = ChangeState.Request()
+                request.transition.id = transition
+                self._pending[name] = (step, change.call_async(request), now, change)
+            elif state == target and step + 1 < len(STEPS):
                 self._pending[name] = (step + 1, None, 0.0, None)
-            else:
+            elif state == target:
                 del self._pending[name]
                 self.activated[name] = self.activated.get(name, 0) + 1
+            else:
+                self.failures.append(f"{name}: {STEPS[step][0]} failed (its log says why)")
+                del self._pending[name]
 
     def close(self) -> None:
         self.executor.shutdown()
