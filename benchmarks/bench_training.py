@@ -34,7 +34,8 @@ sys.path.append(
     str(Path(__file__).resolve().parents[1])
 )  # the repository root, for `training` (last: an A/B puts another first)
 from training.config import ExperimentConfig
-from training.pipeline import ensure_meta_policy, make_meta_env, set_single_thread
+from training.pipeline import ensure_meta_policy, make_meta_env
+from training.ppo import set_single_thread
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import env_names, make_env
 

@@ -14,17 +14,9 @@ from pathlib import Path
 
 from training import experiments, records
 from training.config import ConfigError, ExperimentConfig
-from training.pipeline import (
-    ArtefactError,
-    ensure_bulk,
-    ensure_recordings,
-    evaluate,
-    fixed_option,
-    greedy,
-    make_meta_env,
-    run_dir,
-    set_single_thread,
-)
+from training.evaluation import evaluate, fixed_option, greedy
+from training.pipeline import ArtefactError, ensure_bulk, ensure_recordings, make_meta_env, run_dir
+from training.ppo import set_single_thread
 from training.reproduce import reproduce, write_tables
 from training.runner import EXECUTORS, StoppedError
 from training.stats import runs_table, table1, table2

@@ -16,7 +16,7 @@ import argparse
 import sys
 from dataclasses import dataclass
 
-from training.pipeline import set_single_thread
+from training.ppo import set_single_thread
 from wtp_meta.mdp import MetaConfig, PlanCache
 from wtp_sim import UnknownEnvError, env_class, make_env
 from wtp_sim.records import OPTIONS

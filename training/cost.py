@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from training.config import ExperimentConfig
-from training.pipeline import ensemble_path, memoises, run_dir
+from training.evaluation import memoises
+from training.pipeline import ensemble_path, run_dir
 from wtp_sim import env_names
 
 if TYPE_CHECKING:

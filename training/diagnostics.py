@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from training.evaluation import evaluate, fixed_option
 from training.oracle import oracle_table
-from training.pipeline import evaluate, fixed_option, set_single_thread
+from training.ppo import set_single_thread
 from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_reactive import ModelFileError, load_ensemble
 from wtp_sim import UnknownEnvError, make_env

@@ -27,18 +27,15 @@ a re-derived model's returns episode by episode).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import logging
 import os
 import platform
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from training.config import ExperimentConfig
@@ -50,18 +47,24 @@ from training.demonstrations import (
     pretrain_ensemble,
     uncertainty_report,
 )
+from training.evaluation import (
+    evaluate,
+    fixed_option,
+    greedy,
+    has_oracle,
+    memo_caches,
+    oracle_evaluation,
+)
+from training.ppo import EpisodeLog, Progress, fast_ppo_update, ppo_policy_kwargs, set_single_thread, training_env
 from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, save_meta_policy
 from wtp_meta.atomic import write_json, write_with
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
-from wtp_meta.mdp import MetaEnv, PlanCache
+from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, load_ensemble, save_ensemble
-from wtp_sim import env_class, make_env
+from wtp_sim import make_env
 from wtp_sim.records import OPTIONS
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[int], None]
-"""Called with the number of PPO timesteps just completed."""
 
 HELD_OUT_STEPS = 1_000
 """Held-out ID and OOD states used to report the ensemble's uncertainty."""
@@ -76,63 +79,6 @@ def machine_description() -> str:
     return (
         f"{platform.node() or 'host'}: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
-
-
-def set_single_thread() -> None:
-    """One torch thread per process: faster than two here, and seeds run in parallel instead."""
-    import torch
-
-    torch.set_num_threads(1)
-
-
-@contextlib.contextmanager
-def fast_ppo_update():
-    """Within the block, PPO's per-step Python overhead is cut without changing a bit (restored after).
-
-    - torch distributions do not check their arguments. SB3 builds a ``Categorical`` for every
-      PPO step and minibatch, and torch checks its logits and every sampled action against their
-      constraints by default: about 5% of a Box Push training step (cProfile of 20k steps). The
-      checks only raise on invalid input; a NaN logit still fails in the sampling.
-    - ``torch.nn.utils.clip_grad_norm_``, which SB3's update calls after every minibatch, is
-      :func:`_clip_grad_norm`: the same foreach kernels torch runs on CPU, without its grouping
-      of the tensors by device and dtype (5% of a Maze training step).
-
-    The trained weights are bit for bit those of SB3 without the block
-    (``tests/training/test_pipeline.py``).
-    """
-    import torch
-    from torch.distributions import Distribution
-
-    before = Distribution._validate_args, torch.nn.utils.clip_grad_norm_
-    Distribution.set_default_validate_args(False)
-    torch.nn.utils.clip_grad_norm_ = _clip_grad_norm(before[1])
-    try:
-        yield
-    finally:
-        Distribution.set_default_validate_args(before[0])
-        torch.nn.utils.clip_grad_norm_ = before[1]
-
-
-def _clip_grad_norm(torch_clip: Callable[..., Any]) -> Callable[..., Any]:
-    """``clip_grad_norm_`` for SB3's call (CPU tensors, 2-norm): torch's own steps, or torch's function otherwise."""
-    import torch
-
-    def clip(parameters: Any, max_norm: float, norm_type: float = 2.0, *args: Any, **kwargs: Any) -> Any:
-        parameters = [parameters] if isinstance(parameters, torch.Tensor) else list(parameters)
-        grads = [p.grad for p in parameters if p.grad is not None]
-        if args or kwargs or float(norm_type) != 2.0 or not grads or any(g.device.type != "cpu" for g in grads):
-            return torch_clip(parameters, max_norm, norm_type, *args, **kwargs)
-        total_norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
-        torch._foreach_mul_(grads, torch.clamp(float(max_norm) / (total_norm + 1e-6), max=1.0))
-        return total_norm
-
-    return clip
-
-
-PPO_OPTIMIZER = {"eps": 1e-5, "foreach": True}
-"""The meta-policy's Adam: SB3's default (``eps`` 1e-5) with torch's foreach kernels, which torch
-uses by default on GPUs only. The same arithmetic as the per-tensor loop, bit for bit
-(``tests/training/test_pipeline.py``), at a third of its cost (cProfile of a Maze run)."""
 
 
 # -- demonstrations ---------------------------------------------------------------------------
@@ -341,10 +287,10 @@ def ensure_meta_policy(
     # Joint training: the ensemble changes at every update, and the trainer then empties the reactive memo.
     trainer = JointTrainer(ensemble, env, seed) if cfg.joint_training else None
     env.reset(seed=seed)
-    curve = _EpisodeLog(progress)
+    curve = EpisodeLog(progress)
     model = PPO(
         RolloutPolicy,
-        _training_env(env, cfg),
+        training_env(env, cfg),
         seed=seed,
         device="cpu",
         verbose=0,
@@ -390,21 +336,6 @@ def ensure_meta_policy(
     return load_meta_policy(model_path)
 
 
-def ppo_policy_kwargs(cfg: ExperimentConfig) -> dict[str, Any]:
-    """The meta-policy's ``policy_kwargs``: SB3's default MLP (or ``net_width`` wide) and :data:`PPO_OPTIMIZER`."""
-    widths = {} if cfg.net_width == 64 else {"net_arch": [cfg.net_width, cfg.net_width]}
-    return {**widths, "optimizer_kwargs": dict(PPO_OPTIMIZER)}
-
-
-def _training_env(env: MetaEnv, cfg: ExperimentConfig) -> Any:
-    """What PPO trains on: the meta-env, or (normalize_reward) SB3's VecNormalize scaling its rewards only."""
-    if not cfg.normalize_reward:
-        return env
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    return VecNormalize(DummyVecEnv([lambda: env]), norm_obs=False, norm_reward=True, gamma=cfg.gamma)
-
-
 def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Path) -> None:
     """The run's ``artefacts.json``: what bringup needs, with paths relative to the run folder."""
     folder = run_dir(out, cfg, seed)
@@ -424,141 +355,7 @@ def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Pat
         write_json(path, wanted)
 
 
-class _EpisodeLog:
-    """Collects, per training episode, ``[timestep, return, success, reactive %, mean uncertainty]``; reports progress."""
-
-    REPORT_EVERY = 1024
-
-    def __init__(self, progress: Progress | None = None) -> None:
-        self.records: list[list[float]] = []
-        self.progress = progress
-        self._uncertainty: list[float] = []
-
-    def callback(self):
-        from stable_baselines3.common.callbacks import BaseCallback
-
-        log_ref = self
-
-        class _Callback(BaseCallback):
-            def _on_step(self) -> bool:
-                for info in self.locals["infos"]:
-                    decision = info.get("decision")
-                    if decision is not None:
-                        log_ref._uncertainty.append(decision.uncertainty)
-                    summary = info.get("episode_summary")
-                    if summary is not None:
-                        decisions = max(summary.meta_steps, 1)
-                        log_ref.records.append(
-                            [
-                                self.num_timesteps,
-                                round(summary.episode_return, 3),
-                                int(summary.success),
-                                round(100.0 * summary.option_counts[0] / decisions, 2),
-                                float(np.mean(log_ref._uncertainty)) if log_ref._uncertainty else 0.0,
-                            ]
-                        )
-                        log_ref._uncertainty = []
-                if log_ref.progress is not None and self.num_timesteps % log_ref.REPORT_EVERY == 0:
-                    log_ref.progress(log_ref.REPORT_EVERY)
-                return True
-
-        return _Callback()
-
-
 # -- evaluation -------------------------------------------------------------------------------
-
-
-def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, seed: int) -> dict[str, Any]:
-    """Run ``episodes`` episodes with ``choose(obs) -> option``; per-method statistics.
-
-    Episode ``i`` is reset with ``episode_seed(seed, i)`` for every method (a paired comparison);
-    ``tasks`` lists each episode's ``[task, variant]``.
-    """
-    returns, successes, steps, tasks = [], [], [], []
-    counts = np.zeros(len(OPTIONS), dtype=np.int64)
-    for episode in range(episodes):
-        obs, info = env.reset(seed=episode_seed(seed, episode), options={"episode": episode})
-        tasks.append([info["task"], info["variant"]])
-        while True:
-            obs, _, terminated, truncated, info = env.step(choose(obs))
-            if terminated or truncated:
-                summary = info["episode_summary"]
-                returns.append(summary.episode_return)
-                successes.append(summary.success)
-                steps.append(summary.steps)
-                counts += np.asarray(summary.option_counts)
-                break
-    return method_statistics(returns, successes, steps, counts, tasks)
-
-
-def method_statistics(
-    returns: list[float], successes: list[bool], steps: list[int], counts: np.ndarray, tasks: list[list[int]]
-) -> dict[str, Any]:
-    """One method's evaluation record: mean return, success rate and steps, option shares, every return."""
-    total = max(int(np.sum(counts)), 1)
-    return {
-        "mean_return": float(np.mean(returns)),
-        "success_rate": float(np.mean(successes)),
-        "mean_steps": float(np.mean(steps)),
-        "option_pct": {name: 100.0 * float(c) / total for name, c in zip(OPTIONS, counts, strict=True)},
-        "returns": [round(r, 4) for r in returns],
-        "tasks": tasks,
-    }
-
-
-def fixed_option(option: int) -> Callable[[np.ndarray], int]:
-    """The fixed-option baseline: always ``option``."""
-    return lambda _observation: option
-
-
-def greedy(model: MetaPolicyModel) -> Callable[[np.ndarray], int]:
-    """The meta-policy's deterministic choice."""
-    return lambda observation: int(model.predict(observation, deterministic=True)[0])
-
-
-def has_oracle(cfg: ExperimentConfig) -> bool:
-    """Whether the optimal meta-policy is computable: a deterministic world and planning cost, and a
-    finite state graph. A continuous env has none: every reactive action leads to a new state."""
-    return cfg.noise == 0.0 and cfg.planning_cost == "alpha" and env_class(cfg.env).integer_state
-
-
-def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: list[list[int]]) -> dict[str, Any]:
-    """The optimal meta-policy (``training.oracle``) on the evaluation episodes ``[task, variant]``."""
-    from training.oracle import oracle_table
-
-    t0 = time.perf_counter()
-    table = oracle_table(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config())
-    episodes = [table[(task, variant)] for task, variant in tasks]
-    counts = np.sum([e.option_counts for e in episodes], axis=0)
-    returns = [e.episode_return for e in episodes]
-    result = method_statistics(returns, [True] * len(episodes), [e.steps for e in episodes], counts, tasks)
-    return {**result, "wall_time_s": time.perf_counter() - t0}
-
-
-CONTINUOUS_MEMO = 50_000
-"""Entries of each memo for a continuous env (plans and reactive outputs: tens of MB at most)."""
-
-
-def memo_caches(cfg: ExperimentConfig) -> dict[str, Any]:
-    """The bridge's memos for training and evaluating ``cfg`` (``MetaEnv`` arguments).
-
-    An env with integer states memoises by default. A continuous env without noise is
-    deterministic too (world, planner, ensemble), so a state reached again by the same options
-    gets the same plan and reactive output: every episode of a task starts alike, and once the
-    meta-policy settles, whole episodes repeat (a deterministic evaluation repeats all of them).
-    Measured on a trained Fetch policy, sampled as PPO samples it: 78% of plans memoised. Both
-    memos are turned on, bounded; with noise the states never repeat and nothing is memoised.
-    Exact either way: a hit returns what the call would compute (``wtp_meta.mdp.caches``).
-    """
-    if env_class(cfg.env).integer_state or not memoises(cfg):
-        return {}  # the bridge's default memoises integer states; noisy continuous states never repeat
-    return {"plan_cache": PlanCache(max_entries=CONTINUOUS_MEMO), "cache_reactive": True}
-
-
-def memoises(cfg: ExperimentConfig) -> bool:
-    """Whether ``cfg``'s training and evaluation memoise plans and reactive outputs (:func:`memo_caches`):
-    integer states always, continuous ones without noise."""
-    return env_class(cfg.env).integer_state or cfg.noise == 0.0
 
 
 def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, model) -> dict[str, Any]:

@@ -26,7 +26,9 @@ import numpy as np
 import torch
 
 from training.config import ExperimentConfig
-from training.pipeline import ensemble_path, evaluate, make_meta_env, memo_caches, set_single_thread
+from training.evaluation import evaluate, memo_caches
+from training.pipeline import ensemble_path, make_meta_env
+from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed, load_meta_policy
 from wtp_reactive import load_ensemble
 from wtp_sim.records import OPTIONS

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from training.pipeline import set_single_thread
+from training.ppo import set_single_thread
 from wtp_reactive import ModelFileError, load_ensemble
 from wtp_sim import UnknownEnvError, make_env
 

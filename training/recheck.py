@@ -19,7 +19,9 @@ import sys
 from pathlib import Path
 
 from training.config import ExperimentConfig
-from training.pipeline import ensure_bulk, evaluate, fixed_option, greedy, make_meta_env, memo_caches, set_single_thread
+from training.evaluation import evaluate, fixed_option, greedy, memo_caches
+from training.pipeline import ensure_bulk, make_meta_env
+from training.ppo import set_single_thread
 from wtp_sim import env_names
 from wtp_sim.records import OPTIONS
 

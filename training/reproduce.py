@@ -23,8 +23,8 @@ from training.pipeline import (
     run_reads,
     run_seed,
     seed_record,
-    set_single_thread,
 )
+from training.ppo import set_single_thread
 from training.runner import Job, progress_bar, run_jobs
 from training.stats import gain_share, outlier_seeds, summarise_methods, table1, table2
 from wtp_meta.atomic import write_json, write_text

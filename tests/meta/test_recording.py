@@ -21,15 +21,8 @@ from rosbags.highlevel import AnyReader
 from ruamel.yaml import YAML
 
 from training.config import ExperimentConfig
-from training.pipeline import (
-    bags_dir,
-    ensemble_path,
-    ensure_recordings,
-    episode_seed,
-    evaluate,
-    make_meta_env,
-    run_dir,
-)
+from training.evaluation import evaluate
+from training.pipeline import bags_dir, ensemble_path, ensure_recordings, episode_seed, make_meta_env, run_dir
 from wtp_meta.arbiter import save_meta_policy
 from wtp_meta.atomic import write_json
 from wtp_meta.mdp import MetaConfig, MetaEnv

@@ -223,7 +223,8 @@ def test_recheck_replays_the_saved_evaluations_exactly(tiny_results):
 def test_a_continuous_env_is_trained_and_evaluated_with_memos_that_change_no_reward(env_name):
     import torch
 
-    from training.pipeline import evaluate, fixed_option, make_meta_env, memo_caches
+    from training.evaluation import evaluate, fixed_option, memo_caches
+    from training.pipeline import make_meta_env
     from wtp_meta.mdp import NoPlanCache
     from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
     from wtp_sim import make_env
