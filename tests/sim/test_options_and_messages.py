@@ -152,3 +152,33 @@ def test_the_topic_table_holds_every_name_once():
         topics.topic("/wtp/nope")
     assert topics.STATE.qos.rclpy_kwargs() == {"history": 1, "depth": 100, "reliability": 1, "durability": 1}
     assert dataclasses.replace(topics.DECISION.qos).rclpy_kwargs()["durability"] == 2
+
+
+def test_the_decoders_invert_the_encoders_and_refuse_what_an_env_cannot_take():
+    from types import SimpleNamespace
+
+    from wtp_sim import make_env
+
+    env = make_env("maze")
+
+    def as_message(fields):
+        return SimpleNamespace(**{k: SimpleNamespace(**v) if isinstance(v, dict) else v for k, v in fields.items()})
+
+    output = messages.reactive_output(
+        as_message(messages.reactive_action(ReactiveOutput(2, 0.25), 3, 2, 10)), env.decode_actions, 1
+    )
+    assert output == ReactiveOutput(2, 0.25)
+    for action, uncertainty in (([9.0], 0.1), ([1.0], float("nan")), ([1.0, 2.0], 0.1)):
+        fields = messages.reactive_action(ReactiveOutput(1, 0.1), 3, 2, 10)
+        bad = as_message({**fields, "action": action, "uncertainty": uncertainty})
+        with pytest.raises(ValueError):
+            messages.reactive_output(bad, env.decode_actions, 1)
+    outcome = messages.plan_outcome(as_message(messages.plan_response(PLAN, 1)), env.decode_actions, 0.002)
+    assert outcome.actions == PLAN.actions and outcome.status == PLAN.status and outcome.round_trip_s == 0.002
+    assert outcome.planning_time_s == pytest.approx(PLAN.planning_time_s, abs=1e-9)
+    refused = messages.plan_outcome(
+        as_message(messages.plan_response(PlanOutcome((), 0.0, searched=False, message="no"), 1)),
+        env.decode_actions,
+        0.5,
+    )
+    assert not refused.searched and refused.planning_time_s == 0.5 and refused.message == "no"

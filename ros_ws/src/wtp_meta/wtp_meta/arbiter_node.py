@@ -28,7 +28,6 @@ Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
@@ -290,22 +289,11 @@ class ArbiterNode(Node):
             self.planner_lost = False
             self.get_logger().info("the planner answers again: plan options are planned again")
         self._record(topics.PLAN_RESPONSE, response)
-        searched = bool(response.status)
         try:
-            actions = self.env.decode_actions(response.actions, int(response.action_dim)) if response.success else ()
+            return messages.plan_outcome(response, self.env.decode_actions, waited)
         except ValueError as exc:
             self._ignore(f"a plan response with invalid actions: {exc}")
             return PlanOutcome((), waited, searched=False, message=f"invalid plan actions: {exc}", round_trip_s=waited)
-        return PlanOutcome(
-            actions=actions,
-            planning_time_s=messages.seconds(response.planning_time) if searched else waited,
-            searched=searched,
-            nodes_expanded=int(response.nodes_expanded),
-            reaches_goal=bool(response.reaches_goal),
-            status=str(response.status),
-            message=str(response.message),
-            round_trip_s=waited,
-        )
 
     def _check_answer(self, response: Any, request: Any, what: str) -> None:
         """Raise _LostError for an answer that is not the authentic one to ``request`` (it counts as none)."""
@@ -398,17 +386,14 @@ class ArbiterNode(Node):
             episode, step = int(msg.episode), int(msg.step)
             if episode != self._episode:
                 raise ValueError(f"episode {episode} is not the running episode {self._episode}")
-            (action,) = self.env.decode_actions(msg.action, self.env.action_dim)
-            uncertainty = float(msg.uncertainty)
-            if not (math.isfinite(uncertainty) and uncertainty >= 0.0):
-                raise ValueError(f"uncertainty must be finite and >= 0, got {uncertainty}")
+            output = messages.reactive_output(msg, self.env.decode_actions, self.env.action_dim)
         except ValueError as exc:
             self._ignore(f"a {topics.REACTIVE_ACTION.name} message: {exc}")
             return
         if step in self._reactive:
             self._ignore(f"a second {topics.REACTIVE_ACTION.name} for episode {episode} step {step}")
             return
-        self._reactive[step] = ReactiveOutput(action, uncertainty)
+        self._reactive[step] = output
         self.refused["reactive"] = int(msg.refused)
         if self.recorder is not None:
             self.recorder.write(topics.REACTIVE_ACTION.name, serialize_message(msg))

@@ -17,7 +17,8 @@ can change an episode carry ``sequence`` and ``mac`` (:data:`UNSIGNED`, until
 from __future__ import annotations
 
 import array
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -230,6 +231,21 @@ def reactive_action(output: ReactiveOutput, episode: int, step: int, stamp: int)
     }
 
 
+def reactive_output(message: Any, decode_actions: Callable[[Any, int], Sequence[Action]], dim: int) -> ReactiveOutput:
+    """The :class:`ReactiveOutput` of a ``ReactiveAction`` (inverse of :func:`reactive_action`).
+
+    ``decode_actions`` is the env's (``TaskEnv.decode_actions``): it checks the action space.
+
+    Raises:
+        ValueError: not one valid action, or an uncertainty that is not finite and >= 0.
+    """
+    (action,) = decode_actions(message.action, dim)
+    uncertainty = float(message.uncertainty)
+    if not (math.isfinite(uncertainty) and uncertainty >= 0.0):
+        raise ValueError(f"uncertainty must be finite and >= 0, got {uncertainty}")
+    return ReactiveOutput(action, uncertainty)
+
+
 def meta_decision(record: DecisionRecord, stamp: int, dim: int) -> Fields:
     """``wtp_msgs/MetaDecision`` fields (``dim``: the env's action dimension)."""
     return {
@@ -278,6 +294,28 @@ def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
 def plan_request(env: str, state: Sequence[float], horizon: int) -> Fields:
     """``wtp_msgs/srv/Plan_Request`` fields."""
     return {"env": env, "state": [float(v) for v in state], "horizon": int(horizon), **UNSIGNED}
+
+
+def plan_outcome(message: Any, decode_actions: Callable[[Any, int], Sequence[Action]], waited_s: float) -> PlanOutcome:
+    """The :class:`PlanOutcome` of a ``Plan`` answer received after ``waited_s`` (inverse of :func:`plan_response`).
+
+    A refused request (empty ``status``) took the round trip as its planning time.
+
+    Raises:
+        ValueError: actions outside the env's action space (``decode_actions``: the env's).
+    """
+    searched = bool(message.status)
+    actions = tuple(decode_actions(message.actions, int(message.action_dim))) if message.success else ()
+    return PlanOutcome(
+        actions=actions,
+        planning_time_s=seconds(message.planning_time) if searched else waited_s,
+        searched=searched,
+        nodes_expanded=int(message.nodes_expanded),
+        reaches_goal=bool(message.reaches_goal),
+        status=str(message.status),
+        message=str(message.message),
+        round_trip_s=waited_s,
+    )
 
 
 def plan_response(outcome: PlanOutcome, dim: int) -> Fields:
