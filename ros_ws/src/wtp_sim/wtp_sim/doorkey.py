@@ -37,8 +37,8 @@ Spec
   ``|agent - L| + [door not open] + 1 + |door - goal|``; while the door is locked and the key
   lies on the floor, the agent must first reach a cell next to the key and pick it up, then walk
   from there to L and toggle: ``(|agent - key| - 1) + 1 + max(|key - L| - 1, 0) + 1 + 1 +
-  |door - goal|``. (Until 2026-12-13 the bound ignored the key: depth-limited plans walked to
-  the locked door and stopped there, and always-short failed 11 of the 20 tasks.)
+  |door - goal|``. A bound that ignores the key leads depth-limited plans to the locked door,
+  where they stop (docs/doorkey_baselines.md).
 """
 
 from __future__ import annotations

@@ -285,8 +285,7 @@ def run_done_callbacks_inline(future: Future) -> None:
     before completing it, and a future with an executor schedules each done callback as a new
     task: two more executor turns per call (rclpy's ``remove_pending_request`` and the arbiter's
     ``_resume``). Shadowing the method on this one future keeps it executor-less, so both run at
-    once; measured on Maze and DoorKey (benchmarks/bench_ros.py, composed graph), plan round trip
-    minus server time p50 0.24 -> 0.19 ms. Should a later rclpy stop calling it, or slot the
+    once (the gain is measured in docs/ros.md, "Fourth pass"). Should a later rclpy stop calling it, or slot the
     attribute away, the callbacks are scheduled again as before: slower, not wrong.
     """
     try:

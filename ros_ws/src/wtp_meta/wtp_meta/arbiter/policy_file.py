@@ -82,7 +82,7 @@ class MetaPolicyModel:
         a direct path through the same layers and operations as SB3's ``predict`` (features, actor
         MLP, action logits, the ``Categorical``'s normalised probabilities, argmax), so it chooses
         the same option, bit for bit: without SB3's per-call ``set_training_mode`` walk over the
-        modules and the ``Categorical`` it builds (159 -> 66 us a decision, p50,
+        modules and the ``Categorical`` it builds (less than half the time a decision: docs/benchmarks.md,
         ``benchmarks/bench_offline.py``). Anything else (a batch, sampling, a wrong shape, whose
         error SB3 words) goes to SB3.
         """
