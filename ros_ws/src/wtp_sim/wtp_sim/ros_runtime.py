@@ -285,7 +285,7 @@ def run_done_callbacks_inline(future: Future) -> None:
     before completing it, and a future with an executor schedules each done callback as a new
     task: two more executor turns per call (rclpy's ``remove_pending_request`` and the arbiter's
     ``_resume``). Shadowing the method on this one future keeps it executor-less, so both run at
-    once (the gain is measured in docs/ros.md, "Fourth pass"). Should a later rclpy stop calling it, or slot the
+    once (the gain is measured in docs/ros.md, "Third pass"). Should a later rclpy stop calling it, or slot the
     attribute away, the callbacks are scheduled again as before: slower, not wrong.
     """
     try:
