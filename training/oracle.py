@@ -59,15 +59,24 @@ class PlanMemo:
 
 
 def optimal_episode(
-    env: TaskEnv, reactive: ReactivePolicy, config: MetaConfig, task: int, variant: int, plans: PlanMemo
+    env: TaskEnv,
+    reactive: ReactivePolicy,
+    config: MetaConfig,
+    task: int,
+    variant: int,
+    plans: PlanMemo,
+    start: Hashable | None = None,
+    reactive_actions: dict[Hashable, Action] | None = None,
 ) -> OracleEpisode:
-    """Dijkstra over world states from the start of ``task`` / ``variant`` (module docstring)."""
+    """Dijkstra over world states from the start of ``task`` / ``variant``, or from the world state
+    ``start`` of that task (module docstring). ``reactive_actions`` memoises the ensemble's action
+    per state across calls."""
     if config.planning_cost != "alpha":
         raise ValueError("the oracle needs deterministic planning costs (planning_cost alpha)")
     config = config.resolved(env.name)
     env.begin(seed=0, options={"task": task, "variant": variant})
-    start = env.state
-    reactive_actions: dict[Hashable, Action] = {}
+    start = env.state if start is None else start
+    reactive_actions = {} if reactive_actions is None else reactive_actions
     counter = itertools.count()
     best: dict[Hashable, float] = {start: 0.0}
     came: dict[Hashable, tuple[Hashable, int, int]] = {}  # state -> (previous state, option, steps of the edge)
