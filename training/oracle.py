@@ -99,12 +99,7 @@ def optimal_episode(
             if actions:
                 edges.append((option, config.alpha * horizon, list(actions)))
         for option, planning, edge_actions in edges:
-            current, executed = state, 0
-            for action in edge_actions:
-                current = env.transition(task, variant, current, action)
-                executed += 1
-                if env.is_goal_state(task, variant, current):
-                    break
+            current, executed = execute(env, task, variant, state, edge_actions)
             total = cost + planning + executed
             if total < best.get(current, float("inf")):
                 best[current] = total
@@ -112,6 +107,17 @@ def optimal_episode(
                 steps_to[current] = steps_to[state] + executed
                 heapq.heappush(heap, (total, next(counter), current))
     raise RuntimeError(f"{env.name} task {task} variant {variant}: the goal is unreachable with the options")
+
+
+def execute(env: TaskEnv, task: int, variant: int, state: Hashable, actions: list[Action]) -> tuple[Hashable, int]:
+    """The state ``actions`` lead to from ``state`` and how many ran: execution stops at the goal, as in the meta-step."""
+    executed = 0
+    for action in actions:
+        state = env.transition(task, variant, state, action)
+        executed += 1
+        if env.is_goal_state(task, variant, state):
+            break
+    return state, executed
 
 
 def _episode(goal, cost, came, steps_to, expanded, max_steps) -> OracleEpisode:

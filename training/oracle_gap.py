@@ -35,7 +35,7 @@ import numpy as np
 
 from training.config import ExperimentConfig
 from training.evaluation import has_oracle, memo_caches
-from training.oracle import PlanMemo, optimal_episode
+from training.oracle import PlanMemo, execute, optimal_episode
 from training.pipeline import ensure_bulk, make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed
@@ -96,12 +96,7 @@ class OptionValues:
                 horizon = self.config.horizon(option)
                 planning = self.config.alpha * horizon
                 actions = list(self.plans.actions(task, variant, state, horizon)) or actions  # empty: the fallback
-            current, executed = state, 0
-            for action in actions:
-                current = env.transition(task, variant, current, action)
-                executed += 1
-                if env.is_goal_state(task, variant, current):
-                    break
+            current, executed = execute(env, task, variant, state, actions)
             to_go = 0.0 if env.is_goal_state(task, variant, current) else self.cost_to_go(task, variant, current)
             values.append(planning + executed + to_go)
         return tuple(values)
