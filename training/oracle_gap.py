@@ -40,7 +40,7 @@ from training.pipeline import ensure_bulk, make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed
 from wtp_meta.mdp import MetaConfig
-from wtp_reactive import ReactiveEnsemble, ReactivePolicy
+from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
 from wtp_sim.records import OPTIONS, REACTIVE, Action
 
@@ -50,6 +50,7 @@ class Decision:
     """One decision of the played policy, with every option's value."""
 
     task: int
+    variant: int
     in_distribution: bool
     chosen: int
     q: tuple[float, ...]
@@ -73,25 +74,27 @@ class OptionValues:
     def __init__(self, env: TaskEnv, reactive: ReactivePolicy, config: MetaConfig) -> None:
         self.env, self.reactive, self.config = env, reactive, config.resolved(env.name)
         self.plans = PlanMemo(env)
-        self._actions: dict[Hashable, Action] = {}
+        self._actions: dict[tuple[int, int], dict[Hashable, Action]] = defaultdict(dict)
+        """The ensemble's action by world state, per task and variant (a state alone does not say the layout)."""
         self._to_go: dict[tuple[int, int, Hashable], float] = {}
 
     def cost_to_go(self, task: int, variant: int, state: Hashable) -> float:
         key = (task, variant, state)
         if key not in self._to_go:
             episode = optimal_episode(
-                self.env, self.reactive, self.config, task, variant, self.plans, state, self._actions
+                self.env, self.reactive, self.config, task, variant, self.plans, state, self._actions[(task, variant)]
             )
             self._to_go[key] = -episode.episode_return
         return self._to_go[key]
 
     def q_values(self, task: int, variant: int, state: Hashable) -> tuple[float, ...]:
         env = self.env
-        if state not in self._actions:
-            self._actions[state] = self.reactive.act(env.observation_for(task, variant, state)).action
+        reactive_actions = self._actions[(task, variant)]
+        if state not in reactive_actions:
+            reactive_actions[state] = self.reactive.act(env.observation_for(task, variant, state)).action
         values = []
         for option in range(len(OPTIONS)):
-            planning, actions = 0.0, [self._actions[state]]
+            planning, actions = 0.0, [reactive_actions[state]]
             if option != REACTIVE:
                 horizon = self.config.horizon(option)
                 planning = self.config.alpha * horizon
@@ -103,7 +106,7 @@ class OptionValues:
 
 
 def play(
-    cfg: ExperimentConfig, acting: ReactiveEnsemble, choose: Callable[[np.ndarray], int], episodes: int, seed: int
+    cfg: ExperimentConfig, acting: ReactivePolicy, choose: Callable[[np.ndarray], int], episodes: int, seed: int
 ) -> tuple[list[list[Decision]], list[float], list[float]]:
     """The decisions of ``episodes`` evaluation episodes; each episode's return and its oracle return."""
     meta = make_meta_env(cfg, acting, **memo_caches(cfg))
@@ -122,6 +125,7 @@ def play(
             decisions.append(
                 Decision(
                     task,
+                    variant,
                     bool(world.in_distribution),
                     option,
                     q,
