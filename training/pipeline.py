@@ -60,7 +60,7 @@ from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, sa
 from wtp_meta.atomic import write_json, write_with
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
 from wtp_meta.mdp import MetaEnv
-from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, load_ensemble, save_ensemble
+from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, ReactivePolicy, load_ensemble, save_ensemble
 from wtp_sim import make_env
 from wtp_sim.records import OPTIONS
 
@@ -222,7 +222,7 @@ def _copy_net(net: EnsembleNet) -> EnsembleNet:
     return copy.eval()
 
 
-def make_meta_env(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, **kwargs: Any) -> MetaEnv:
+def make_meta_env(cfg: ExperimentConfig, ensemble: ReactivePolicy, **kwargs: Any) -> MetaEnv:
     """The meta-MDP of ``cfg`` around a fresh world env."""
     return MetaEnv(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config(), **kwargs)
 
