@@ -33,6 +33,10 @@ from wtp_sim import TaskEnv
 from wtp_sim.records import OPTIONS, REACTIVE, Action
 
 
+class UnreachableGoalError(RuntimeError):
+    """No sequence of options reaches the goal from the state searched from."""
+
+
 @dataclass(frozen=True)
 class OracleEpisode:
     """The optimal meta-policy's episode from one task start."""
@@ -106,7 +110,7 @@ def optimal_episode(
                 came[current] = (state, option, executed)
                 steps_to[current] = steps_to[state] + executed
                 heapq.heappush(heap, (total, next(counter), current))
-    raise RuntimeError(f"{env.name} task {task} variant {variant}: the goal is unreachable with the options")
+    raise UnreachableGoalError(f"{env.name} task {task} variant {variant}: the goal is unreachable with the options")
 
 
 def execute(env: TaskEnv, task: int, variant: int, state: Hashable, actions: list[Action]) -> tuple[Hashable, int]:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 from collections import Counter, defaultdict
@@ -35,7 +36,7 @@ import numpy as np
 
 from training.config import ExperimentConfig
 from training.evaluation import has_oracle, memo_caches
-from training.oracle import PlanMemo, execute, optimal_episode
+from training.oracle import PlanMemo, UnreachableGoalError, execute, optimal_episode
 from training.pipeline import ensure_bulk, make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed
@@ -59,8 +60,19 @@ class Decision:
     observation: tuple[float, ...]
 
     @property
+    def dead_end(self) -> bool:
+        """No option reaches the goal from here any more (Box Push: a box pushed where it cannot leave)."""
+        return math.isinf(min(self.q))
+
+    @property
+    def into_dead_end(self) -> bool:
+        """The chosen option leads where the goal is unreachable while another option does not."""
+        return math.isinf(self.q[self.chosen]) and not self.dead_end
+
+    @property
     def regret(self) -> float:
-        return self.q[self.chosen] - min(self.q)
+        """``Q(chosen) - min Q``; 0 in a dead end, infinite into one (the report counts those apart)."""
+        return 0.0 if self.dead_end else self.q[self.chosen] - min(self.q)
 
     @property
     def optimal(self) -> frozenset[int]:
@@ -79,12 +91,23 @@ class OptionValues:
         self._to_go: dict[tuple[int, int, Hashable], float] = {}
 
     def cost_to_go(self, task: int, variant: int, state: Hashable) -> float:
+        """The optimal cost from ``state`` to the goal; infinite where no option sequence reaches it."""
         key = (task, variant, state)
         if key not in self._to_go:
-            episode = optimal_episode(
-                self.env, self.reactive, self.config, task, variant, self.plans, state, self._actions[(task, variant)]
-            )
-            self._to_go[key] = -episode.episode_return
+            try:
+                episode = optimal_episode(
+                    self.env,
+                    self.reactive,
+                    self.config,
+                    task,
+                    variant,
+                    self.plans,
+                    state,
+                    self._actions[(task, variant)],
+                )
+                self._to_go[key] = -episode.episode_return
+            except UnreachableGoalError:
+                self._to_go[key] = math.inf
         return self._to_go[key]
 
     def q_values(self, task: int, variant: int, state: Hashable) -> tuple[float, ...]:
@@ -149,8 +172,15 @@ def make_env_like(world: TaskEnv) -> TaskEnv:
 
 
 def report(played: list[list[Decision]], returns: list[float], optimal: list[float]) -> str:
-    decisions = [d for episode in played for d in episode]
-    lines = [f"episodes {len(played)}, decisions {len(decisions)}"]
+    every = [d for episode in played for d in episode]
+    decisions = [d for d in every if not d.dead_end and not d.into_dead_end]
+    lines = [f"episodes {len(played)}, decisions {len(every)}"]
+    dead = [d for d in every if d.into_dead_end]
+    if dead or len(decisions) < len(every):
+        lines.append(
+            f"decisions into a dead end (the goal unreachable after them, reachable before): {len(dead)}; "
+            f"decisions in a dead end: {sum(d.dead_end for d in every)}; both are left out below"
+        )
     lines.append(f"mean return {statistics.mean(returns):.2f}, oracle {statistics.mean(optimal):.2f}")
     regret = sum(d.regret for d in decisions)
     lines.append(
