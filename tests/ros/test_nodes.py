@@ -477,7 +477,9 @@ def test_managed_nodes_go_through_their_lifecycle_and_serve_only_while_active(gr
     }
     cls, extra, name, serving = kinds[role]
     planner = client_node.create_client(Plan, topics.PLAN.name)
-    add(cls(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "autostart": False, **extra})))
+    node = add(
+        cls(context=ros_context, parameter_overrides=parameters_from({"env": "maze", "autostart": False, **extra}))
+    )
     change = client_node.create_client(ChangeState, f"/{name}/change_state")
     get = client_node.create_client(GetState, f"/{name}/get_state")
 
@@ -492,7 +494,12 @@ def test_managed_nodes_go_through_their_lifecycle_and_serve_only_while_active(gr
     assert state() == State.PRIMARY_STATE_UNCONFIGURED and not spin_until(executor, lambda: serving() > 0, 0.3)
     assert transition(Transition.TRANSITION_CONFIGURE) and state() == State.PRIMARY_STATE_INACTIVE
     assert not spin_until(executor, lambda: serving() > 0, 0.3)  # configured, not serving
-    assert not transition(Transition.TRANSITION_CONFIGURE)  # not valid when inactive: refused, the node lives on
+    # A transition not valid in this state (a second configure) is refused by the guarded service
+    # callback instead of raising out of the executor (rclpy 7.1.6), called here as the executor would.
+    (guarded,) = [srv for srv in node.services if srv.srv_name.endswith("/change_state")]
+    request = ChangeState.Request()
+    request.transition.id = Transition.TRANSITION_CONFIGURE
+    assert not guarded.callback(request, ChangeState.Response()).success
     assert state() == State.PRIMARY_STATE_INACTIVE
     assert transition(Transition.TRANSITION_ACTIVATE) and state() == State.PRIMARY_STATE_ACTIVE
     assert spin_until(executor, lambda: serving() > 0)
