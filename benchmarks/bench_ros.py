@@ -15,10 +15,15 @@ caches, DDS matching) and is left out of the timings; the next ``--episodes`` ar
   bringup runs it (a per-run key: every episode-changing message signed and checked,
   ``wtp_sim.auth``);
 * the same without a key ("no key": nothing signed), so the difference is the MACs' cost;
-* through the multi-process graph (bringup's processes mode, authenticated; skipped with ``--no-processes``).
+* through the multi-process graph (bringup's processes mode, authenticated), and the same without
+  a key (both skipped with ``--no-processes``).
+
+Each graph with and without the key alternate which goes first from repeat to repeat.
 
 With ``--repeats R`` all of it is played R times: the tables sum the repeats, and ``--json`` writes
 per env the median of the R ratios beside each repeat's (one run of Maze moves by 10-50%).
+The MACs' cost per meta-step is the authenticated graph's time minus the keyless one's, per
+repeat (composed and processes apart).
 
 It prints, per env: mean wall time per meta-step of each way and the graph/offline ratios;
 per plan horizon, p50 and p99 of the plan round trip seen by the arbiter and of the planner's
@@ -40,9 +45,10 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -59,6 +65,17 @@ from wtp_sim.records import OPTIONS
 
 WARM_UP = 1
 """Episodes played first and left out of the timings (identical in every way; returns still compared)."""
+
+RATIOS = (
+    "composed_vs_offline",
+    "processes_vs_offline",
+    "plan_overhead_p50_ms",
+    "mac_ms_per_meta_step",
+    "processes_mac_ms_per_meta_step",
+)
+"""The per-repeat figures of :func:`ratios`, of which ``--json`` writes the medians."""
+
+T = TypeVar("T")
 
 
 def offline(env_name: str, ensemble, policy, config: MetaConfig, episodes: int, seed: int, cached: bool) -> list[dict]:
@@ -116,10 +133,28 @@ class Subject:
     seed: int
 
 
+def with_and_without_key(run: Callable[[], T], keyless_first: bool) -> tuple[T, T]:
+    """``run()`` with the run's key and with :data:`auth.KEY_FILE_ENV` unset (nothing signed), in that
+    order or the other; returns (authenticated, keyless)."""
+
+    def keyless() -> T:
+        key_file = os.environ.pop(auth.KEY_FILE_ENV)
+        try:
+            return run()
+        finally:
+            os.environ[auth.KEY_FILE_ENV] = key_file
+
+    if keyless_first:
+        unsigned = keyless()
+        return run(), unsigned
+    signed = run()
+    return signed, keyless()
+
+
 def play(subject: Subject, domain: int, run_composed, processes: bool, repeat: int = 0) -> tuple[dict, list[dict]]:
     """One repeat: the same episodes every way; returns the ways' figures and the composed graph's plans.
 
-    The authenticated and the keyless composed graph alternate which goes first from repeat to repeat
+    The authenticated and the keyless graph alternate which goes first from repeat to repeat
     (the second of two runs in one process is faster: warm caches)."""
     s = subject
 
@@ -127,17 +162,7 @@ def play(subject: Subject, domain: int, run_composed, processes: bool, repeat: i
         return figures(offline(s.env, s.ensemble, s.policy, s.config, s.episodes, s.seed, cached), WARM_UP)
 
     ways = {"offline (cached)": bridge(True), "offline (no caches)": bridge(False)}
-
-    def keyless() -> Any:
-        key_file = os.environ.pop(auth.KEY_FILE_ENV)
-        try:
-            return run_composed(s.params, domain_id=domain)
-        finally:
-            os.environ[auth.KEY_FILE_ENV] = key_file
-
-    unsigned = keyless() if repeat % 2 else None
-    run = run_composed(s.params, domain_id=domain)
-    unsigned = unsigned or keyless()
+    run, unsigned = with_and_without_key(lambda: run_composed(s.params, domain_id=domain), repeat % 2 == 1)
     ways["graph (composed)"] = figures([e.to_dict() for e in run.episodes], WARM_UP)
     ways["graph (composed, no key)"] = figures([e.to_dict() for e in unsigned.episodes], WARM_UP)
     decisions = [
@@ -146,9 +171,11 @@ def play(subject: Subject, domain: int, run_composed, processes: bool, repeat: i
         if d.option != 0 and d.episode >= WARM_UP and not d.fallback_reason.startswith("planner")
     ]
     if processes:
-        ways["graph (processes)"] = figures(
-            run_processes(s.params, timeout_s=1800, log_level="warn")["episodes"], WARM_UP
+        signed, keyless = with_and_without_key(
+            lambda: run_processes(s.params, timeout_s=1800, log_level="warn"), repeat % 2 == 1
         )
+        ways["graph (processes)"] = figures(signed["episodes"], WARM_UP)
+        ways["graph (processes, no key)"] = figures(keyless["episodes"], WARM_UP)
     return ways, decisions
 
 
@@ -165,15 +192,19 @@ def ratios(ways: dict, decisions: list[dict]) -> dict[str, float | None]:
     def per_step(way: dict) -> float:
         return way["wall_s"] / way["meta_steps"]
 
+    def mac_ms(graph: str) -> float | None:
+        keyless = ways.get(f"graph ({graph}, no key)")
+        return 1e3 * (per_step(ways[f"graph ({graph})"]) - per_step(keyless)) if keyless else None
+
     uncached = per_step(ways["offline (no caches)"])
-    mac_ms = 1e3 * (per_step(ways["graph (composed)"]) - per_step(ways["graph (composed, no key)"]))
     overheads = [1e3 * (d["round_trip_s"] - d["planning_time_s"]) for d in decisions]
     processes = ways.get("graph (processes)")
     return {
         "composed_vs_offline": per_step(ways["graph (composed)"]) / uncached,
         "processes_vs_offline": per_step(processes) / uncached if processes else None,
         "plan_overhead_p50_ms": percentile(overheads, 50) if overheads else None,
-        "mac_ms_per_meta_step": mac_ms,
+        "mac_ms_per_meta_step": mac_ms("composed"),
+        "processes_mac_ms_per_meta_step": mac_ms("processes"),
     }
 
 
@@ -204,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         default=None,
         metavar="FILE",
-        help="also write per env {composed_vs_offline, processes_vs_offline, plan_overhead_p50_ms, mac_ms_per_meta_step} to FILE",
+        help="also write per env {composed_vs_offline, processes_vs_offline, plan_overhead_p50_ms, mac_ms_per_meta_step, "
+        "processes_mac_ms_per_meta_step} to FILE",
     )
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -257,22 +289,14 @@ def main(argv: list[str] | None = None) -> int:
                 )
         summary[env_name] = {
             key: (statistics.median(values) if (values := [r[key] for r in per_repeat if r[key] is not None]) else None)
-            for key in ("composed_vs_offline", "processes_vs_offline", "plan_overhead_p50_ms", "mac_ms_per_meta_step")
+            for key in RATIOS
         }
         summary[env_name]["same_returns"] = float(agree)
         summary[env_name]["repeats"] = per_repeat
         if args.repeats > 1:
             ratio_rows.append(
                 f"| {env_name} | "
-                + " | ".join(
-                    spread([r[key] for r in per_repeat], summary[env_name][key])
-                    for key in (
-                        "composed_vs_offline",
-                        "processes_vs_offline",
-                        "plan_overhead_p50_ms",
-                        "mac_ms_per_meta_step",
-                    )
-                )
+                + " | ".join(spread([r[key] for r in per_repeat], summary[env_name][key]) for key in RATIOS)
                 + " |"
             )
         for option, horizon in zip(OPTIONS[1:], config.horizons, strict=True):
@@ -302,8 +326,11 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(rate_rows))
     if ratio_rows:
         print(f"\n## Ratios over {args.repeats} repeats: median (min-max)\n")
-        print("| env | composed / offline | processes / offline | plan overhead p50 ms | MACs ms per meta-step |")
-        print("|---|---|---|---|---|")
+        print(
+            "| env | composed / offline | processes / offline | plan overhead p50 ms | MACs ms per meta-step "
+            "(composed) | MACs ms per meta-step (processes) |"
+        )
+        print("|---|---|---|---|---|---|")
         print("\n".join(ratio_rows))
     if args.json is not None:
         write_json(args.json, {"machine": f"{platform.machine()}, {os.cpu_count()} cores", "envs": summary})
