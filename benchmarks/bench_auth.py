@@ -3,46 +3,59 @@
 Usage (the ROS environment is needed: the messages are wtp_msgs')::
 
     scripts/ros_env.sh .venv/bin/python benchmarks/bench_auth.py [--envs maze,boxpush,...] [--number 2000]
+        [--profile N]
 
 For every env it builds the messages of one meta-step from the env's start state, as the nodes
 do: the StepSim request and its answer (with one state for a reactive step, ``k`` states for a
 plan of the env's medium horizon), the Observation with its image digests, the ReactiveAction,
-and for a plan step the Plan request and answer. It times signing and checking each (the median
-of 5 runs of ``--number`` calls) and adds them up as the graph spends them per meta-step (each
-message signed once and checked once, each image digested twice). ``bench_ros.py`` measures the
-same from end to end (its "no key" way), where run-to-run noise is larger than this cost.
+the Plan request and answer, and the episode's ResetSim request and answer. The first table
+gives, per message, the length of its canonical encoding and the time of encoding, signing and
+checking it (for a camera image: encoding and digesting); each figure is the median of 5 runs of
+``--number`` calls. The second adds them up as the graph spends them per meta-step (each message
+signed once and checked once, each image digested twice: by the simulator for its Observation,
+by the reactive node on receipt). ``--profile N`` also prints a cProfile of ``N`` rounds of
+signing and checking every message of the last env. ``bench_ros.py`` measures the same from end
+to end (its "no key" ways).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import os
+import pstats
 import statistics
 import sys
 import timeit
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState
-from wtp_msgs.srv import Plan, StepSim
+from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_sim import auth, env_names, make_env, messages
 from wtp_sim.records import PlanOutcome, ReactiveOutput
 
 
-def microseconds(call, number: int) -> float:
+def microseconds(call: Callable[[], Any], number: int) -> float:
     return 1e6 * statistics.median(timeit.repeat(call, number=number, repeat=5)) / number
 
 
-def sign_and_check(signer: auth.Authenticator, msg: Any, number: int) -> float:
-    signer.sign(msg)
-    return microseconds(lambda: signer.sign(msg), number) + microseconds(
-        lambda: signer.check(msg, None, answers=msg.sequence), number
-    )
+@dataclass
+class MetaStep:
+    """The messages of one meta-step of an env, signed as the nodes sign them."""
+
+    horizon: int
+    images: list[Any]
+    signed: dict[str, Any]
+    """Signed messages by name, in the order they are sent."""
+    reactive_step: tuple[str, ...]
+    plan_step: tuple[str, ...]
 
 
-def meta_step_costs(env_name: str, number: int) -> dict[str, float]:
-    signer = auth.Authenticator(os.urandom(auth.KEY_BYTES))
+def meta_step(env_name: str, signer: auth.Authenticator) -> MetaStep:
     env = make_env(env_name)
     env.begin(seed=0, options={"task": 0})
     state = messages.fill(WorldState(), messages.world_state(env.snapshot(0, -1.0, False, False), 1))
@@ -55,37 +68,99 @@ def meta_step_costs(env_name: str, number: int) -> dict[str, float]:
     observation = messages.fill(Observation(), messages.observation(0, 0, cameras, parts.get("vector"), 1, digests))
     action = env.action_space.sample()
     output = ReactiveOutput(int(action) if env.action_dim == 1 else tuple(float(v) for v in action), 0.1)
-    reactive = messages.fill(ReactiveAction(), messages.reactive_action(output, 0, 0, 1))
     dim, horizon = env.action_dim, env.plan_horizons[1]
     flat = [float(v) for v in messages.flatten_actions([output.action], dim)]
-    common = sign_and_check(signer, observation, number) + sign_and_check(signer, reactive, number)
-    common += 2 * sum(microseconds(lambda image=image: signer.digest(image), number) for image in images)
-    step = StepSim.Request(actions=flat, action_dim=dim, observe=True)
-    answer = StepSim.Response(success=True, executed=1, states=[state], state=state)
-    reactive_step = common + sign_and_check(signer, step, number) + sign_and_check(signer, answer, number)
-    plan_request = messages.fill(Plan.Request(), messages.plan_request(env_name, list(state.state), horizon))
-    plan_answer = messages.fill(
-        Plan.Response(), messages.plan_response(PlanOutcome((output.action,) * horizon, 1e-4, status="horizon"), dim)
-    )
-    steps = StepSim.Request(actions=flat * horizon, action_dim=dim, observe=True)
-    answers = StepSim.Response(success=True, executed=horizon, states=[state] * horizon, state=state)
-    plan_step = common + sum(sign_and_check(signer, m, number) for m in (plan_request, plan_answer, steps, answers))
-    return {"reactive_step_us": reactive_step, "plan_step_us": plan_step, "horizon": horizon}
+    plan = PlanOutcome((output.action,) * horizon, 1e-4, status="horizon")
+    signed = {
+        "ResetSim request": ResetSim.Request(episode=0, task=0, random_task=False, seed=1),
+        "ResetSim answer": ResetSim.Response(success=True, state=state),
+        "Observation": observation,
+        "ReactiveAction": messages.fill(ReactiveAction(), messages.reactive_action(output, 0, 0, 1)),
+        "StepSim request (1 action)": StepSim.Request(actions=flat, action_dim=dim, observe=True),
+        "StepSim answer (1 state)": StepSim.Response(success=True, executed=1, states=[state], state=state),
+        "Plan request": messages.fill(Plan.Request(), messages.plan_request(env_name, list(state.state), horizon)),
+        f"Plan answer ({horizon} actions)": messages.fill(Plan.Response(), messages.plan_response(plan, dim)),
+        f"StepSim request ({horizon} actions)": StepSim.Request(actions=flat * horizon, action_dim=dim, observe=True),
+        f"StepSim answer ({horizon} states)": StepSim.Response(
+            success=True, executed=horizon, states=[state] * horizon, state=state
+        ),
+    }
+    for msg in signed.values():
+        signer.sign(msg)
+    names = list(signed)
+    return MetaStep(horizon, images, signed, tuple(names[2:6]), tuple(names[2:4] + names[6:]))
+
+
+def per_message(step: MetaStep, signer: auth.Authenticator, number: int) -> dict[str, dict[str, float]]:
+    """Per message: encoded bytes and microseconds to encode, sign and check (images: encode and digest)."""
+    costs: dict[str, dict[str, float]] = {}
+    for name, msg in step.signed.items():
+        costs[name] = {
+            "bytes": len(auth.canonical(msg, skip="mac")),
+            "canonical": microseconds(lambda msg=msg: auth.canonical(msg, skip="mac"), number),
+            "sign": microseconds(lambda msg=msg: signer.sign(msg, msg.sequence), number),
+            "check": microseconds(lambda msg=msg: signer.check(msg, None, answers=msg.sequence), number),
+        }
+    for image in step.images:
+        costs[f"Image {image.header.frame_id}"] = {
+            "bytes": len(auth.canonical(image)),
+            "canonical": microseconds(lambda image=image: auth.canonical(image), number),
+            "digest": microseconds(lambda image=image: signer.digest(image), number),
+        }
+    return costs
+
+
+def meta_step_costs(step: MetaStep, costs: dict[str, dict[str, float]]) -> dict[str, float]:
+    """Microseconds of MACs per reactive and per plan meta-step, from the per-message costs."""
+    digests = sum(2 * c["digest"] for name, c in costs.items() if name.startswith("Image "))
+
+    def total(names: tuple[str, ...]) -> float:
+        return digests + sum(costs[name]["sign"] + costs[name]["check"] for name in names)
+
+    return {"reactive_step_us": total(step.reactive_step), "plan_step_us": total(step.plan_step)}
+
+
+def profile(step: MetaStep, signer: auth.Authenticator, rounds: int) -> None:
+    def everything() -> None:
+        for _ in range(rounds):
+            for msg in step.signed.values():
+                signer.sign(msg, msg.sequence)
+                signer.check(msg, None, answers=msg.sequence)
+            for image in step.images:
+                signer.digest(image)
+
+    profiler = cProfile.Profile()
+    profiler.runcall(everything)
+    pstats.Stats(profiler, stream=sys.stdout).sort_stats("tottime").print_stats(15)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", default=",".join(env_names()), help=f"comma-separated, of {', '.join(env_names())}")
     parser.add_argument("--number", type=int, default=2000, help="calls per timing")
+    parser.add_argument("--profile", type=int, default=0, metavar="N", help="cProfile N rounds of the last env")
     args = parser.parse_args(argv)
     envs = [e for e in args.envs.split(",") if e]
     unknown = [e for e in envs if e not in env_names()]
     if unknown or args.number < 1:
         parser.error(f"unknown env(s) {unknown} (valid: {', '.join(env_names())})" if unknown else "--number >= 1")
-    print("| env | MACs per reactive meta-step, us | per plan meta-step (medium horizon k), us |\n|---|---|---|")
-    for env_name in envs:
-        costs = meta_step_costs(env_name, args.number)
-        print(f"| {env_name} | {costs['reactive_step_us']:.0f} | {costs['plan_step_us']:.0f} (k={costs['horizon']}) |")
+    signer = auth.Authenticator(os.urandom(auth.KEY_BYTES))
+    steps = {env_name: meta_step(env_name, signer) for env_name in envs}
+    costs = {env_name: per_message(step, signer, args.number) for env_name, step in steps.items()}
+    print(
+        "| message | env | encoded bytes | canonical us | sign us | check us | digest us |\n|---|---|---|---|---|---|---|"
+    )
+    for env_name, rows in costs.items():
+        for name, c in rows.items():
+            cells = [f"{c[key]:.1f}" if key in c else "-" for key in ("canonical", "sign", "check", "digest")]
+            print(f"| {name} | {env_name} | {c['bytes']:.0f} | {' | '.join(cells)} |")
+    print("\n| env | MACs per reactive meta-step, us | per plan meta-step (medium horizon k), us |\n|---|---|---|")
+    for env_name, step in steps.items():
+        total = meta_step_costs(step, costs[env_name])
+        print(f"| {env_name} | {total['reactive_step_us']:.0f} | {total['plan_step_us']:.0f} (k={step.horizon}) |")
+    if args.profile > 0:
+        print(f"\n## cProfile: {args.profile} rounds of signing and checking every message of {envs[-1]}\n")
+        profile(steps[envs[-1]], signer, args.profile)
     return 0
 
 
