@@ -130,3 +130,51 @@ def test_the_canonical_encoding_tells_apart_what_a_mac_must():
     assert len(encodings) == 4
     with pytest.raises(TypeError, match="cannot encode a set"):
         auth.canonical(Point(1.0, {"a"}))
+
+
+class Pair:
+    """Stands in for a message with two strings and a float vector (rclpy's slots, as generated classes have)."""
+
+    __slots__ = ("_first", "_second", "_values", "sequence", "mac")
+
+    def __init__(self, first: str, second: str, values=()) -> None:
+        self._first, self._second, self._values = first, second, np.asarray(values, np.float64)
+        self.sequence, self.mac = 0, np.zeros(auth.MAC_BYTES, np.uint8)
+
+    @classmethod
+    def get_fields_and_field_types(cls) -> dict[str, str]:
+        return {"first": "string", "second": "string", "values": "sequence<double>", "sequence": "uint64"}
+
+
+class Twin(Pair):
+    """Another type with the same fields."""
+
+    __slots__ = ()
+
+
+def test_variable_size_fields_cannot_trade_bytes_and_the_type_is_in_the_mac(pair):
+    sender, receiver, _ = pair
+    encodings = {
+        auth.canonical(m)
+        for m in (Pair("ab", ""), Pair("a", "b"), Pair("", "ab"), Pair("a", "b", [0.0]), Pair("a", "b", [0.0, 0.0]))
+    }
+    assert len(encodings) == 5
+    assert auth.canonical(Pair("a", "b", [1.5])) == auth.canonical(Pair("a", "b", [1.5]))
+    signed = sender.sign(Pair("a", "b"))
+    twin = Twin("a", "b")
+    twin.sequence, twin.mac = signed.sequence, signed.mac
+    assert auth.canonical(twin) == auth.canonical(signed)
+    assert receiver.check(twin, "pairs") == "forged" and receiver.check(signed, "pairs") == ""
+
+
+def test_a_value_of_another_kind_than_its_field_cannot_be_signed():
+    with pytest.raises(TypeError, match="cannot encode"):
+        auth.canonical(Pair(1.0, "b"))  # a float where a string belongs
+    text = Pair("a", "b")
+    text._values = "not numbers"
+    with pytest.raises(TypeError, match="cannot encode a str field"):
+        auth.canonical(text)
+    bad = Message(n=1)
+    bad.sequence = "7"
+    with pytest.raises(TypeError, match="cannot encode"):
+        auth.canonical(bad)

@@ -10,7 +10,7 @@ step, observation and its camera images, reactive action, plan request and respo
 - ``mac``: HMAC-SHA256, with the run's key, of the message type's name and the message's
   canonical encoding without ``mac`` (:func:`canonical`: every other field, ``sequence``
   included). Not its CDR bytes: rclpy's serializer leaves alignment padding uninitialised, so the
-  same message serialises to different bytes (measured: 12 of 164 bytes of a ResetSim answer).
+  same message can serialise to different bytes (docs/ros.md, "Trust boundary").
 
 A receiver (:meth:`Authenticator.check`) refuses a message whose MAC is wrong (``forged``), whose
 sequence is not above the last one it accepted on that stream (``replayed``), or whose sequence
@@ -31,11 +31,14 @@ from __future__ import annotations
 import array
 import hashlib
 import hmac
+import operator
 import os
 import secrets
 import stat
 import struct
+import sys
 import time
+import types
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
@@ -56,7 +59,7 @@ machine, or NTP-synchronised clocks)."""
 REASONS = ("forged", "replayed", "stale")
 """Why a message is refused: a wrong MAC; a sequence not above the stream's last; a sequence far from now."""
 
-_DOMAIN = b"wtp-graph-mac-v1\0"
+_DOMAIN = b"wtp-graph-mac-v2\0"
 
 
 class KeyFileError(ValueError):
@@ -112,61 +115,191 @@ def key_from_environment(environ: Any = None) -> bytes | None:
 def canonical(msg: Any, skip: str = "") -> bytes:
     """A message's fields (but ``skip``) as bytes that only their values decide.
 
-    A message is anything with ``get_fields_and_field_types()`` (rclpy's generated classes);
-    fields go in declaration order, each value tagged with its kind and length, so no two messages
-    of a type share an encoding.
+    A message is anything with ``get_fields_and_field_types()``: rclpy's generated classes (the
+    basic types may also be spelled as in a ``.msg`` file: ``float64``, ``string[]``). The layout
+    is the message type's, compiled on its first message: first one little-endian ``struct`` of
+    the fixed-size fields of the whole tree of nested messages in declaration order, followed by
+    the byte length of every variable-size field; then those fields' bytes in order (strings as
+    UTF-8, numeric arrays as their little-endian values, sequences of strings or messages item by
+    item, each item with its length). So no two messages of one type share an encoding; the
+    type's name is not in it (the MAC adds it).
+
+    Raises:
+        TypeError: a field whose declared type or value cannot be encoded.
     """
-    parts: list[bytes] = []
-    _encode_fields(msg, skip, parts)
-    return b"".join(parts)
+    return _encoder(type(msg), skip, msg).encode(msg)
 
 
-_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
-_DOUBLE = struct.Struct("<d").pack
+def _encoder(kind: type, skip: str, msg: Any) -> _Encoder:
+    """The compiled encoder of ``kind`` less the field ``skip`` (``msg``, one of its messages, shows
+    the classes of its nested messages)."""
+    encoder = _ENCODERS.get((kind, skip))
+    if encoder is None:
+        encoder = _ENCODERS[kind, skip] = _Encoder(kind, skip, msg)
+    return encoder
+
+
+_NUMBERS = {
+    "boolean": "?",
+    "bool": "?",
+    "float": "f",
+    "float32": "f",
+    "double": "d",
+    "float64": "d",
+    "int8": "b",
+    "uint8": "B",
+    "int16": "h",
+    "uint16": "H",
+    "int32": "i",
+    "uint32": "I",
+    "int64": "q",
+    "uint64": "Q",
+}
+"""Fixed-size field types (rclpy's spelling and the ``.msg`` one) and their ``struct`` codes."""
+
 _LENGTH = struct.Struct("<Q").pack
+_LITTLE_ENDIAN = sys.byteorder == "little"
+
+_Encode = Callable[[Any], bytes]
 
 
-def _field_names(kind: type) -> tuple[str, ...]:
-    names = _FIELD_NAMES.get(kind)
-    if names is None:
-        names = _FIELD_NAMES[kind] = tuple(kind.get_fields_and_field_types())  # type: ignore[attr-defined]
-    return names
+def _cannot(value: Any, kind: str) -> TypeError:
+    return TypeError(f"cannot encode a {type(value).__name__} field ({kind}) for authentication")
 
 
-def _encode_fields(msg: Any, skip: str, parts: list[bytes]) -> None:
-    for name in _field_names(type(msg)):
-        if name != skip:
-            _encode(getattr(msg, name), parts)
+def _element_type(field_type: str) -> str | None:
+    """``T`` of a sequence or array type (``sequence<T>``, ``sequence<T, N>``, ``T[N]``, ``T[]``, ``T[<=N]``)."""
+    if field_type.startswith("sequence<") and field_type.endswith(">"):
+        return field_type[len("sequence<") : -1].split(",")[0].strip()
+    if field_type.endswith("]") and "[" in field_type:
+        return field_type[: field_type.index("[")]
+    return None
 
 
-def _encode(value: Any, parts: list[bytes]) -> None:
-    kind = type(value)
-    if kind is float:
-        parts.append(b"f" + _DOUBLE(value))
-    elif kind is bool:
-        parts.append(b"?1" if value else b"?0")
-    elif kind is int:
-        parts.append(b"i" + value.to_bytes(16, "little", signed=True))
-    elif kind is str:
-        data = value.encode()
-        parts.append(b"s" + _LENGTH(len(data)) + data)
-    elif kind is array.array:
-        data = value.tobytes()
-        parts.append(b"a" + value.typecode.encode() + _LENGTH(len(data)) + data)
-    elif kind is np.ndarray:
-        data = np.ascontiguousarray(value).tobytes()
-        parts.append(b"n" + value.dtype.str.encode() + _LENGTH(len(data)) + data)
-    elif kind is bytes or kind is bytearray:
-        parts.append(b"b" + _LENGTH(len(value)) + bytes(value))
-    elif kind is list or kind is tuple:
-        parts.append(b"l" + _LENGTH(len(value)))
-        for item in value:
-            _encode(item, parts)
-    elif hasattr(kind, "get_fields_and_field_types"):
-        parts.append(b"m")
-        _encode_fields(value, "", parts)
-    else:  # rclpy's fields hold exactly these types
-        raise TypeError(f"cannot encode a {kind.__name__} field for authentication")
+def _is_text(field_type: str) -> bool:
+    return field_type.split("<=")[0] in ("string", "wstring")
+
+
+def _numbers(code: str) -> _Encode:
+    """Encodes a numeric array (rclpy holds a sequence in an ``array.array``, a fixed array in numpy)."""
+    dtype = np.dtype("<" + code)
+
+    def encode(value: Any) -> bytes:
+        kind = type(value)
+        if kind is array.array and value.typecode == code and _LITTLE_ENDIAN:
+            return value.tobytes()
+        if kind is array.array or kind is np.ndarray or kind is list or kind is tuple:
+            return np.asarray(value).astype(dtype, copy=False).tobytes()
+        raise _cannot(value, f"{code} array")
+
+    return encode
+
+
+def _listed(value: Any, element_type: str) -> Any:
+    if type(value) is not list and type(value) is not tuple:
+        raise _cannot(value, f"{element_type} sequence")
+    return value
+
+
+def _items(element_type: str) -> _Encode:
+    """Encodes a sequence or array of booleans, strings or messages (a list in rclpy), item by item."""
+    if _NUMBERS.get(element_type) == "?":
+        return lambda value: struct.pack(f"<{len(_listed(value, element_type))}?", *value)
+    if _is_text(element_type):
+        return lambda value: b"".join(
+            _LENGTH(len(data)) + data for data in map(str.encode, _listed(value, element_type))
+        )
+    if "/" not in element_type:
+        raise TypeError(f"cannot encode a field of type sequence<{element_type}> for authentication")
+    name = element_type.rsplit("/", 1)[1]
+
+    def encode(value: Any) -> bytes:
+        parts: list[bytes] = []
+        for item in _listed(value, element_type):
+            if type(item).__name__ != name:
+                raise _cannot(item, element_type)
+            data = _encoder(type(item), "", item).encode(item)
+            parts += (_LENGTH(len(data)), data)
+        return b"".join(parts)
+
+    return encode
+
+
+def _getter(get: Callable[..., Any], keys: list[Any]) -> Callable[[Any], tuple]:
+    """``operator.attrgetter``/``itemgetter`` of ``keys`` that always gives a tuple."""
+    if len(keys) == 1:
+        one = get(keys[0])
+        return lambda source: (one(source),)
+    return get(*keys) if keys else lambda source: ()
+
+
+class _Encoder:
+    """The canonical encoding of one message type (:func:`canonical`), compiled from its field types.
+
+    One ``attrgetter`` of dotted paths reads every leaf of the tree of nested messages (through
+    rclpy's slots where the class has them, not its property getters); one ``struct`` packs the
+    fixed-size leaves and the lengths of the variable-size ones.
+    """
+
+    def __init__(self, kind: type, skip: str, msg: Any) -> None:
+        self.name = kind.__name__
+        self.label = _DOMAIN + f"{kind.__module__}.{kind.__qualname__}".encode() + b"\0"
+        """What a MAC covers before the encoding: the domain and the type's full name."""
+        paths: list[str] = []
+        fixed: list[tuple[int, str]] = []  # (leaf, struct code)
+        variable: list[tuple[int, _Encode]] = []  # (leaf, its encoder)
+        self._leaves(kind, skip, msg, "", paths, fixed, variable)
+        if not paths:
+            raise TypeError(f"cannot encode {self.name}: it has no fields")
+        self._get = _getter(operator.attrgetter, paths)
+        self._fixed = _getter(operator.itemgetter, [leaf for leaf, _ in fixed])
+        self._variable = _getter(operator.itemgetter, [leaf for leaf, _ in variable])
+        self._encoders = [encode for _, encode in variable]
+        self._head = struct.Struct("<" + "".join(code for _, code in fixed) + "Q" * len(variable))
+
+    def _leaves(
+        self,
+        kind: type,
+        skip: str,
+        msg: Any,
+        prefix: str,
+        paths: list[str],
+        fixed: list[tuple[int, str]],
+        variable: list[tuple[int, _Encode]],
+    ) -> None:
+        for name, field_type in kind.get_fields_and_field_types().items():  # type: ignore[attr-defined]
+            if name == skip:
+                continue
+            slot = isinstance(getattr(kind, f"_{name}", None), types.MemberDescriptorType)
+            path = prefix + (f"_{name}" if slot else name)
+            element = _element_type(field_type)
+            if element is None and "/" in field_type:  # a nested message: its leaves in its place
+                nested = getattr(msg, name)
+                self._leaves(type(nested), "", nested, path + ".", paths, fixed, variable)
+                continue
+            if element is None and field_type in _NUMBERS:
+                fixed.append((len(paths), _NUMBERS[field_type]))
+            elif element is None and (_is_text(field_type) or field_type == "char"):
+                variable.append((len(paths), str.encode))
+            elif element is not None and _NUMBERS.get(element, "?") != "?":
+                variable.append((len(paths), _numbers(_NUMBERS[element])))
+            elif element is not None:
+                variable.append((len(paths), _items(element)))
+            else:
+                raise TypeError(f"cannot encode a field of type {field_type} for authentication")
+            paths.append(path)
+
+    def encode(self, msg: Any) -> bytes:
+        values = self._get(msg)
+        try:
+            data = list(map(operator.call, self._encoders, self._variable(values)))
+            head = self._head.pack(*self._fixed(values), *map(len, data))
+        except (TypeError, struct.error) as exc:  # a value of the wrong kind or out of range for its field
+            raise TypeError(f"cannot encode a {self.name} for authentication: {exc}") from None
+        return head + b"".join(data)
+
+
+_ENCODERS: dict[tuple[type, str], _Encoder] = {}
 
 
 class Authenticator:
@@ -202,8 +335,8 @@ class Authenticator:
 
     def _mac(self, msg: Any) -> bytes:
         assert self.key is not None
-        name = f"{type(msg).__module__}.{type(msg).__qualname__}".encode()
-        return hmac.new(self.key, _DOMAIN + name + b"\0" + canonical(msg, skip="mac"), hashlib.sha256).digest()
+        encoder = _encoder(type(msg), "mac", msg)
+        return hmac.digest(self.key, encoder.label + encoder.encode(msg), "sha256")
 
     def sign(self, msg: Any, sequence: int | None = None) -> Any:
         """Set ``msg.sequence`` (the next one, or ``sequence`` for a response) and ``msg.mac``; returns ``msg``."""
