@@ -1,6 +1,9 @@
-"""Navigation: the arena's geometry, the lattice planner against dense sampling and free-space optima."""
+"""Navigation: the arena's geometry, the action disc, the lattice planner against dense sampling and free-space
+optima."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -8,7 +11,7 @@ import pytest
 from wtp_planner import PlanStatus, plan, plan_from
 from wtp_sim import EnvConfig, make_env
 from wtp_sim.lattice import BoxWorld, LatticeProblem, steps_to_goal
-from wtp_sim.navigation import AGENT_RADIUS, GOAL_RADIUS, STEP
+from wtp_sim.navigation import AGENT_RADIUS, GOAL_RADIUS, MAX_DISTANCE, STEP, within_reach
 
 
 def inside_anything(world: BoxWorld, point: np.ndarray) -> bool:
@@ -99,7 +102,7 @@ def test_an_unreachable_goal_gives_a_failed_plan_not_a_crash():
 
 
 def test_noise_is_gaussian_with_variance_epsilon_on_the_normalised_action():
-    env = make_env("navigation", EnvConfig(noise=0.01))  # standard deviation 0.1 x the step: rarely clipped
+    env = make_env("navigation", EnvConfig(noise=0.01))  # standard deviation 0.1 x the reach: rarely shortened
     env.reset(seed=4, options={"task": 0})
     deviations = []
     for _ in range(400):
@@ -107,7 +110,52 @@ def test_noise_is_gaussian_with_variance_epsilon_on_the_normalised_action():
         deviations.append(info["executed_action"])
         if terminated or truncated:
             env.reset(options={"task": 0})
-    assert np.std(np.asarray(deviations)) == pytest.approx(0.1 * STEP, rel=0.15)
+    assert np.std(np.asarray(deviations)) == pytest.approx(0.1 * MAX_DISTANCE, rel=0.15)
+
+
+def free_space_start(env, task: int, margin: float) -> tuple[float, float]:
+    """A position of ``task`` from which every move of length ``margin`` is free."""
+    world = env._worlds[task]
+    rng = np.random.default_rng(task)
+    while True:
+        point = tuple(float(v) for v in rng.uniform(0.1, 0.9, 2))
+        if world.clear_around(point, margin):
+            return point
+
+
+def test_a_diagonal_action_moves_no_further_than_the_maximum_distance():
+    env = make_env("navigation")
+    env.reset(seed=0, options={"task": 1})
+    for action in [(MAX_DISTANCE, MAX_DISTANCE), (-1.0, 1.0), (1.0, 0.5), (0.0, -5.0), (0.02, 0.03)]:
+        env._position = free_space_start(env, 1, MAX_DISTANCE)
+        before = np.asarray(env.state)
+        _, _, _, _, info = env.step(action)
+        moved = np.asarray(env.state) - before
+        assert np.hypot(*info["executed_action"]) <= MAX_DISTANCE  # exactly, in floats
+        assert np.hypot(*moved) <= MAX_DISTANCE + 1e-15
+        assert np.hypot(*moved) == pytest.approx(min(MAX_DISTANCE, float(np.hypot(*action))))
+        along = np.asarray(action) / np.hypot(*action)  # shortened along its direction, not clipped per axis
+        assert moved / np.hypot(*moved) == pytest.approx(along)
+    diagonal = np.asarray(env.validate_action((1.0, 1.0)))
+    assert diagonal == pytest.approx([MAX_DISTANCE / math.sqrt(2)] * 2)  # the lattice's diagonal: STEP per axis
+    assert diagonal == pytest.approx([STEP, STEP])
+
+
+def test_every_lattice_move_is_one_action_and_shortening_is_a_fixed_point():
+    env = make_env("navigation")
+    env.reset(seed=0, options={"task": 0})
+    lattice = env.planning_problem(0, 0, free_space_start(env, 0, MAX_DISTANCE)).problem
+    moves = [action for action, _ in lattice.successors((0, 0))]
+    assert len(moves) == 8 and all(env.validate_action(m) == m for m in moves)
+    assert max(np.hypot(*m) for m in moves) == MAX_DISTANCE
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        shortened = within_reach(rng.normal(size=2) * rng.uniform(0.01, 10.0))
+        assert math.hypot(*shortened) <= MAX_DISTANCE and within_reach(np.asarray(shortened)) == shortened
+    samples = np.array([env.random_action() for _ in range(4000)])
+    radii = np.hypot(samples[:, 0], samples[:, 1])
+    assert radii.max() <= MAX_DISTANCE
+    assert np.mean(radii**2) == pytest.approx(MAX_DISTANCE**2 / 2, rel=0.05)  # uniform over the disc
 
 
 def test_observation_shows_obstacles_agent_and_goal():

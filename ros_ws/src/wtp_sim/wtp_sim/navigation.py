@@ -11,14 +11,25 @@ Spec
 * Arena: the unit square. The agent is a disc of radius ``AGENT_RADIUS`` = 0.015; 2-4
   axis-aligned box obstacles per task. Collision uses the obstacles inflated by the agent's
   radius and the square shrunk by it (:class:`wtp_sim.lattice.BoxWorld`).
-* Action space: ``Box(-d, d, (2,))``, a displacement ``(dx, dy)`` with ``d = STEP`` = 0.025
-  (the lattice spacing of the planner), clipped per axis. A move that would enter an obstacle or
-  leave the arena stops at the first contact along its segment (the slab test of
-  :meth:`BoxWorld.first_contact`; obstacles are open sets, so the agent may slide along a face).
+* Action space: a displacement ``(dx, dy)`` of length at most ``MAX_DISTANCE`` = ``sqrt(2) * STEP``
+  (``STEP`` = 0.025 is the planner's lattice spacing): the paper's agent moves "up to a small
+  maximum distance in all directions". A longer displacement is shortened along its direction
+  (clipping each axis instead would let diagonal moves go sqrt(2) further than axis-aligned ones,
+  and would turn a long move's direction). The gymnasium space is the disc's bounding box
+  ``Box(-MAX_DISTANCE, MAX_DISTANCE, (2,))``. Why this length: it is the lattice's diagonal move,
+  so each of the planner's 8 moves (of 1 and sqrt(2) spacings) is one action on the lattice of
+  spacing ``STEP``. A disc of radius ``STEP`` would need a lattice of spacing ``STEP / sqrt(2)``
+  (every task sqrt(2) times as many steps, against the appendix's task horizon of 30) or one
+  without diagonals (diagonal paths sqrt(2) longer), and the lattice's axis or diagonal moves
+  would still be shorter than the longest action. A move that would enter an obstacle or leave
+  the arena stops at the first contact along its segment (the slab test of
+  :meth:`BoxWorld.move`; obstacles are open sets, so the agent may slide along a face).
 * Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` on the action normalised by
-  ``d`` (standard deviation ``sqrt(epsilon) * d``) added to each component, then clipped again (the
-  base class's rule for ``Box`` actions). In raw units, epsilon = 0.1 (standard deviation 0.32) was
-  far larger than a step, and every method failed nearly every episode.
+  ``MAX_DISTANCE`` (standard deviation ``sqrt(epsilon) * MAX_DISTANCE``) added to each component,
+  then the result shortened to ``MAX_DISTANCE`` as above (the base class's rule for ``Box``
+  actions, with the disc in place of the box). In raw units, epsilon = 0.1 (standard deviation
+  0.32) was far larger than a step, and every method failed nearly every episode. A random
+  action (:meth:`random_action`, the demonstrations' deviations) is uniform over the disc.
 * Observation (reactive policy): one camera ``arena``, a ``float32`` image ``(3, 32, 32)`` with
   channels (obstacles, agent, goal) in {0, 1}: a pixel is an obstacle if its centre lies in a
   (not inflated) box, agent if its centre is within ``max(AGENT_RADIUS, 1.5 px)`` of the agent,
@@ -26,22 +37,26 @@ Spec
 * Reward: -1 per step. Termination: the agent is in the goal square, Chebyshev distance at most
   ``GOAL_RADIUS`` = 0.03 from the goal point. Truncation: 250 steps (the appendix's task horizon
   is 30 as for Box Push, whose limit is 250: the same rule).
-* Distance feature: ``ceil((Chebyshev distance - GOAL_RADIUS) / d)``, the number of steps in free
-  space (no search); the planner's heuristic.
+* Distance feature: ``ceil((Chebyshev distance - GOAL_RADIUS) / STEP)``, the number of lattice
+  moves to the goal in free space (no search); the planner's heuristic. (An action along an axis
+  may go up to sqrt(2) lattice spacings, so the env's own free-space minimum can be lower; the
+  planner and the demonstrations move on the lattice.)
 * Planning: :class:`wtp_sim.lattice.LatticeProblem` anchored at the current position (spacing
-  ``d``, 8 moves, each collision-free as a swept segment); its actions are env actions.
+  ``STEP``, 8 moves of length ``STEP`` or ``MAX_DISTANCE``, each collision-free as a swept
+  segment); its actions are env actions, executed unchanged.
 * Tasks: 2-4 boxes with sides in [0.08, 0.3] (centres uniform in [0.15, 0.85]), no two closer
   than ``BOX_CLEARANCE`` (so obstacles stay convex: touching boxes formed U-shaped traps in which
   depth-limited plans of every horizon oscillated until the time limit); start and goal
-  uniform in the free space, 20 to 32 steps apart in Chebyshev distance, with the straight line
-  between them blocked by an obstacle (so the reactive policy must steer around it), and a
-  lattice path from start to goal of at most 60 steps (breadth-first on the lattice).
+  uniform in the free space, 20 to 32 lattice steps apart in Chebyshev distance, with the
+  straight line between them blocked by an obstacle (so the reactive policy must steer around
+  it), and a lattice path from start to goal of at most 60 steps (breadth-first on the lattice).
 * State: the agent's position ``(x, y)`` (floats); valid when inside the shrunk square and in no
   inflated obstacle.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar
@@ -51,8 +66,12 @@ import numpy as np
 
 from wtp_sim.base import EnvConfig, PlanningProblem, TaskEnv
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
+from wtp_sim.records import Action
 
 STEP = 0.025
+"""Lattice spacing of the planner."""
+MAX_DISTANCE = math.hypot(STEP, STEP)
+"""Longest displacement of one action: the lattice's diagonal move (the lattice's moves are one action each)."""
 AGENT_RADIUS = 0.015
 GOAL_RADIUS = 0.03
 IMAGE = 32
@@ -106,7 +125,7 @@ class NavigationEnv(TaskEnv[Position]):
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         super().__init__(config, render_mode)
-        self.action_space = gym.spaces.Box(-STEP, STEP, shape=(2,), dtype=np.float64)
+        self.action_space = gym.spaces.Box(-MAX_DISTANCE, MAX_DISTANCE, shape=(2,), dtype=np.float64)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(3, IMAGE, IMAGE), dtype=np.float32)
         self._worlds = [_world(task.boxes) for task in self.tasks]
         self._static = [self._static_channels(task) for task in self.tasks]
@@ -139,6 +158,29 @@ class NavigationEnv(TaskEnv[Position]):
             if length is not None:
                 tasks.append(NavigationTask(tuple(boxes), start, goal, length))
         return tasks
+
+    # -- actions: a disc, not the box --------------------------------------------------------
+
+    def validate_action(self, action) -> Action:
+        """The base class's checks (2 finite numbers, else ValueError), then the displacement within reach.
+
+        The base class clips a valid action to the box per axis; here the raw displacement is
+        shortened along its direction instead (:func:`within_reach`), so the direction is kept.
+        """
+        super().validate_action(action)
+        return within_reach(np.asarray(action, dtype=np.float64).reshape(-1))
+
+    def _perturb(self, action: Action) -> Action:
+        # The base class's rule (module docstring) with the disc in place of the box.
+        noise = self.np_random.normal(0.0, math.sqrt(self.config.noise), size=2) * MAX_DISTANCE
+        return within_reach(np.asarray(action, dtype=np.float64) + noise)
+
+    def random_action(self) -> Action:
+        """A displacement uniform over the disc of radius ``MAX_DISTANCE``, from the env's generator."""
+        radius, turn = self.np_random.random(2)
+        angle = 2.0 * math.pi * float(turn)
+        length = MAX_DISTANCE * math.sqrt(float(radius))
+        return within_reach(np.array([length * math.cos(angle), length * math.sin(angle)]))
 
     # -- the real environment ------------------------------------------------------------------
 
@@ -226,6 +268,22 @@ class NavigationEnv(TaskEnv[Position]):
         size = frame.shape[0]
         points = np.array([[s[0] * size, s[1] * size] for s in states], dtype=np.float64).reshape(-1, 2)
         return frame, points
+
+
+def within_reach(displacement: np.ndarray) -> Action:
+    """``displacement`` shortened along its direction to length at most ``MAX_DISTANCE`` (unchanged if within).
+
+    The scaled vector's length is checked in floats too, so that the result is a fixed point:
+    validating it again returns it unchanged (the arbiter and the sim both validate an action).
+    """
+    dx, dy = float(displacement[0]), float(displacement[1])
+    length = math.hypot(dx, dy)
+    if length <= MAX_DISTANCE:
+        return (dx, dy)
+    factor = MAX_DISTANCE / length
+    while math.hypot(dx * factor, dy * factor) > MAX_DISTANCE:  # at most a few ulps too long
+        factor = math.nextafter(factor, 0.0)
+    return (dx * factor, dy * factor)
 
 
 def _rgb(observation: np.ndarray, scale: int = 4) -> np.ndarray:
