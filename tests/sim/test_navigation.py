@@ -1,5 +1,5 @@
-"""Navigation: the arena's geometry, the action disc, the lattice planner against dense sampling and free-space
-optima."""
+"""Navigation: the arena's geometry, the action disc, the true-scale image, the lattice planner against
+dense sampling and free-space optima."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from wtp_planner import PlanStatus, plan, plan_from
 from wtp_sim import EnvConfig, make_env
 from wtp_sim.lattice import BoxWorld, LatticeProblem, steps_to_goal
-from wtp_sim.navigation import AGENT_RADIUS, GOAL_RADIUS, MAX_DISTANCE, STEP, within_reach
+from wtp_sim.navigation import AGENT_RADIUS, GOAL_RADIUS, IMAGE, MAX_DISTANCE, STEP, within_reach
 
 
 def inside_anything(world: BoxWorld, point: np.ndarray) -> bool:
@@ -158,11 +158,66 @@ def test_every_lattice_move_is_one_action_and_shortening_is_a_fixed_point():
     assert np.mean(radii**2) == pytest.approx(MAX_DISTANCE**2 / 2, rel=0.05)  # uniform over the disc
 
 
+def pixel_coverage_by_sampling(inside, size: int = IMAGE, per_pixel: int = 64) -> np.ndarray:
+    """Independent of the exact formulas: the share of a per_pixel x per_pixel grid of points in each pixel."""
+    offsets = (np.arange(per_pixel) + 0.5) / per_pixel
+    fine = (np.arange(size)[:, None] + offsets[None, :]).reshape(-1) / size
+    xs, ys = np.meshgrid(fine, fine, indexing="xy")
+    return inside(xs, ys).reshape(size, per_pixel, size, per_pixel).mean(axis=(1, 3))
+
+
+def test_the_drawn_agent_has_its_true_size():
+    env = make_env("navigation")
+    area = math.pi * (AGENT_RADIUS * IMAGE) ** 2  # 0.72 pixels
+    rng = np.random.default_rng(5)
+    checked = 0
+    while checked < 40:
+        task = int(rng.integers(len(env.tasks)))
+        state = tuple(float(v) for v in rng.uniform(0.0, 1.0, 2))
+        if not env._worlds[task].is_free(state):
+            continue
+        agent = env.observation_for(task, 0, state)[1]
+        lit = agent > 0
+        assert agent.sum() == pytest.approx(area, abs=lit.sum() * 0.5 / 255)
+        assert lit.sum() <= 4 and agent[int(state[1] * IMAGE), int(state[0] * IMAGE)] == agent.max()
+        rows, columns = np.nonzero(lit)
+        weights = agent[lit] / agent.sum()
+        centroid = (np.sum(weights * (columns + 0.5)), np.sum(weights * (rows + 0.5)))
+        assert np.hypot(centroid[0] - state[0] * IMAGE, centroid[1] - state[1] * IMAGE) < 0.5
+        sampled = pixel_coverage_by_sampling(lambda x, y, c=state: (x - c[0]) ** 2 + (y - c[1]) ** 2 <= AGENT_RADIUS**2)
+        assert np.abs(agent - sampled).max() <= 0.5 / 255 + 0.01
+        checked += 1
+
+
+def test_obstacles_and_goal_are_drawn_at_true_scale_and_an_agent_touching_a_wall_overlaps_nothing():
+    env = make_env("navigation")
+    task = env.tasks[0]
+    obs, _ = env.reset(seed=0, options={"task": 0})
+    obstacles, _, goal = obs
+    box_area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in task.boxes) * IMAGE**2
+    assert obstacles.sum() == pytest.approx(box_area, abs=0.2)
+    assert goal.sum() == pytest.approx((2 * GOAL_RADIUS * IMAGE) ** 2, abs=0.05)
+    touching = 0
+    for x0, y0, x1, y1 in task.boxes:
+        sampled = pixel_coverage_by_sampling(
+            lambda x, y, b=(x0, y0, x1, y1): (b[0] < x) & (x < b[2]) & (b[1] < y) & (y < b[3])
+        )
+        touched = sampled > 0
+        assert np.abs(obstacles[touched] - sampled[touched]).max() <= 0.5 / 255 + 0.02
+        face = (x0 - AGENT_RADIUS, (y0 + y1) / 2)  # the agent touching the box's left face
+        if env._worlds[0].is_free(face):
+            image = env.observation_for(0, 0, face)
+            assert image[1].sum() > 0.7 and (image[0] + image[1] <= 1.0 + 1.0 / 255).all()
+            touching += 1
+    assert touching > 0
+
+
 def test_observation_shows_obstacles_agent_and_goal():
     env = make_env("navigation")
     obs, _ = env.reset(seed=0, options={"task": 2})
     obstacles, agent, goal = obs
-    assert obstacles.sum() > 10 and 4 <= agent.sum() <= 12 and goal.sum() >= 1
+    assert obstacles.sum() > 10 and 0.7 <= agent.sum() <= 0.75 and goal.sum() >= 1
     x, y = env.state
-    assert agent[int(y * 32), int(x * 32)] == 1.0  # row = y, column = x
-    assert not (obstacles * agent).any()
+    assert agent[int(y * 32), int(x * 32)] == agent.max() > 0  # row = y, column = x
+    levels = np.rint(obs * 255).astype(np.float32) / np.float32(255)
+    assert np.array_equal(levels, obs)  # multiples of 1/255: the 8-bit image messages carry it exactly

@@ -31,9 +31,17 @@ Spec
   0.32) was far larger than a step, and every method failed nearly every episode. A random
   action (:meth:`random_action`, the demonstrations' deviations) is uniform over the disc.
 * Observation (reactive policy): one camera ``arena``, a ``float32`` image ``(3, 32, 32)`` with
-  channels (obstacles, agent, goal) in {0, 1}: a pixel is an obstacle if its centre lies in a
-  (not inflated) box, agent if its centre is within ``max(AGENT_RADIUS, 1.5 px)`` of the agent,
-  goal if it lies in the goal square. Row = y, column = x.
+  channels (obstacles, agent, goal) drawn at true scale: each pixel holds the fraction of its
+  area that the object covers (the boxes, not inflated; the agent's disc of radius
+  ``AGENT_RADIUS``; the goal square), computed exactly and rounded to a multiple of 1/255 so that
+  the 8-bit image messages carry it unchanged. Row = y, column = x. The agent's disc is 0.96 px
+  across: it shows as partial intensity on at most 2 x 2 pixels, summing to its area, and where
+  it lies within a pixel shows in how that intensity splits between them. Why coverage: a disc
+  drawn larger (1.5 px radius) overlaps a wall's pixels while it merely touches the wall, and
+  sampling pixel centres at true size would drop the agent from the image wherever no pixel
+  centre lies within its radius and misplace faces by up to half a pixel. Objects sharing a pixel
+  cover at most all of it together (the agent and the boxes are disjoint; the goal square may
+  overlap a box). :meth:`render` draws the same coverages at 4 x the resolution.
 * Reward: -1 per step. Termination: the agent is in the goal square, Chebyshev distance at most
   ``GOAL_RADIUS`` = 0.03 from the goal point. Truncation: 250 steps (the appendix's task horizon
   is 30 as for Box Push, whose limit is 250: the same rule).
@@ -75,6 +83,8 @@ MAX_DISTANCE = math.hypot(STEP, STEP)
 AGENT_RADIUS = 0.015
 GOAL_RADIUS = 0.03
 IMAGE = 32
+RENDER_SCALE = 4
+"""Pixels per observation pixel of :meth:`NavigationEnv.render` and :meth:`NavigationEnv.draw`."""
 MIN_STEPS, MAX_STEPS = 20, 32
 MAX_PATH = 60
 BOX_CLEARANCE = 2 * AGENT_RADIUS + STEP
@@ -100,14 +110,6 @@ def _world(boxes: Sequence[tuple[float, float, float, float]]) -> BoxWorld:
     return BoxWorld((AGENT_RADIUS, AGENT_RADIUS), (1 - AGENT_RADIUS, 1 - AGENT_RADIUS), lower, upper)
 
 
-def _pixel_centres() -> tuple[np.ndarray, np.ndarray]:
-    centres = (np.arange(IMAGE) + 0.5) / IMAGE
-    return np.meshgrid(centres, centres, indexing="xy")  # xs[row, col] = x of column, ys = y of row
-
-
-_XS, _YS = _pixel_centres()
-
-
 class NavigationEnv(TaskEnv[Position]):
     __doc__ = __doc__
 
@@ -128,7 +130,7 @@ class NavigationEnv(TaskEnv[Position]):
         self.action_space = gym.spaces.Box(-MAX_DISTANCE, MAX_DISTANCE, shape=(2,), dtype=np.float64)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(3, IMAGE, IMAGE), dtype=np.float32)
         self._worlds = [_world(task.boxes) for task in self.tasks]
-        self._static = [self._static_channels(task) for task in self.tasks]
+        self._static = [_quantised(_static_coverage(task, IMAGE)) for task in self.tasks]
         self._position: Position = (0.0, 0.0)
 
     # -- tasks -----------------------------------------------------------------------------
@@ -226,18 +228,10 @@ class NavigationEnv(TaskEnv[Position]):
 
     # -- observations ----------------------------------------------------------------------
 
-    def _static_channels(self, task: NavigationTask) -> np.ndarray:
-        image = np.zeros((3, IMAGE, IMAGE), dtype=np.float32)
-        for x0, y0, x1, y1 in task.boxes:
-            image[0][(_XS > x0) & (_XS < x1) & (_YS > y0) & (_YS < y1)] = 1.0
-        gx, gy = task.goal
-        image[2][(np.abs(_XS - gx) <= GOAL_RADIUS) & (np.abs(_YS - gy) <= GOAL_RADIUS)] = 1.0
-        return image
-
     def observation_for(self, task: int, variant: int, state: Position) -> np.ndarray:
         image = self._static[task].copy()
-        radius = max(AGENT_RADIUS, 1.5 / IMAGE)
-        image[1][(_XS - state[0]) ** 2 + (_YS - state[1]) ** 2 <= radius**2] = 1.0
+        row, column, block = _disc_block(state, AGENT_RADIUS, IMAGE)
+        image[1, row : row + block.shape[0], column : column + block.shape[1]] = _quantised(block)
         return image
 
     # -- state vectors ---------------------------------------------------------------------------
@@ -259,15 +253,25 @@ class NavigationEnv(TaskEnv[Position]):
     # -- drawing -----------------------------------------------------------------------------
 
     def render(self) -> np.ndarray:
-        """RGB image, 4 pixels per observation pixel: obstacles grey, goal green, agent blue."""
-        return _rgb(self.observation())
+        """RGB image of the true-scale coverages at ``RENDER_SCALE`` x the observation's resolution.
+
+        Obstacles grey, goal green, agent blue, each laid over the background in proportion to
+        its coverage.
+        """
+        return self._frame(self.task_index, self.state)
 
     def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
-        """The start frame and the agent's positions in its pixels (x right, y down)."""
-        frame = _rgb(self.observation_for(task, variant, self.tasks[task].start))
+        """The start frame (as :meth:`render`) and the agent's positions in its pixels (x right, y down)."""
+        frame = self._frame(task, self.tasks[task].start)
         size = frame.shape[0]
         points = np.array([[s[0] * size, s[1] * size] for s in states], dtype=np.float64).reshape(-1, 2)
         return frame, points
+
+    def _frame(self, task: int, state: Position) -> np.ndarray:
+        size = IMAGE * RENDER_SCALE
+        channels = _static_coverage(self.tasks[task], size)
+        channels[1] = _disc_coverage(state, AGENT_RADIUS, size)
+        return _rgb(channels)
 
 
 def within_reach(displacement: np.ndarray) -> Action:
@@ -286,13 +290,93 @@ def within_reach(displacement: np.ndarray) -> Action:
     return (dx * factor, dy * factor)
 
 
-def _rgb(observation: np.ndarray, scale: int = 4) -> np.ndarray:
-    obstacles, agent, goal = (observation[i] > 0.5 for i in range(3))
-    rgb = np.full((*obstacles.shape, 3), 245, dtype=np.uint8)
-    rgb[goal] = (40, 170, 60)
-    rgb[obstacles] = (90, 90, 90)
-    rgb[agent] = (40, 90, 220)
-    return np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
+# -- drawing at true scale: the fraction of each pixel an object covers ----------------------------
+
+
+def _interval_coverage(lo: float, hi: float, size: int) -> np.ndarray:
+    """The fraction of each of ``size`` equal cells of [0, 1] that ``[lo, hi]`` covers."""
+    edges = np.arange(size + 1) / size
+    return np.clip(np.minimum(hi, edges[1:]) - np.maximum(lo, edges[:-1]), 0.0, None) * size
+
+
+def _box_coverage(lower: Position, upper: Position, size: int) -> np.ndarray:
+    """``(size, size)``: the fraction of each pixel (row = y, column = x) inside the box."""
+    return np.outer(_interval_coverage(lower[1], upper[1], size), _interval_coverage(lower[0], upper[0], size))
+
+
+def _static_coverage(task: NavigationTask, size: int) -> np.ndarray:
+    """``(3, size, size)`` coverages of the obstacles (channel 0) and the goal square (2); channel 1 empty."""
+    channels = np.zeros((3, size, size))
+    for x0, y0, x1, y1 in task.boxes:
+        channels[0] += _box_coverage((x0, y0), (x1, y1), size)
+    np.minimum(channels[0], 1.0, out=channels[0])  # boxes are BOX_CLEARANCE apart: none share a pixel anyway
+    gx, gy = task.goal
+    channels[2] = _box_coverage((gx - GOAL_RADIUS, gy - GOAL_RADIUS), (gx + GOAL_RADIUS, gy + GOAL_RADIUS), size)
+    return channels
+
+
+def _disc_coverage(centre: Position, radius: float, size: int) -> np.ndarray:
+    """``(size, size)``: the exact fraction of each pixel (row = y, column = x) inside the disc."""
+    coverage = np.zeros((size, size))
+    row, column, block = _disc_block(centre, radius, size)
+    coverage[row : row + block.shape[0], column : column + block.shape[1]] = block
+    return coverage
+
+
+def _disc_block(centre: Position, radius: float, size: int) -> tuple[int, int, np.ndarray]:
+    """The pixels the disc's bounding square meets: ``(first row, first column, coverages)``.
+
+    In pixel units around the centre, the area of the disc inside a pixel ``[x0, x1] x [y0, y1]`` is
+    ``K(y1, x1) - K(y1, x0) - K(y0, x1) + K(y0, x0)``, with ``K(c, x)`` the area left of ``x`` and
+    below ``c`` less a term in ``x`` only (which cancels in that sum). That area is the integral
+    from ``-r`` to ``x`` of ``clip(c, -h(t), h(t)) + h(t)`` (the part of the chord at abscissa
+    ``t`` below ``c``), ``h(t) = sqrt(r^2 - t^2)``; leaving out the ``h(t)`` term, the integrand
+    is ``c`` where ``|t| <= w = sqrt(r^2 - c^2)`` and ``sign(c) h(t)`` elsewhere, which
+    :func:`_h_integral` integrates. Plain Python with the terms of one row or column edge computed
+    once: the agent's block has at most 2 x 2 pixels, too few for numpy to pay off.
+    """
+    cx, cy, r = centre[0] * size, centre[1] * size, radius * size
+    c0, c1 = max(math.floor(cx - r), 0), min(math.floor(cx + r), size - 1)
+    r0, r1 = max(math.floor(cy - r), 0), min(math.floor(cy + r), size - 1)
+    half = _h_integral(r, r)
+    columns = [(x, _h_integral(min(max(x, -r), r), r)) for x in (c - cx for c in range(c0, c1 + 2))]
+    corner = []
+    for c in (row - cy for row in range(r0, r1 + 2)):
+        w = math.sqrt(max(r * r - c * c, 0.0))
+        outside = half - _h_integral(w, r)
+        edge = []
+        for x, h_u in columns:
+            v = min(max(x, -w), w)
+            edge.append(c * (v + w) + math.copysign(h_u - _h_integral(v, r) + outside, c) if c != 0.0 else 0.0)
+        corner.append(edge)
+    block = [
+        [min(max(a[j + 1] - a[j] - b[j + 1] + b[j], 0.0), 1.0) for j in range(len(columns) - 1)]
+        for b, a in zip(corner[:-1], corner[1:], strict=True)
+    ]
+    return r0, c0, np.array(block, dtype=np.float64).reshape(r1 - r0 + 1, c1 - c0 + 1)
+
+
+def _h_integral(t: float, r: float) -> float:
+    """An antiderivative of ``h(t) = sqrt(r^2 - t^2)`` for ``|t| <= r`` (odd in ``t``)."""
+    return 0.5 * (t * math.sqrt(max(r * r - t * t, 0.0)) + r * r * math.asin(min(max(t / r, -1.0), 1.0)))
+
+
+def _quantised(coverage: np.ndarray) -> np.ndarray:
+    """Coverages in [0, 1] as ``float32`` multiples of 1/255 (what an 8-bit image message carries exactly)."""
+    return _LEVELS[np.rint(np.clip(coverage, 0.0, 1.0) * 255.0).astype(np.intp)]
+
+
+_LEVELS = np.arange(256, dtype=np.float32) / np.float32(255.0)
+"""The 256 values of an 8-bit channel as the image messages decode them."""
+
+
+def _rgb(channels: np.ndarray) -> np.ndarray:
+    """Colour image of (obstacles, agent, goal) coverages, each colour laid over the background in proportion."""
+    rgb = np.full((*channels.shape[1:], 3), 245.0)
+    for index, colour in ((2, (40, 170, 60)), (0, (90, 90, 90)), (1, (40, 90, 220))):
+        share = np.clip(channels[index], 0.0, 1.0)[..., None]
+        rgb = rgb * (1.0 - share) + np.asarray(colour, dtype=np.float64) * share
+    return np.rint(rgb).astype(np.uint8)
 
 
 def _too_close(boxes: Sequence[tuple[float, float, float, float]], gap: float) -> bool:
