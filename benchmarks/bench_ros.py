@@ -18,7 +18,9 @@ caches, DDS matching) and is left out of the timings; the next ``--episodes`` ar
 * through the multi-process graph (bringup's processes mode, authenticated), and the same without
   a key (both skipped with ``--no-processes``).
 
-Each graph with and without the key alternate which goes first from repeat to repeat.
+Each graph with and without the key alternate which goes first from repeat to repeat: the first
+of the two is the slower by up to a few milliseconds per meta-step on a loaded machine, so the
+MACs' cost is fair only over an even number of repeats.
 
 With ``--repeats R`` all of it is played R times: the tables sum the repeats, and ``--json`` writes
 per env the median of the R ratios beside each repeat's (one run of Maze moves by 10-50%).

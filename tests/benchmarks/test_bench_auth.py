@@ -22,3 +22,20 @@ def test_bench_auth_prints_a_cost_per_meta_step(capsys):
     assert len(rows) == 2 and all(float(row.split("|")[2]) > 0 for row in rows)
     with pytest.raises(SystemExit):
         bench_auth.main(["--envs", "mars"])
+
+
+def test_bench_auth_times_the_macs_inside_the_graph_and_puts_everything_back(capfd):
+    import os
+
+    from wtp_sim import auth
+
+    before = (dict(os.environ), dict(vars(auth.Authenticator)))
+    assert (
+        bench_auth.main(["--envs", "maze", "--number", "2", "--in-graph", "maze", "--episodes", "1", "--runs", "1"])
+        == 0
+    )
+    out = capfd.readouterr().out
+    rows = [line.split("|") for line in out.splitlines() if line.startswith("| sign |") or line.startswith("| check |")]
+    assert {row[2].strip() for row in rows} >= {"StepSim_Request", "StepSim_Response", "Observation", "ReactiveAction"}
+    assert "MACs per meta-step in the graph: median" in out
+    assert (dict(os.environ), dict(vars(auth.Authenticator))) == before
