@@ -7,6 +7,8 @@ the wire format) run for Fetch through ``tests/sim/test_registry.py``.
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -15,9 +17,13 @@ from mujoco import minimize
 
 from wtp_planner import PlanStatus, plan, plan_from
 from wtp_sim import make_env
-from wtp_sim.arm import START_Q
+from wtp_sim.arm import _ARM_BODIES, START_Q, Box
 from wtp_sim.fetch import GOAL_RADIUS, GRIPPER_MARGIN_XY, GRIPPER_MARGIN_Z, STEP, WORKSPACE, FetchEnv, _world
 from wtp_sim.lattice import BoxWorld, LatticeProblem
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+
+import fetch_rescue  # noqa: E402  (the independent contact check)
 
 PATH_TOLERANCE = 1e-5
 """Stated tolerance (rad) for "same target, same joint solution, whatever the path"."""
@@ -303,7 +309,7 @@ def test_the_gym_bridge_renders_a_start_state_only_when_its_reactive_memo_misses
     assert len(calls) == 2
 
 
-def test_the_workspace_world_widens_for_an_anchor_outside_and_drops_a_box_it_is_in():
+def test_the_workspace_world_widens_for_an_anchor_outside_and_drops_a_box_only_when_on_or_in_it():
     env_tasks = FetchEnv.generate_tasks(np.random.default_rng(9), 1)
     box = env_tasks[0].boxes[0]
     inside = (box.x, box.y, box.top)
@@ -311,3 +317,53 @@ def test_the_workspace_world_widens_for_an_anchor_outside_and_drops_a_box_it_is_
     assert world.is_free(inside)
     outside = (1.6, 0.75, 0.5)
     assert _world(env_tasks[0].boxes, outside).is_free(outside)
+
+
+def test_an_anchor_in_a_margin_shrinks_that_margin_and_keeps_the_box():
+    box = Box(1.30, 0.75, (0.05, 0.02, 0.08))
+    anchor = (1.30, 0.75 + 0.02 + 0.03, 0.50)  # 3 cm beside the box's face, inside the 7 cm margin
+    world = _world([box], anchor)
+    assert world.is_free(anchor)
+    assert not world.is_free((1.30, 0.75, 0.50))  # the box itself still blocks
+    assert world.fraction(anchor, (0.0, -0.05, 0.0)) < 1.0  # a move into it stops at its (shrunk) surface
+    far = _world([box], (1.30, 0.95, 0.50))
+    assert not far.is_free((1.30, 0.75 + 0.02 + 0.06, 0.50))  # the full margin where the anchor is outside it
+
+
+def test_a_step_whose_ends_are_free_but_whose_middle_crosses_a_thin_box_is_rejected(env):
+    arm = env.arm
+    q0 = np.asarray(START_Q)
+    grip = arm.grip(q0)
+    q1, _, ok = arm.ik(q0, grip + np.array([0.0, 0.05, 0.0]))
+    assert ok
+    middle = arm.grip(0.5 * (q0 + q1))
+    wall = Box(float(middle[0]), float(middle[1]), (0.10, 0.002, 0.5 * (float(grip[2]) + 0.02 - 0.40)))
+    arm.set_task([wall], (1.3, 0.75, 0.5))
+    try:
+        checker = fetch_rescue.Independent(env)
+        checker.copy_obstacles(arm.model)
+        assert not checker.step_contacts(q0, q1, 0), "both ends must be free"
+        assert checker.step_contacts(q0, q1, 200), "the middle of the step must cross the wall"
+        assert arm.sweep_collides(q0, q1)
+    finally:
+        env._loaded_task = -1  # the next use reloads a task's own boxes
+
+
+def test_arm_links_that_touch_each_other_count_as_a_collision(env):
+    """Found by MuJoCo's pairwise distance (not the collision bitmasks the env sets)."""
+    arm, model = env.arm, env.arm.model
+    arm_geoms = [g for g in range(model.ngeom) if model.body(int(model.geom_bodyid[g])).name in _ARM_BODIES]
+    gripper = [g for g in arm_geoms if "gripper" in model.body(int(model.geom_bodyid[g])).name]
+    shoulder = [g for g in arm_geoms if "shoulder" in model.body(int(model.geom_bodyid[g])).name]
+    rng = np.random.default_rng(1)
+    hits = 0
+    for _ in range(5_000):
+        q = rng.uniform(arm.q_low, arm.q_high)
+        arm.set_q(q)
+        gap = min(mujoco.mj_geomDistance(model, arm.data, a, b, 0.05, None) for a in gripper for b in shoulder)
+        if gap < -1e-3:
+            assert arm.collides(q)
+            hits += 1
+            if hits == 5:
+                return
+    pytest.fail(f"only {hits} self-touching configurations in 5000 random draws")

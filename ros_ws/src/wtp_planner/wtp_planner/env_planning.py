@@ -9,6 +9,13 @@ fails (returns None) makes the plan ``FAILED`` with no actions; a mapping that c
 prefix (Fetch: the inverse kinematics cannot reach a lattice point within one step, or an arm
 link would hit something) makes it ``BLOCKED`` with that prefix, or ``FAILED`` if the prefix is
 empty: never a partial plan that looks fine.
+
+Repair: when the problem can forbid a move (:attr:`wtp_sim.PlanningProblem.forbid`), a plan whose
+conversion stops early has the first move that could not be executed removed from the search,
+and the search runs again, up to :attr:`PlannerConfig.repairs` times. The first plan that
+converts whole is returned; if none does, the executable prefix found whose end has the
+smallest heuristic (ties: the longer, then the earlier search). Nodes and time are summed over
+the searches.
 """
 
 from __future__ import annotations
@@ -27,11 +34,15 @@ class PlannerConfig:
     """Settings of the planner."""
 
     max_expansions: int = 200_000
-    """Search-node budget per plan call (a search that hits it ends with status ``budget``)."""
+    """Search-node budget per search (a search that hits it ends with status ``budget``)."""
+    repairs: int = 12
+    """Searches after the first when a found plan cannot be executed whole (module docstring)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_expansions, int) and self.max_expansions > 0):
             raise ValueError(f"max_expansions must be a positive integer, got {self.max_expansions!r}")
+        if not (isinstance(self.repairs, int) and not isinstance(self.repairs, bool) and self.repairs >= 0):
+            raise ValueError(f"repairs must be a non-negative integer, got {self.repairs!r}")
 
 
 def plan_from(
@@ -44,12 +55,41 @@ def plan_from(
     config = config or PlannerConfig()
     t0 = time.perf_counter()
     problem = env.planning_problem(task, variant, state)
-    result = plan(problem.problem, problem.start, horizon, config.max_expansions)
-    actions = problem.env_actions(result.actions)
+    best: tuple[tuple[float, int], Plan, tuple] | None = None
+    expanded = generated = 0
+    for _ in range(config.repairs + 1):
+        result = plan(problem.problem, problem.start, horizon, config.max_expansions)
+        expanded, generated = expanded + result.nodes_expanded, generated + result.nodes_generated
+        actions = problem.env_actions(result.actions)
+        converted = () if actions is None else actions
+        if (actions is not None and len(actions) == len(result.actions)) or problem.forbid is None:
+            best = ((0.0, 0), result, converted)
+            break
+        rank = (_heuristic_after(problem.problem, problem.start, result.actions[: len(converted)]), -len(converted))
+        if best is None or rank < best[0]:
+            best = (rank, result, converted)
+        if not problem.forbid(result.actions, len(converted)):
+            break
+    assert best is not None
+    _, result, actions = best
     elapsed = time.perf_counter() - t0
     if not actions and result.actions:
-        actions = None
-    if actions is None:
-        return dataclasses.replace(result, actions=(), status=PlanStatus.FAILED, planning_time_s=elapsed)
-    status = PlanStatus.BLOCKED if len(actions) < len(result.actions) else result.status
-    return dataclasses.replace(result, actions=actions, status=status, planning_time_s=elapsed)
+        actions, status = (), PlanStatus.FAILED
+    else:
+        status = PlanStatus.BLOCKED if len(actions) < len(result.actions) else result.status
+    return dataclasses.replace(
+        result,
+        actions=actions,
+        status=status,
+        nodes_expanded=expanded,
+        nodes_generated=generated,
+        planning_time_s=elapsed,
+    )
+
+
+def _heuristic_after(problem, start: Hashable, actions: tuple) -> float:
+    """The search problem's heuristic at the node ``actions`` lead to from ``start`` (following its successors)."""
+    node = start
+    for action in actions:
+        node = next(child for a, child in problem.successors(node) if a == action)
+    return float(problem.heuristic(node))

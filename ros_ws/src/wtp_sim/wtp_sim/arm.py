@@ -18,9 +18,13 @@ Model edits (:func:`build_spec`)
   is contact dynamics, which the task does not need: obstacles are to be avoided, not pushed, and
   the env rejects any step that would put an arm link into something (:meth:`FetchArm.step`).
 * Collision bitmasks: arm geoms (shoulder_pan ... wrist_roll links, gripper, fingers) have
-  ``contype 1, conaffinity 0``; static geoms (obstacles, table, the robot's base/torso/head)
-  ``contype 0, conaffinity 1``; the floor neither. MuJoCo then generates only arm-vs-static
-  pairs; arm-arm self-collision is not checked.
+  ``contype 3, conaffinity 2``; static geoms (obstacles, table, the robot's base/torso/head)
+  ``contype 0, conaffinity 1``; the floor neither. MuJoCo then generates arm-vs-static pairs and
+  arm-vs-arm pairs (self-collision; bodies joined by a joint are excluded by MuJoCo's parent
+  filter, and no two arm links touch in the rest posture), never static-vs-static.
+* Arm geoms carry a collision margin of :data:`SWEEP_MARGIN`: ``mj_collision`` then also reports
+  pairs closer than that, with their distance, which the swept-step check uses as the clearance
+  (:meth:`FetchArm.sweep_collides`). A contact counts as a collision only at a negative distance.
 * ``max_boxes`` obstacle slots, one static body with one box geom each, moved and resized in
   place per task (:meth:`FetchArm.set_task`): one compiled model and one renderer (0.2 s to
   create) serve every task. Moving a slot also updates ``geom_rbound``, ``geom_aabb`` and the
@@ -107,8 +111,10 @@ IK_TOLERANCE = 1e-3
 """An IK solve is ``ok`` when the final position error is at most this (m)."""
 IK_MAX_JOINT_STEP = 0.2
 """Largest joint change of one IK iteration (rad)."""
-INTERPOLATIONS = 4
-"""Configurations checked strictly between the two ends of a step (joint-space interpolation)."""
+SWEEP_MARGIN = 0.05
+"""Distance up to which ``mj_collision`` reports arm pairs (m): the largest clearance a swept check uses."""
+SWEEP_FLOOR = 0.001
+"""Smallest advance of the swept check (m of motion of any arm point), where the clearance is below it."""
 
 
 @dataclass(frozen=True)
@@ -182,7 +188,8 @@ def build_spec(max_boxes: int, image_size: int, cameras: Sequence[Camera] = CAME
             geom.group = 3
             geom.contype = geom.conaffinity = 0
         elif body in _ARM_BODIES:
-            geom.contype, geom.conaffinity = 1, 0
+            geom.contype, geom.conaffinity = 3, 2
+            geom.margin = SWEEP_MARGIN
         elif body.startswith("robot0:") or body == "table0":
             geom.contype, geom.conaffinity = 0, 1
         else:  # the floor
@@ -269,6 +276,7 @@ class FetchArm:
         self.image_size = int(image_size)
         for name, value in FIXED_QPOS.items():
             self.data.qpos[model.joint(name).qposadr[0]] = value
+        self.reach = _reach_bounds(model, joints)
         self._jacobian = np.zeros((3, model.nv))
         self._renderer: mujoco.Renderer | None = None
         self.set_q(self.rest_q)
@@ -389,20 +397,56 @@ class FetchArm:
         return q_new
 
     def collides(self, q: Vector) -> bool:
-        """Whether an arm link (gripper and fingers included) penetrates an obstacle, the table or the robot body."""
+        """Whether an arm link (gripper and fingers included) penetrates an obstacle, the table, the robot body or another link."""
+        return self.clearance(q) < 0.0
+
+    def clearance(self, q: Vector) -> float:
+        """The smallest distance between an arm link and anything it may hit, capped at :data:`SWEEP_MARGIN` (m; < 0: penetration)."""
         self.set_q(q)
         mujoco.mj_collision(self.model, self.data)
         count = self.data.ncon
-        return bool(count and np.any(self.data.contact.dist[:count] < 0.0))
+        if not count:
+            return SWEEP_MARGIN
+        return min(SWEEP_MARGIN, float(np.min(self.data.contact.dist[:count])))
 
     def sweep_collides(self, q: np.ndarray, q_new: np.ndarray) -> bool:
-        """Whether the end of a step or one of :data:`INTERPOLATIONS` joint-space points before it collides."""
-        if self.collides(q_new):
-            return True
-        for i in range(1, INTERPOLATIONS + 1):
-            if self.collides(q + (q_new - q) * (i / (INTERPOLATIONS + 1))):
-                return True
-        return False
+        """Whether an arm link hits anything on the joint-space segment from ``q`` to ``q_new`` (end included).
+
+        Conservative advancement: :attr:`reach` bounds, per geom and joint, how far a point of the
+        geom moves per radian of the joint, so over the whole segment geom ``g`` moves at most
+        ``m_g = reach[g] . |q_new - q|``. From a checked configuration, a pair at distance ``c``
+        (or any pair, at least :data:`SWEEP_MARGIN` apart) cannot touch before the segment has
+        advanced ``c / (m_a + m_b)`` of its length; the check advances by the smallest such step
+        over all pairs (a pair closer than :data:`SWEEP_FLOOR` counts as that far: between two
+        checks it may then come closer by the floor at most) and checks again. A negative
+        distance rejects the step. In free space a step takes a few checks; next to an obstacle,
+        about one per millimetre of the nearest link's motion.
+        """
+        start = np.asarray(q, dtype=np.float64)
+        delta = np.asarray(q_new, dtype=np.float64) - start
+        motion = self.reach @ np.abs(delta)  # (ngeom,): 0 for static geoms
+        fastest = float(motion.max())
+        if fastest <= 0.0:
+            return self.collides(start)
+        data = self.data
+        t = 0.0
+        while True:
+            self.set_q(start + t * delta)
+            mujoco.mj_collision(self.model, data)
+            advance = SWEEP_MARGIN / fastest
+            count = data.ncon
+            if count:
+                distance = data.contact.dist[:count]
+                if float(distance.min()) < 0.0:
+                    return True
+                pairs = data.contact.geom[:count]
+                speed = motion[pairs[:, 0]] + motion[pairs[:, 1]]
+                moving = speed > 0.0
+                if moving.any():
+                    advance = min(advance, float(np.min(np.maximum(distance[moving], SWEEP_FLOOR) / speed[moving])))
+            if t >= 1.0:
+                return False
+            t = min(1.0, t + advance)
 
     def step(self, q: Vector, delta: Vector) -> tuple[tuple[float, ...], bool]:
         """The env's step rule: the configuration after the joint change ``delta`` (already within the bound).
@@ -418,7 +462,7 @@ class FetchArm:
         return tuple(float(v) for v in q_new), False
 
     def contacts(self, q: Vector) -> list[tuple[str, str, float]]:
-        """Penetrating contacts at ``q`` as ``(arm geom, static geom, distance)`` (diagnostics, tests)."""
+        """Penetrating contacts at ``q`` as ``(geom, geom, distance)``: an arm geom and what it hits (diagnostics, tests)."""
         self.set_q(q)
         mujoco.mj_collision(self.model, self.data)
         out = []
@@ -465,3 +509,27 @@ class FetchArm:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _reach_bounds(model: mujoco.MjModel, joints: Sequence[int]) -> np.ndarray:
+    """``(ngeom, 7)``: an upper bound (m per rad) on how far a point of each arm geom moves per radian of each joint.
+
+    Configuration independent (triangle inequality down the kinematic chain): the joint's anchor
+    offset, the offsets of the bodies between the joint's body and the geom's body, the geom's
+    offset in its body and its bounding radius. 0 for a joint that does not move the geom and for
+    every static geom. A joint-space move ``dq`` then moves no point of geom ``g`` more than
+    ``bounds[g] . |dq|``.
+    """
+    bounds = np.zeros((model.ngeom, len(joints)))
+    for geom in range(model.ngeom):
+        if model.body(int(model.geom_bodyid[geom])).name not in _ARM_BODIES:
+            continue
+        extent = float(np.linalg.norm(model.geom_pos[geom])) + float(model.geom_rbound[geom])
+        for k, joint in enumerate(joints):
+            chain, b, body = 0.0, int(model.geom_bodyid[geom]), int(model.jnt_bodyid[joint])
+            while b not in (body, 0):
+                chain += float(np.linalg.norm(model.body_pos[b]))
+                b = int(model.body_parentid[b])
+            if b == body:
+                bounds[geom, k] = float(np.linalg.norm(model.jnt_pos[joint])) + chain + extent
+    return bounds

@@ -98,12 +98,18 @@ class PlanningProblem:
     with it (e.g. Cartesian moves to joint actions); a conversion that fails returns None. Its
     nodes are env states unless ``state_of`` maps them (e.g. lattice indices to positions); the
     tests use it to hold the model to the env's own step.
+
+    ``forbid`` makes the search repairable: when ``to_env_actions`` can convert only a prefix of
+    a found plan (the move after it cannot be executed from where the prefix leaves the env),
+    ``forbid(search_actions, i)`` removes the plan's ``i``-th move from the search problem (from
+    the node it starts at) and returns whether it did; the planner then searches again.
     """
 
     problem: Any
     start: Hashable
     to_env_actions: Callable[[tuple[Any, ...]], tuple[Action, ...] | None] | None = None
     state_of: Callable[[Any], Any] | None = None
+    forbid: Callable[[tuple[Any, ...], int], bool] | None = None
 
     def env_state(self, node: Any) -> Any:
         """The env state a search node stands for (None when there is no such map)."""

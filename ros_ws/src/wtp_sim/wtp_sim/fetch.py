@@ -20,9 +20,10 @@ Spec
   over the workspace: at most 0.11, 0.19, 0.11, 0.20, 0.13, 0.36, 0 rad). The step rule
   (:meth:`wtp_sim.arm.FetchArm.step`): clip to the box and to the joint limits; if the grip site
   would move more than ``STEP`` = 5 cm along any Cartesian axis (FetchReach's own per-step
-  limit), scale the displacement down along its direction; if the end configuration or one of
-  4 joint-space interpolations puts an arm link (gripper and fingers included) into an
-  obstacle, the table or the robot's body, the step is rejected and the arm stays put (the
+  limit), scale the displacement down along its direction; if an arm link (gripper and fingers
+  included) would enter an obstacle, the table, the robot's body or another arm link anywhere
+  on the joint-space segment (checked by conservative advancement,
+  :meth:`wtp_sim.arm.FetchArm.sweep_collides`), the step is rejected and the arm stays put (the
   step still costs its time). Deterministic; the planner uses the same rule.
 * Action noise ``epsilon``: Gaussian noise of variance ``epsilon`` on each joint's displacement
   normalised by its bound (0.1-0.4 rad), i.e. standard deviation ``sqrt(epsilon)`` times the bound,
@@ -39,13 +40,15 @@ Spec
   moves of ``STEP`` per axis, goal = the Euclidean goal ball) over the grip site's position,
   anchored at it; each move is collision-checked as a swept segment against the boxes inflated
   by the gripper's size (:data:`GRIPPER_MARGIN_XY` sideways, :data:`GRIPPER_MARGIN_Z` above) inside
-  the workspace :data:`WORKSPACE`. The found Cartesian moves become joint actions by chaining the
-  inverse kinematics (:meth:`wtp_sim.arm.FetchArm.ik`, bounded to one action; without the
-  posture pull when the pulled solution does not fit) through the env's
-  own step rule; the plan stops before a lattice point the IK cannot reach within one step or
-  a step the arm-collision check rejects (status ``blocked``). The search checks only the
-  gripper; the executed configurations are collision-free by that rule, and the tests check
-  them on all 20 tasks with MuJoCo's collision detection.
+  the workspace :data:`WORKSPACE` (widened to an anchor outside it; a box whose margin holds the
+  anchor keeps the share of its margin that leaves the anchor outside). The found Cartesian
+  moves become joint actions by chaining the inverse kinematics (:meth:`wtp_sim.arm.FetchArm.ik`,
+  bounded to one action; the smallest-motion solution when the pulled one does not fit or
+  collides) through the env's own step rule, so every move is checked against the whole arm.
+  A move the arm cannot make (out of one action's reach, or a link would hit something) is
+  forbidden and the search runs again (:func:`wtp_planner.plan_from`'s repair: the move, and
+  after a second failed way in, its node); only a plan whose every move executes is returned
+  whole, else the best executable prefix (status ``blocked``).
 * Tasks: 1-3 boxes; the first is a wall across the segment from the start to the goal
   (:func:`_sample_boxes`), the others near the segment; goals 5-10 cm inside the table, z
   0.45-0.65, 22-45 cm from the start (at least 20 cm horizontally); a task is kept
@@ -94,23 +97,31 @@ class FetchTask:
 
 
 def _world(boxes: Sequence[Box], anchor: Vector | None = None) -> BoxWorld:
-    """The lattice's world: inflated boxes in the workspace; an anchor outside it widens it, inside a box drops that box.
+    """The lattice's world: inflated boxes in the workspace; an anchor outside it widens it, inside a margin shrinks it.
 
     An arm moved by the reactive policy can end beyond the workspace or within a box's margin
     (only the arm-collision check limits it); the planner must still be able to plan from there.
+    A box whose inflated region holds the anchor keeps the largest share of its margins that
+    leaves the anchor outside (the box itself always stays: the arm check then decides which
+    moves next to it execute, and the search repairs around those it rejects).
     """
     lower, upper = (list(corner) for corner in WORKSPACE)
     kept = []
     for box in boxes:
-        lo = (box.x - box.half[0] - GRIPPER_MARGIN_XY, box.y - box.half[1] - GRIPPER_MARGIN_XY, TABLE_TOP_Z - 1.0)
-        hi = (
-            box.x + box.half[0] + GRIPPER_MARGIN_XY,
-            box.y + box.half[1] + GRIPPER_MARGIN_XY,
-            box.top + GRIPPER_MARGIN_Z,
-        )
-        if anchor is not None and all(a < p < b for a, p, b in zip(lo, anchor, hi, strict=True)):
-            continue
-        kept.append((lo, hi))
+        raw_lo = np.array([box.x - box.half[0], box.y - box.half[1], TABLE_TOP_Z - 1.0])
+        raw_hi = np.array([box.x + box.half[0], box.y + box.half[1], box.top])
+        margin = np.array([GRIPPER_MARGIN_XY, GRIPPER_MARGIN_XY, GRIPPER_MARGIN_Z])
+        below = np.array([1.0, 1.0, 0.0])  # sides and top are inflated; the bottom lies below the table
+        if anchor is not None:
+            point = np.asarray(anchor, dtype=np.float64)
+            outside = np.maximum(raw_lo - point, point - raw_hi)  # per axis, > 0 outside the raw slab
+            if np.all(outside < margin):  # the anchor lies in the inflated box
+                share = float(np.max(outside / margin))  # the margin share at which it reaches the surface
+                if share <= 0.0:  # the grip site inside the box itself: only the arm check can tell
+                    continue
+                margin = margin * (share - 1e-6)
+        lo, hi = raw_lo - margin * below, raw_hi + margin
+        kept.append((tuple(float(v) for v in lo), tuple(float(v) for v in hi)))
     if anchor is not None:
         lower = [min(v, float(p)) for v, p in zip(lower, anchor, strict=True)]
         upper = [max(v, float(p)) for v, p in zip(upper, anchor, strict=True)]
@@ -141,7 +152,7 @@ class FetchEnv(TaskEnv[Joints]):
     default_timesteps: ClassVar[int] = 60_000
     distance_scale: ClassVar[float] = 6.0
     demo_steps: ClassVar[int] = 2_000
-    task_fingerprint: ClassVar[str] = "6b2a09bd484f07f4"
+    task_fingerprint: ClassVar[str] = "accc33fa5b0d630d"
     camera_names: ClassVar[tuple[str, ...]] = ("front", "side")
     integer_state: ClassVar[bool] = False
     state_size: ClassVar[int] = 7
@@ -236,10 +247,12 @@ class FetchEnv(TaskEnv[Joints]):
         goal = self.tasks[task].goal
         lattice = LatticeProblem(_world(self.tasks[task].boxes, anchor), anchor, STEP, goal, GOAL_RADIUS, True)
 
-        def to_env_actions(moves: tuple[Any, ...]) -> tuple[tuple[float, ...], ...]:
-            return _joint_actions(self._use(task), lattice, state, moves)
+        memo: dict[tuple[Any, ...], Any] = {}
 
-        return PlanningProblem(lattice, (0, 0, 0), to_env_actions=to_env_actions)
+        def to_env_actions(moves: tuple[Any, ...]) -> tuple[tuple[float, ...], ...]:
+            return _joint_actions(self._use(task), lattice, state, moves, memo)
+
+        return PlanningProblem(lattice, (0, 0, 0), to_env_actions=to_env_actions, forbid=lattice.block)
 
     # -- observations ----------------------------------------------------------------------
 
@@ -296,31 +309,49 @@ def _chebyshev(a: Vector, b: Vector) -> float:
 
 
 def _joint_actions(
-    arm: FetchArm, lattice: LatticeProblem, state: Vector, moves: tuple[Any, ...]
+    arm: FetchArm,
+    lattice: LatticeProblem,
+    state: Vector,
+    moves: tuple[Any, ...],
+    memo: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray] | None] | None = None,
 ) -> tuple[tuple[float, ...], ...]:
     """Cartesian lattice moves as joint actions: chained bounded IK through the env's step rule (module docstring).
 
-    Stops before the first lattice point the IK cannot reach within one action, or whose step
-    the env would reject (an arm link would hit something).
+    Each point is tried with the pulled IK solution, then with the smallest-motion one (off the
+    rest manifold the pulled one may not fit in one action, or may swing a link into something).
+    Stops before the first lattice point neither reaches within one action without an arm link
+    hitting something (the planner then forbids that move and searches again). ``memo`` keeps
+    each converted prefix (its last action and configuration), so that the searches of one
+    repaired plan convert a shared prefix once.
     """
+    memo = {} if memo is None else memo
     q = np.asarray(state, dtype=np.float64)
     node = np.zeros(3, dtype=np.int64)
     actions: list[tuple[float, ...]] = []
-    for move in moves:
+    for i, move in enumerate(moves):
         node = node + np.rint(np.asarray(move) / lattice.spacing).astype(np.int64)
-        target = lattice.position(tuple(int(v) for v in node))
-        q_target, _, ok = arm.ik(q, target)
-        if not ok:  # off the rest manifold the pulled solution may not fit in one action: take the smallest motion
-            q_target, _, ok = arm.ik(q, target, pull=False)
-        if not ok:
+        key = tuple(moves[: i + 1])
+        if key not in memo:
+            memo[key] = _joint_step(arm, q, lattice.position(tuple(int(v) for v in node)))
+        step = memo[key]
+        if step is None:
             break
+        actions.append(tuple(float(v) for v in step[0]))
+        q = step[1]
+    return tuple(actions)
+
+
+def _joint_step(arm: FetchArm, q: np.ndarray, target: Vector) -> tuple[np.ndarray, np.ndarray] | None:
+    """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`_joint_actions`)."""
+    for pull in (True, False):
+        q_target, _, ok = arm.ik(q, target, pull=pull)
+        if not ok:
+            continue
         delta = np.clip(q_target - q, -arm.action_bound, arm.action_bound)
         q_next, rejected = arm.step(q, delta)
-        if rejected:
-            break
-        actions.append(tuple(float(v) for v in delta))
-        q = np.asarray(q_next)
-    return tuple(actions)
+        if not rejected:
+            return delta, np.asarray(q_next)
+    return None
 
 
 def _executable_path_length(arm: FetchArm, lattice: LatticeProblem, start_q: np.ndarray) -> int | None:

@@ -192,6 +192,31 @@ class LatticeProblem:
         self._deltas = np.array(self._actions, dtype=np.float64)
         self._reach = float(np.max(np.abs(self._deltas))) if len(self._deltas) else 0.0
         self._offsets = [tuple(int(v) for v in m) for m in self.moves]
+        self.blocked: set[tuple[tuple[int, ...], tuple[int, ...]]] = set()
+        """Moves removed from the search as ``(node, offset)`` (:meth:`block`)."""
+        self.blocked_nodes: set[tuple[int, ...]] = set()
+        """Nodes removed from the search: two moves into each were blocked (:meth:`block`)."""
+        self._failures: dict[tuple[int, ...], int] = {}
+
+    def block(self, moves: Sequence[Sequence[float]], index: int) -> bool:
+        """Remove the ``index``-th of ``moves`` (a path from the anchor) from the node it starts at; False if already removed.
+
+        The second blocked move into the same node removes the node itself: what cannot be
+        executed is usually the configuration at the node (an arm link in a box), not the way
+        in, and blocking the node's 26 ways in one at a time would take as many searches.
+        """
+        dimension = len(self.anchor)
+        offsets = np.rint(np.asarray(moves[: index + 1], dtype=np.float64).reshape(-1, dimension) / self.spacing)
+        node = tuple(int(v) for v in offsets[:index].sum(axis=0))
+        offset = tuple(int(v) for v in offsets[index])
+        target = tuple(n + o for n, o in zip(node, offset, strict=True))
+        if (node, offset) in self.blocked or target in self.blocked_nodes:
+            return False
+        self.blocked.add((node, offset))
+        self._failures[target] = self._failures.get(target, 0) + 1
+        if self._failures[target] >= 2:
+            self.blocked_nodes.add(target)
+        return True
 
     def position(self, node: tuple[int, ...]) -> tuple[float, ...]:
         """The position of a node (computed from the anchor, not by summing moves)."""
@@ -201,9 +226,18 @@ class LatticeProblem:
         here = self.position(node)
         children = [tuple(c) for c in (np.asarray(node) + self.moves).tolist()]
         if self.world.clear_around(here, self._reach):  # far from every face: all moves are whole
-            return list(zip(self._actions, children, strict=True))
-        free = self.world.whole_moves(here, self._deltas).tolist()
-        return [(a, c) for a, c, ok in zip(self._actions, children, free, strict=True) if ok]
+            found = list(zip(self._actions, children, strict=True))
+        else:
+            free = self.world.whole_moves(here, self._deltas).tolist()
+            found = [(a, c) for a, c, ok in zip(self._actions, children, free, strict=True) if ok]
+        if self.blocked:
+            found = [
+                (a, c)
+                for a, c in found
+                if c not in self.blocked_nodes
+                and (node, tuple(x - n for x, n in zip(c, node, strict=True))) not in self.blocked
+            ]
+        return found
 
     def chebyshev(self, node: tuple[int, ...]) -> float:
         return max(abs(p - g) for p, g in zip(self.position(node), self._goal, strict=True))
