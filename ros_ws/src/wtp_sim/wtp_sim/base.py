@@ -21,9 +21,9 @@ Shared semantics (subclasses only supply the facts and hooks listed below):
   the component's half-range), then the action is clipped again. The paper adds "Gaussian noise
   with variance epsilon to the action" of envs whose actions are normalised (Gymnasium-Robotics'
   Fetch takes actions in [-1, 1]); on this repository's displacement and joint-step actions the
-  same variance in raw units (0.1: standard deviation 0.32 against Navigation's step of 0.025 and
-  Fetch's joint steps of 0.10-0.40) turned every action into a random full step, and every method,
-  planning included, failed nearly every Navigation episode (docs/experiments.md, "Action noise").
+  same variance in raw units (0.1: standard deviation 0.32 against Navigation's largest move of
+  0.035 and Fetch's joint steps of 0.10-0.40) turned every action into a random full step, and
+  every method, planning included, failed nearly every Navigation episode.
   ``info["executed_action"]`` says what ran.
 * All randomness comes from ``self.np_random`` (seeded by ``reset(seed=...)``).
 * The planner plans on ``planning_problem(task, variant, state)``: an exact model of the task's

@@ -10,8 +10,9 @@ Two pieces shared by the continuous environments (Navigation in 2-D, Fetch's gri
   moves with no contact at all.
 * :class:`LatticeProblem`: the planner's exact model of such a world, anchored at the current
   position: nodes are integer offsets ``i`` (position ``anchor + spacing * i``), the moves are the
-  ``3^n - 1`` unit offsets (a diagonal move changes every axis by one spacing, so one step of a
-  box-bounded action), each collision-free as a swept segment, at unit cost. The goal is a
+  ``3^n - 1`` unit offsets (a diagonal move changes every axis by one spacing: one action of
+  Navigation's disc of radius sqrt(2) spacings, one IK step of Fetch), each collision-free as a
+  swept segment, at unit cost. The goal is a
   ball of radius ``goal_radius`` around the goal point, in the Chebyshev metric (a square / cube:
   Navigation) or the Euclidean one (a sphere: Fetch's success rule). The heuristic
   ``ceil((Chebyshev distance - goal_radius) / spacing)`` is admissible and consistent for both
