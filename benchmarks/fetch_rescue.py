@@ -37,7 +37,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from wtp_planner import plan_from  # noqa: E402
-from wtp_sim.arm import _ARM_BODIES, FIXED_QPOS, START_Q, build_spec  # noqa: E402
+from wtp_sim.arm_model import ARM_BODIES, FIXED_QPOS, START_Q, build_spec  # noqa: E402
 from wtp_sim.fetch import ACTION_BOUND, IMAGE, MAX_BOXES, FetchEnv  # noqa: E402
 
 PREFIXES = (10, 30, 100)
@@ -53,7 +53,7 @@ class Independent:
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.arm = set(
-            g for g in range(self.model.ngeom) if self.model.body(int(self.model.geom_bodyid[g])).name in _ARM_BODIES
+            g for g in range(self.model.ngeom) if self.model.body(int(self.model.geom_bodyid[g])).name in ARM_BODIES
         )
         for name, value in FIXED_QPOS.items():
             self.data.qpos[self.model.joint(name).qposadr[0]] = value

@@ -17,7 +17,7 @@ from mujoco import minimize
 
 from wtp_planner import PlanStatus, plan, plan_from
 from wtp_sim import make_env
-from wtp_sim.arm import _ARM_BODIES, START_Q, Box
+from wtp_sim.arm_model import ARM_BODIES, START_Q, Box
 from wtp_sim.fetch import GOAL_RADIUS, GRIPPER_MARGIN_XY, GRIPPER_MARGIN_Z, STEP, WORKSPACE, FetchEnv, _world
 from wtp_sim.lattice import BoxWorld, LatticeProblem
 
@@ -352,7 +352,7 @@ def test_a_step_whose_ends_are_free_but_whose_middle_crosses_a_thin_box_is_rejec
 def test_arm_links_that_touch_each_other_count_as_a_collision(env):
     """Found by MuJoCo's pairwise distance (not the collision bitmasks the env sets)."""
     arm, model = env.arm, env.arm.model
-    arm_geoms = [g for g in range(model.ngeom) if model.body(int(model.geom_bodyid[g])).name in _ARM_BODIES]
+    arm_geoms = [g for g in range(model.ngeom) if model.body(int(model.geom_bodyid[g])).name in ARM_BODIES]
     gripper = [g for g in arm_geoms if "gripper" in model.body(int(model.geom_bodyid[g])).name]
     shoulder = [g for g in arm_geoms if "shoulder" in model.body(int(model.geom_bodyid[g])).name]
     rng = np.random.default_rng(1)
