@@ -179,19 +179,17 @@ def uncertainty_report(
     ``in_distribution`` is all held-out ID states together. The ID/OOD claim rests on the
     unseen ID states against the OOD states (docs/design.md).
     """
-    seen_keys = set(train.row_keys())
-    seen = np.array([k in seen_keys for k in held_out_id.row_keys()], dtype=bool)
+    seen = _seen(train, held_out_id)
 
     def stats(demos: Demonstrations) -> dict[str, float | int | None]:
         if len(demos) == 0:
             return {"mean_uncertainty": None, "expert_agreement": None, "states": 0}
-        actions, uncertainty = ensemble.predict(demos.observations)
-        if ensemble.spec.head == "categorical":
-            agreement = float(np.mean(actions == demos.actions))
-        else:  # continuous: share of states whose action is within 10% of the action bound of the expert's
-            bound = np.asarray(ensemble.spec.action_bound)
-            agreement = float(np.mean(np.all(np.abs(actions - demos.actions) <= 0.1 * bound, axis=1)))
-        return {"mean_uncertainty": float(np.mean(uncertainty)), "expert_agreement": agreement, "states": len(demos)}
+        agrees, uncertainty = _judged(ensemble, demos)
+        return {
+            "mean_uncertainty": float(np.mean(uncertainty)),
+            "expert_agreement": float(np.mean(agrees)),
+            "states": len(demos),
+        }
 
     return {
         "in_distribution": stats(held_out_id),
@@ -199,4 +197,55 @@ def uncertainty_report(
         "in_distribution_unseen": stats(held_out_id.subset(~seen)),
         "out_of_distribution": stats(ood),
         "uncertainty_scale": ensemble.uncertainty_scale,
+        "quality": uncertainty_quality(ensemble, train, held_out_id, ood),
     }
+
+
+def uncertainty_quality(
+    ensemble: ReactiveEnsemble, train: Demonstrations, held_out_id: Demonstrations, ood: Demonstrations
+) -> dict[str, float | None]:
+    """How well the ensemble's uncertainty tells the states it does not know (issue 22).
+
+    * ``auroc_unseen_id_vs_ood``: the probability that an OOD state has a higher uncertainty than
+      a held-out ID state never seen in training (ties count half; Mann-Whitney), None without
+      such states; ``auroc_id_vs_ood``: the same against every held-out ID state;
+    * ``confidently_wrong_ood``: the share of OOD states where the ensemble's action is not the
+      expert's (continuous: off by more than 10% of the bound on some axis) and its uncertainty is
+      below the median uncertainty of the held-out ID states.
+    """
+    seen = _seen(train, held_out_id)
+    _, id_u = _judged(ensemble, held_out_id)
+    agrees, ood_u = _judged(ensemble, ood)
+    unseen_u = id_u[~seen]
+    return {
+        "auroc_unseen_id_vs_ood": _auroc(unseen_u, ood_u),
+        "auroc_id_vs_ood": _auroc(id_u, ood_u),
+        "confidently_wrong_ood": float(np.mean(~agrees & (ood_u < np.median(id_u)))) if len(ood_u) else None,
+    }
+
+
+def _seen(train: Demonstrations, held_out_id: Demonstrations) -> np.ndarray:
+    keys = set(train.row_keys())
+    return np.array([k in keys for k in held_out_id.row_keys()], dtype=bool)
+
+
+def _judged(ensemble: ReactiveEnsemble, demos: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+    """Per state, whether the ensemble's action is the expert's, and its uncertainty."""
+    if len(demos) == 0:
+        return np.zeros(0, dtype=bool), np.zeros(0)
+    actions, uncertainty = ensemble.predict(demos.observations)
+    if ensemble.spec.head == "categorical":
+        return np.asarray(actions == demos.actions), uncertainty
+    bound = np.asarray(ensemble.spec.action_bound)  # continuous: within 10% of the bound of the expert's
+    return np.all(np.abs(actions - demos.actions) <= 0.1 * bound, axis=1), uncertainty
+
+
+def _auroc(negatives: np.ndarray, positives: np.ndarray) -> float | None:
+    """P(positive > negative) + P(equal) / 2 over all pairs (exact, by sorting)."""
+    if len(negatives) == 0 or len(positives) == 0:
+        return None
+    neg = np.sort(np.asarray(negatives, dtype=np.float64))
+    pos = np.asarray(positives, dtype=np.float64)
+    below = np.searchsorted(neg, pos, side="left")
+    not_above = np.searchsorted(neg, pos, side="right")
+    return float(np.sum(below + 0.5 * (not_above - below)) / (len(neg) * len(pos)))

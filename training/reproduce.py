@@ -177,6 +177,10 @@ def write_tables(out: Path, envs: list[str] | None = None) -> str:
     return first + "\n" + second
 
 
+QUALITY = ("auroc_unseen_id_vs_ood", "auroc_id_vs_ood", "confidently_wrong_ood")
+"""The ensemble's uncertainty quality (training.demonstrations.uncertainty_quality), averaged over seeds."""
+
+
 def summarise(out: Path, cfg: ExperimentConfig, seeds: list[int]) -> dict[str, Any]:
     """``summary.json`` of ``cfg`` over ``seeds``, from their records alone (the same on any machine)."""
     runs = [seed_record(out, cfg, seed) for seed in seeds]
@@ -211,6 +215,9 @@ def summarise(out: Path, cfg: ExperimentConfig, seeds: list[int]) -> dict[str, A
             **per_split("mean_uncertainty"),
             "states": per_split("states"),
             "expert_agreement": per_split("expert_agreement"),
+            "quality": {
+                key: _mean_or_none([r["ensemble"].get("quality", {}).get(key) for r in runs]) for key in QUALITY
+            },
             "per_seed": [
                 {"seed": r["seed"], **{split: r["ensemble"].get(split, {}).get("mean_uncertainty") for split in splits}}
                 for r in runs
