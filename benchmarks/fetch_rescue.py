@@ -38,7 +38,8 @@ import numpy as np  # noqa: E402
 
 from wtp_planner import plan_from  # noqa: E402
 from wtp_sim.arm_model import ARM_BODIES, FIXED_QPOS, START_Q, build_spec  # noqa: E402
-from wtp_sim.fetch import ACTION_BOUND, IMAGE, MAX_BOXES, FetchEnv  # noqa: E402
+from wtp_sim.fetch import ACTION_BOUND, GOAL_RADIUS, IMAGE, MAX_BOXES, STEP, FetchEnv, _world  # noqa: E402
+from wtp_sim.lattice import LatticeProblem, shortest_path  # noqa: E402
 
 PREFIXES = (10, 30, 100)
 
@@ -91,6 +92,14 @@ def distance(env: FetchEnv, task: int, state: tuple[float, ...]) -> float:
     return float(np.linalg.norm(env._use(task).grip(state) - np.asarray(env.tasks[task].goal)))
 
 
+def lattice_steps(env: FetchEnv, task: int, state: tuple[float, ...]) -> int | None:
+    """The grip site's shortest lattice path to the goal from ``state`` (breadth-first, the planner's own world)."""
+    anchor = env._use(task).grip(state)
+    world = _world(env.tasks[task].boxes, anchor)
+    moves = shortest_path(LatticeProblem(world, anchor, STEP, env.tasks[task].goal, GOAL_RADIUS, True), 60)
+    return None if moves is None else len(moves)
+
+
 def reactive_step(env: FetchEnv, task: int, state, ensemble, rng: np.random.Generator):
     if ensemble is None:
         bound = np.asarray(ACTION_BOUND)
@@ -118,7 +127,7 @@ def visited_states(env: FetchEnv, ensemble, walks: int, length: int, rng: np.ran
 
 def plans_improve(env: FetchEnv, checker: Independent, states: list, horizon: int, checks: int) -> dict[str, float]:
     """Plan from each state, execute the plan in the env, check its steps' contacts (measurement 1)."""
-    improved = empty = rejected = 0
+    improved = shorter = empty = rejected = 0
     kinds: Counter = Counter()
     times = []
     for task, state in states:
@@ -136,9 +145,14 @@ def plans_improve(env: FetchEnv, checker: Independent, states: list, horizon: in
             end = nxt
         if env.is_goal_state(task, 0, end) or distance(env, task, end) < distance(env, task, state) - 1e-9:
             improved += 1
+            shorter += 1
+        else:
+            before, after = lattice_steps(env, task, state), lattice_steps(env, task, end)
+            shorter += before is not None and after is not None and after < before
     return {
         "states": len(states),
         "improving plan": improved / len(states),
+        "closer or shorter path": shorter / len(states),
         "empty plans": empty,
         "rejected planned steps": rejected,
         "arm-obstacle contacts": kinds["arm-obstacle"],
@@ -190,6 +204,7 @@ def main() -> None:
     parser.add_argument("--checks", type=int, default=20, help="contact checks between the ends of a step")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-random-walks", action="store_true", help="measure the ensemble's states only")
+    parser.add_argument("--no-rescue", action="store_true", help="skip measurements 2 and 3's rescue episodes")
     args = parser.parse_args()
     env = FetchEnv()
     horizon = env.plan_horizons[1]
@@ -213,6 +228,8 @@ def main() -> None:
         print(f"\n[{name}] plans from visited states ({time.perf_counter() - t0:.0f} s)")
         for key, value in figures.items():
             print(f"  {key:22s} {value:.4g}")
+        if args.no_rescue:
+            continue
         t0 = time.perf_counter()
         rows, kinds = rescue(env, checker, ensemble, horizon, args.checks, rng)
         print(f"[{name}] always-medium after a prefix ({time.perf_counter() - t0:.0f} s)")
