@@ -310,6 +310,7 @@ class Authenticator:
 
     def __init__(self, key: bytes | None, clock: Callable[[], int] = time.time_ns) -> None:
         self.key = key
+        self._keyed = None if key is None else hmac.new(key, digestmod=hashlib.sha256)
         self._clock = clock
         self._sent = 0
         self._accepted: dict[str, int] = {}  # stream -> the last sequence accepted on it
@@ -334,9 +335,11 @@ class Authenticator:
         return hashlib.sha256(canonical(msg)).digest()
 
     def _mac(self, msg: Any) -> bytes:
-        assert self.key is not None
+        assert self._keyed is not None
         encoder = _encoder(type(msg), "mac", msg)
-        return hmac.digest(self.key, encoder.label + encoder.encode(msg), "sha256")
+        mac = self._keyed.copy()  # the keyed HMAC state, not set up again from the key per message
+        mac.update(encoder.label + encoder.encode(msg))
+        return mac.digest()
 
     def sign(self, msg: Any, sequence: int | None = None) -> Any:
         """Set ``msg.sequence`` (the next one, or ``sequence`` for a response) and ``msg.mac``; returns ``msg``."""
