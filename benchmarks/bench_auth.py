@@ -157,10 +157,7 @@ def in_graph(env_name: str, episodes: int, runs: int) -> None:
 
     domain = 1 + os.getpid() % 100
     saved = dict(os.environ)
-    os.environ.update(bringup.graph_environment(domain))
     folder = Path(tempfile.mkdtemp(prefix="wtp_bench_auth_"))
-    os.environ[auth.KEY_FILE_ENV] = str(auth.create_key_file(folder))  # as bringup does
-    params = graph_parameters(env_name, untrained_artefacts(folder, env_name, seed=3), episodes + WARM_UP, 0)
     calls: dict[tuple[str, str], list[float]] = defaultdict(list)
     cls = auth.Authenticator
     original = {name: cls.__dict__[name] for name in ("sign", "check", "digest")}
@@ -175,11 +172,14 @@ def in_graph(env_name: str, episodes: int, runs: int) -> None:
 
         return wrapper
 
-    cls.sign, cls.check = timed("sign", cls.sign), timed("check", cls.check)
-    cls.digest = staticmethod(timed("digest", original["digest"].__func__))
     per_run, meta_steps, wall = [], 0, 0.0
     medians: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
     try:
+        os.environ.update(bringup.graph_environment(domain))
+        os.environ[auth.KEY_FILE_ENV] = str(auth.create_key_file(folder))  # as bringup does
+        params = graph_parameters(env_name, untrained_artefacts(folder, env_name, seed=3), episodes + WARM_UP, 0)
+        cls.sign, cls.check = timed("sign", cls.sign), timed("check", cls.check)
+        cls.digest = staticmethod(timed("digest", original["digest"].__func__))
         for run_index in range(runs + 1):
             calls.clear()
             run = run_composed(params, domain_id=domain)
