@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from collections.abc import Hashable
 from dataclasses import dataclass
 
+from training.oracle_heuristics import steps_lower_bound
 from wtp_meta.mdp import MetaConfig
 from wtp_planner import PlannerConfig, plan_from
 from wtp_reactive import ReactivePolicy
@@ -62,78 +64,203 @@ class PlanMemo:
         return self._plans[key]
 
 
-def optimal_episode(
-    env: TaskEnv,
-    reactive: ReactivePolicy,
-    config: MetaConfig,
-    task: int,
-    variant: int,
-    plans: PlanMemo,
-    start: Hashable | None = None,
-    reactive_actions: dict[Hashable, Action] | None = None,
-) -> OracleEpisode:
-    """Dijkstra over world states from the start of ``task`` / ``variant``, or from the world state
-    ``start`` of that task (module docstring). ``reactive_actions`` memoises the ensemble's action
-    per state across calls."""
-    if config.planning_cost != "alpha":
-        raise ValueError("the oracle needs deterministic planning costs (planning_cost alpha)")
-    config = config.resolved(env.name)
-    env.begin(seed=0, options={"task": task, "variant": variant})
-    start = env.state if start is None else start
-    reactive_actions = {} if reactive_actions is None else reactive_actions
-    counter = itertools.count()
-    best: dict[Hashable, float] = {start: 0.0}
-    came: dict[Hashable, tuple[Hashable, int, int]] = {}  # state -> (previous state, option, steps of the edge)
-    steps_to: dict[Hashable, int] = {start: 0}
-    heap: list[tuple[float, int, Hashable]] = [(0.0, next(counter), start)]
-    expanded = 0
-    while heap:
-        cost, _, state = heapq.heappop(heap)
-        if cost > best[state]:
-            continue
-        if env.is_goal_state(task, variant, state):
-            return _episode(state, cost, came, steps_to, expanded, env.max_steps)
-        expanded += 1
-        if state not in reactive_actions:
-            reactive_actions[state] = reactive.act(env.observation_for(task, variant, state)).action
-        edges = [(REACTIVE, 0.0, [reactive_actions[state]])]  # (option, planning cost, actions)
+@dataclass(frozen=True)
+class OracleBound:
+    """A certified interval on the optimal meta-policy's return from one task start (A* stopped at a budget).
+
+    ``lower`` is the return of the best complete episode found (the incumbent), ``upper`` the
+    negated smallest ``g + h`` left on the open list (``h`` admissible: no episode can do better).
+    ``exact`` when the search finished (the goal popped first, or nothing left below the
+    incumbent): then ``lower == upper`` is the optimum.
+    """
+
+    lower: float
+    upper: float
+    exact: bool
+    steps: int
+    """World steps of the incumbent's episode."""
+    option_counts: tuple[int, ...]
+    """Options of the incumbent's episode."""
+    expanded: int
+
+    @property
+    def mean(self) -> float:
+        """The interval's midpoint (what Table 1 shows as the Oracle return when it is not exact)."""
+        return (self.lower + self.upper) / 2.0
+
+
+class OracleSearch:
+    """A* over world states with the options as edges (module docstring), from the start of ``task``
+    / ``variant`` or from the world state ``start`` of that task; ``reactive_actions`` memoises the
+    ensemble's action per state across searches (plans are memoised in ``plans``).
+
+    :meth:`optimum` runs to the end: the exact optimum. :meth:`bounded` stops after a budget of
+    expansions: a certified interval.
+    """
+
+    def __init__(
+        self,
+        env: TaskEnv,
+        reactive: ReactivePolicy,
+        config: MetaConfig,
+        task: int,
+        variant: int,
+        plans: PlanMemo,
+        start: Hashable | None = None,
+        reactive_actions: dict[Hashable, Action] | None = None,
+    ) -> None:
+        if config.planning_cost != "alpha":
+            raise ValueError("the oracle needs deterministic planning costs (planning_cost alpha)")
+        self.env, self.reactive, self.config = env, reactive, config.resolved(env.name)
+        self.task, self.variant, self.plans = task, variant, plans
+        env.begin(seed=0, options={"task": task, "variant": variant})
+        self.start = env.state if start is None else start
+        self.reactive_actions = {} if reactive_actions is None else reactive_actions
+        self.h = steps_lower_bound(env)
+        self.counter = itertools.count()
+        self.best: dict[Hashable, float] = {self.start: 0.0}
+        self.came: dict[
+            Hashable, tuple[Hashable, int, int]
+        ] = {}  # state -> (previous state, option, steps of the edge)
+        self.steps_to: dict[Hashable, int] = {self.start: 0}
+        start_f = 0.0 + self.h(task, variant, self.start)
+        self.heap: list[tuple[float, int, float, Hashable]] = [(start_f, next(self.counter), 0.0, self.start)]
+        self.expanded = 0
+        self.goal: Hashable | None = None
+        self.upper = math.inf
+        """Cost of the best complete episode known (a found goal or a seeded fixed option's episode)."""
+        self.seeded: tuple[int, tuple[int, ...]] | None = None
+        """Steps and option counts of the seeded incumbent, while it is the best known."""
+
+    def optimum(self) -> OracleEpisode:
+        """The exact optimum: A* with the env's admissible heuristic, which is 0 for the
+        integer-state envs (Dijkstra's algorithm)."""
+        if not self.run(budget=None):
+            raise UnreachableGoalError(self._unreachable("with the options"))
+        return self.episode()
+
+    def bounded(self, budget: int) -> OracleBound:
+        """The certified interval on the optimum after at most ``budget`` expansions in all
+        (:class:`OracleBound`). The incumbent starts as the best of the four fixed options' episodes
+        from the same state (the baselines; cheap, their states are memoised), and the search prunes
+        what cannot beat it."""
+        if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+            raise ValueError(f"the oracle's budget is a number of expansions, at least 1; got {budget!r}")
+        for option in range(len(OPTIONS)):
+            self.seed_fixed(option)
+        finished = self.run(budget)
+        if math.isinf(self.upper):
+            raise UnreachableGoalError(self._unreachable(f"within {budget} expansions"))
+        lower_cost = self.upper if finished else min(self.upper, self.open_bound())
+        steps, counts = self.incumbent_path()
+        return OracleBound(-self.upper, -lower_cost, lower_cost >= self.upper, steps, counts, self.expanded)
+
+    def _unreachable(self, how: str) -> str:
+        return f"{self.env.name} task {self.task} variant {self.variant}: no episode reaches the goal {how}"
+
+    def reactive_action(self, state: Hashable) -> Action:
+        if state not in self.reactive_actions:
+            observation = self.env.observation_for(self.task, self.variant, state)
+            self.reactive_actions[state] = self.reactive.act(observation).action
+        return self.reactive_actions[state]
+
+    def edges(self, state: Hashable) -> list[tuple[int, float, list[Action]]]:
+        """``(option, planning cost, actions)`` of every option at ``state`` (a plan with no action adds none)."""
+        edges = [(REACTIVE, 0.0, [self.reactive_action(state)])]
         for option in range(1, len(OPTIONS)):
-            horizon = config.horizon(option)
-            actions = plans.actions(task, variant, state, horizon)
+            horizon = self.config.horizon(option)
+            actions = self.plans.actions(self.task, self.variant, state, horizon)
             if actions:
-                edges.append((option, config.alpha * horizon, list(actions)))
-        for option, planning, edge_actions in edges:
-            current, executed = execute(env, task, variant, state, edge_actions)
-            total = cost + planning + executed
-            if total < best.get(current, float("inf")):
-                best[current] = total
-                came[current] = (state, option, executed)
-                steps_to[current] = steps_to[state] + executed
-                heapq.heappush(heap, (total, next(counter), current))
-    raise UnreachableGoalError(f"{env.name} task {task} variant {variant}: the goal is unreachable with the options")
+                edges.append((option, self.config.alpha * horizon, list(actions)))
+        return edges
+
+    def seed_fixed(self, option: int) -> None:
+        """Make the fixed ``option``'s episode from the start the incumbent if it is the best known
+        (a plan with no action falls back to the reactive step, as in the meta-step)."""
+        env, state, cost, steps = self.env, self.start, 0.0, 0
+        counts = [0] * len(OPTIONS)
+        while steps < env.max_steps:
+            planning, actions = 0.0, [self.reactive_action(state)]
+            if option != REACTIVE:
+                horizon = self.config.horizon(option)
+                planning = self.config.alpha * horizon
+                actions = list(self.plans.actions(self.task, self.variant, state, horizon)) or actions
+            state, executed = execute(env, self.task, self.variant, state, actions)
+            cost, steps = cost + planning + executed, steps + executed
+            counts[option] += 1
+            if env.is_goal_state(self.task, self.variant, state):
+                if cost < self.upper:
+                    self.upper, self.seeded = cost, (steps, tuple(counts))
+                return
+
+    def run(self, budget: int | None) -> bool:
+        """Expand until the goal pops (True), the open list empties (True when an incumbent exists:
+        nothing left can beat it) or ``budget`` expansions were made in all (False)."""
+        env, task, variant, heap, best = self.env, self.task, self.variant, self.heap, self.best
+        while heap:
+            if budget is not None and self.expanded >= budget:
+                return False
+            f, _, cost, state = heapq.heappop(heap)
+            if cost > best[state]:
+                continue
+            if env.is_goal_state(task, variant, state):
+                self.goal, self.upper, self.seeded = state, cost, None
+                return True
+            self.expanded += 1
+            for option, planning, edge_actions in self.edges(state):
+                current, executed = execute(env, task, variant, state, edge_actions)
+                total = cost + planning + executed
+                if total < best.get(current, math.inf):
+                    f_next = total + self.h(task, variant, current)
+                    if f_next > self.upper:
+                        continue  # cannot beat the incumbent
+                    best[current] = total
+                    self.came[current] = (state, option, executed)
+                    self.steps_to[current] = self.steps_to[state] + executed
+                    heapq.heappush(heap, (f_next, next(self.counter), total, current))
+                    if total < self.upper and env.is_goal_state(task, variant, current):
+                        self.goal, self.upper, self.seeded = current, total, None
+        return not math.isinf(self.upper)
+
+    def open_bound(self) -> float:
+        """The smallest ``g + h`` on the open list (stale entries dropped): no unfinished episode costs less."""
+        heap, best = self.heap, self.best
+        while heap and heap[0][2] > best[heap[0][3]]:
+            heapq.heappop(heap)
+        return heap[0][0] if heap else math.inf
+
+    def incumbent_path(self) -> tuple[int, tuple[int, ...]]:
+        """World steps and option counts of the best known episode."""
+        if self.seeded is not None:
+            return self.seeded
+        counts = [0] * len(OPTIONS)
+        state = self.goal
+        while state in self.came:
+            state, option, _ = self.came[state]
+            counts[option] += 1
+        return self.steps_to[self.goal], tuple(counts)
+
+    def episode(self) -> OracleEpisode:
+        steps, counts = self.incumbent_path()
+        if steps > self.env.max_steps:
+            raise RuntimeError(
+                f"the optimal path takes {steps} world steps, beyond the time limit {self.env.max_steps}"
+            )
+        return OracleEpisode(-self.upper, steps, counts, self.expanded)
 
 
 def execute(env: TaskEnv, task: int, variant: int, state: Hashable, actions: list[Action]) -> tuple[Hashable, int]:
-    """The state ``actions`` lead to from ``state`` and how many ran: execution stops at the goal, as in the meta-step."""
+    """The state ``actions`` lead to from ``state`` and how many ran: execution stops at the goal, as in the meta-step.
+
+    Each action is validated first, as the env's step does (Navigation shortens a reactive
+    displacement longer than its reach; a no-op for the actions of the other envs)."""
     executed = 0
     for action in actions:
-        state = env.transition(task, variant, state, action)
+        state = env.transition(task, variant, state, env.validate_action(action))
         executed += 1
         if env.is_goal_state(task, variant, state):
             break
     return state, executed
-
-
-def _episode(goal, cost, came, steps_to, expanded, max_steps) -> OracleEpisode:
-    counts = [0] * len(OPTIONS)
-    state = goal
-    while state in came:
-        state, option, _ = came[state]
-        counts[option] += 1
-    steps = steps_to[goal]
-    if steps > max_steps:
-        raise RuntimeError(f"the optimal path takes {steps} world steps, beyond the time limit {max_steps}")
-    return OracleEpisode(-cost, steps, tuple(counts), expanded)
 
 
 def oracle_table(
@@ -142,7 +269,7 @@ def oracle_table(
     """The optimal episode of every task start (every variant), by ``(task, variant)``."""
     plans = plans or PlanMemo(env)
     return {
-        (task, variant): optimal_episode(env, reactive, config, task, variant, plans)
+        (task, variant): OracleSearch(env, reactive, config, task, variant, plans).optimum()
         for task in range(len(env.tasks))
         for variant in range(env.num_variants(task))
     }

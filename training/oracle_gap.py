@@ -6,7 +6,7 @@ evaluation episodes with the greedy meta-policy (the same episode seeds as the e
 at every decision state ``s`` computes, for each option ``a``, ``Q(s, a)``: the cost of the option
 from ``s`` (its planning cost and executed steps, a plan with no action falling back to the
 reactive step as in the meta-step) plus the optimal cost-to-go from the state it leads to
-(:func:`training.oracle.optimal_episode` from that state). The regret of a decision is
+(:meth:`training.oracle.OracleSearch.optimum` from that state). The regret of a decision is
 ``Q(s, chosen) - min_a Q(s, a)``; along an episode the regrets add up to the episode's shortfall
 against the oracle (exact: noise 0, deterministic options). It prints:
 
@@ -36,7 +36,7 @@ import numpy as np
 
 from training.config import ExperimentConfig
 from training.evaluation import has_oracle, memo_caches
-from training.oracle import PlanMemo, UnreachableGoalError, execute, optimal_episode
+from training.oracle import OracleSearch, PlanMemo, UnreachableGoalError, execute
 from training.pipeline import ensure_bulk, make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed
@@ -95,7 +95,7 @@ class OptionValues:
         key = (task, variant, state)
         if key not in self._to_go:
             try:
-                episode = optimal_episode(
+                search = OracleSearch(
                     self.env,
                     self.reactive,
                     self.config,
@@ -105,6 +105,7 @@ class OptionValues:
                     state,
                     self._actions[(task, variant)],
                 )
+                episode = search.optimum()
                 self._to_go[key] = -episode.episode_return
             except UnreachableGoalError:
                 self._to_go[key] = math.inf

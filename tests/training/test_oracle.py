@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from training.oracle import PlanMemo, optimal_episode
+from training.oracle import OracleSearch, PlanMemo
 from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import make_env
@@ -62,7 +62,7 @@ def test_dijkstra_finds_the_value_iteration_optimum_and_bounds_every_fixed_optio
     config = MetaConfig.for_env(name)
     plans = PlanMemo(env)
     for task, variant in tasks:
-        best = optimal_episode(env, reactive, config, task, variant, plans)
+        best = OracleSearch(env, reactive, config, task, variant, plans).optimum()
         assert best.episode_return == pytest.approx(value_iteration(env, reactive, config, task, variant, plans))
         assert sum(best.option_counts) > 0
         meta = MetaEnv(make_env(name), reactive, config)
@@ -78,4 +78,4 @@ def test_dijkstra_finds_the_value_iteration_optimum_and_bounds_every_fixed_optio
 def test_the_oracle_needs_a_deterministic_planning_cost():
     env = make_env("maze")
     with pytest.raises(ValueError, match="planning_cost alpha"):
-        optimal_episode(env, ensemble(env), MetaConfig(planning_cost="latency"), 0, 0, PlanMemo(env))
+        OracleSearch(env, ensemble(env), MetaConfig(planning_cost="latency"), 0, 0, PlanMemo(env))

@@ -226,10 +226,18 @@ def reach_bounds(model: mujoco.MjModel, joints: Sequence[int]) -> np.ndarray:
             continue
         extent = float(np.linalg.norm(model.geom_pos[geom])) + float(model.geom_rbound[geom])
         for k, joint in enumerate(joints):
-            chain, b, body = 0.0, int(model.geom_bodyid[geom]), int(model.jnt_bodyid[joint])
-            while b not in (body, 0):
-                chain += float(np.linalg.norm(model.body_pos[b]))
-                b = int(model.body_parentid[b])
-            if b == body:
-                bounds[geom, k] = float(np.linalg.norm(model.jnt_pos[joint])) + chain + extent
+            anchor = anchor_distance(model, joint, int(model.geom_bodyid[geom]))
+            if anchor is not None:
+                bounds[geom, k] = anchor + extent
     return bounds
+
+
+def anchor_distance(model: mujoco.MjModel, joint: int, body: int) -> float | None:
+    """An upper bound (m) on the distance from ``joint``'s anchor to ``body``'s origin, or None when the
+    joint does not move the body: the anchor's offset plus the offsets of the bodies down the chain
+    (triangle inequality; configuration independent)."""
+    chain, b, parent = 0.0, body, int(model.jnt_bodyid[joint])
+    while b not in (parent, 0):
+        chain += float(np.linalg.norm(model.body_pos[b]))
+        b = int(model.body_parentid[b])
+    return float(np.linalg.norm(model.jnt_pos[joint])) + chain if b == parent else None
