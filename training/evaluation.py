@@ -75,6 +75,21 @@ def has_oracle(cfg: ExperimentConfig) -> bool:
     return cfg.noise == 0.0 and cfg.planning_cost == "alpha" and env_class(cfg.env).integer_state
 
 
+def has_oracle_bound(cfg: ExperimentConfig) -> bool:
+    """Whether a continuous env's run has a certified oracle interval (``training.oracle_bound``):
+    deterministic world and planning cost, an admissible heuristic for the env, and the pretrained
+    ensemble acting (no joint training, no worsening)."""
+    from training.oracle_heuristics import SUPPORTED
+
+    return (
+        cfg.noise == 0.0
+        and cfg.planning_cost == "alpha"
+        and cfg.env in SUPPORTED
+        and not cfg.joint_training
+        and cfg.worsen == 0.0
+    )
+
+
 def oracle_evaluation(cfg: ExperimentConfig, ensemble: ReactiveEnsemble, tasks: list[list[int]]) -> dict[str, Any]:
     """The optimal meta-policy (``training.oracle``) on the evaluation episodes ``[task, variant]``."""
     from training.oracle import oracle_table

@@ -9,14 +9,26 @@ states; from a non-goal state ``s`` the edges are the options:
   plan's actions lead to (execution stops at the goal, as in the meta-step). A plan with no action
   would fall back to the reactive step at a higher cost, so it adds no edge.
 
-Dijkstra's algorithm from the start state gives the exact optimum. It is an upper bound on what
-any meta-policy can reach, including one that sees the whole world state (the paper's meta-policy
-sees only the meta-observation), so ``(meta - best fixed) / (oracle - best fixed)`` is the share
-of the achievable gain a learned meta-policy gets. With action noise (or the latency planning
-cost, whose charges are measured times) the problem is not deterministic and no oracle is
-computed, nor for a continuous env, where every reactive action leads to a new state and the graph
-has no bound. The path's world steps are checked against the env's time limit: truncation is not
-modelled (it would only ever lower the optimum of a path that long).
+A* from the start state gives the exact optimum. Its heuristic (:mod:`training.oracle_heuristics`)
+is admissible: every option runs at least one world step and costs at least one per step, so a
+lower bound on the world steps to the goal bounds the cost. It is 0 for the integer-state envs,
+where the search is Dijkstra's algorithm (the same pops as before the heuristic existed: a test
+holds the episodes and expansion counts), and a distance over the largest move of one step for
+Navigation and Fetch. The optimum is an upper bound on what any meta-policy can reach, including
+one that sees the whole world state (the paper's meta-policy sees only the meta-observation), so
+``(meta - best fixed) / (oracle - best fixed)`` is the share of the achievable gain a learned
+meta-policy gets. With action noise (or the latency planning cost, whose charges are measured
+times) the problem is not deterministic and no oracle is computed.
+
+A continuous env is deterministic at noise 0 too, but every reactive action leads to a new state
+(states are tuples of floats, memoised exactly) and the graph has no useful bound on its size:
+:meth:`OracleSearch.bounded` stops after a budget of expansions and returns a certified interval
+(:class:`OracleBound`): the best complete episode found (seeded with the four fixed options'
+episodes) below, the smallest ``g + h`` on the open list above (no episode that has not been
+found can do better, ``h`` being admissible); the two meet when the search finishes.
+``training.oracle_bound`` adds it to a run's records. The path's world steps are checked against
+the env's time limit for the exact optimum: truncation is not modelled (it would only ever lower
+the optimum of a path that long).
 """
 
 from __future__ import annotations

@@ -41,6 +41,8 @@ def summarise_methods(evaluations: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Combine per-seed ``eval.json`` contents into the ``methods`` block of summary.json."""
     methods: dict[str, Any] = {}
     for method in evaluations[0]["methods"]:
+        if not all(method in e["methods"] for e in evaluations):
+            continue  # a continuous env's oracle interval, computed for some seeds only so far
         per_seed = [e["methods"][method] for e in evaluations]
         means = [m["mean_return"] for m in per_seed]
         pct = {o: [m["option_pct"][o] for m in per_seed] for o in OPTIONS}
@@ -53,6 +55,13 @@ def summarise_methods(evaluations: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "option_pct": {o: float(np.mean(v)) for o, v in pct.items()},
             "option_pct_ci95": {o: list(bootstrap_ci(v)) for o, v in pct.items()},
         }
+        if "mean_lower" in per_seed[0]:  # a certified interval (training.oracle_bound), not an exact value
+            methods[method]["interval"] = [
+                float(np.mean([m["mean_lower"] for m in per_seed])),
+                float(np.mean([m["mean_upper"] for m in per_seed])),
+            ]
+            methods[method]["exact_share"] = float(np.mean([m["exact_share"] for m in per_seed]))
+            methods[method]["budget"] = per_seed[0]["budget"]
     return methods
 
 
@@ -76,12 +85,27 @@ def gain_share(methods: dict[str, Any]) -> dict[str, Any] | None:
         best_i = max(methods[n]["per_seed_mean"][i] for n in FIXED)
         room_i = methods["oracle"]["per_seed_mean"][i] - best_i
         per_seed.append((meta - best_i) / room_i if room_i > 1e-9 else None)
-    return {
+    result = {
         "share": (methods["meta"]["mean"] - methods[best]["mean"]) / room if room > 1e-9 else None,
         "best_fixed": best,
         "room": room,
         "per_seed": per_seed,
     }
+    if "interval" in methods["oracle"]:
+        result["interval"] = share_interval(
+            methods["meta"]["mean"], methods[best]["mean"], methods["oracle"]["interval"]
+        )
+    return result
+
+
+def share_interval(meta: float, best: float, oracle: Sequence[float]) -> list[float | None]:
+    """The gain share's range when the oracle's return is only known to lie in ``oracle`` = [lower,
+    upper]: the share falls as the oracle rises, so its least value is at the upper end and its
+    greatest at the lower end (None: unbounded, the lower end no better than the best fixed baseline)."""
+    lower, upper = oracle
+    least = (meta - best) / (upper - best) if upper - best > 1e-9 else None
+    most = (meta - best) / (lower - best) if lower - best > 1e-9 else None
+    return [least, most]
 
 
 def outlier_seeds(seeds: Sequence[int], means: Sequence[float]) -> list[int]:
@@ -112,6 +136,26 @@ def _cell(mean: float, ci: Sequence[float], bold: bool) -> str:
     return f"{text} [{mean - ci[0]:.1f}, {ci[1] - mean:.1f}]"
 
 
+def _oracle_cell(oracle: dict[str, Any]) -> str:
+    """The Oracle's Table 1 cell: mean and CI margins, then a certified interval's ends when it is one."""
+    cell = _cell(oracle["mean"], oracle["ci95"], False)
+    if "interval" in oracle:
+        cell += f" ({oracle['interval'][0]:.1f} to {oracle['interval'][1]:.1f})"
+    return cell
+
+
+def _share_cell(share: dict[str, Any]) -> str:
+    """The Gain share's Table 1 cell: the share, then its range when the oracle is an interval."""
+    value = share.get("share")
+    cell = "n/a" if value is None else f"{100 * value:.0f}%"
+    if "interval" in share:
+        least, most = share["interval"]
+        low = "n/a" if least is None else f"{100 * least:.0f}%"
+        high = "unbounded" if most is None else f"{100 * most:.0f}%"
+        cell += f" ({low} to {high})"
+    return cell
+
+
 def title(env: str) -> str:
     """The env's name in tables and figures (``TaskEnv.title``)."""
     return env_class(env).title
@@ -130,11 +174,8 @@ def table1(summaries: Sequence[dict[str, Any]]) -> str:
         methods = s["methods"]
         bold = bold_set(methods, names)
         cells = [_cell(methods[n]["mean"], methods[n]["ci95"], n in bold) for n in names]
-        cells.append(
-            _cell(methods["oracle"]["mean"], methods["oracle"]["ci95"], False) if "oracle" in methods else "n/a"
-        )
-        share = (s.get("gain_share") or {}).get("share")
-        cells.append("n/a" if share is None else f"{100 * share:.0f}%")
+        cells.append(_oracle_cell(methods["oracle"]) if "oracle" in methods else "n/a")
+        cells.append(_share_cell(s.get("gain_share") or {}))
         lines.append(f"| {title(s['env'])} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
@@ -145,6 +186,17 @@ def table1(summaries: Sequence[dict[str, Any]]) -> str:
             "(training/oracle.py; noise 0 only). Gain share: (meta - best fixed) / (oracle - best fixed).",
         )
     )
+    budgets = sorted(
+        {str(s["methods"]["oracle"]["budget"]) for s in summaries if "interval" in s["methods"].get("oracle", {})}
+    )
+    if budgets:
+        lines += [
+            "",
+            "Oracle (a to b): for a continuous env the optimum is known only to lie in a certified interval "
+            "(training/oracle_bound.py: A* over the options with an admissible heuristic, stopped after "
+            f"{'/'.join(budgets)} expansions per task start); the Oracle is its midpoint, (a to b) the mean over "
+            "seeds of its ends, and the Gain share's range in parentheses is the share at either end.",
+        ]
     lines += [
         "",
         "Reactive ensemble uncertainty on held-out states, mean over seeds (ID seen = also in the training set;"

@@ -1,0 +1,129 @@
+"""The oracle interval's records: eval.json gains it (resumably), summary.json the interval and the
+gain share's range, Table 1 the cells; the discrete envs' records are unchanged by it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import training.oracle_bound as oracle_bound
+from training.config import ExperimentConfig
+from training.pipeline import run_dir
+from training.stats import gain_share, share_interval, summarise_methods, table1
+from wtp_meta.atomic import write_json
+from wtp_sim.records import OPTIONS
+
+
+def bound(lower, upper, steps=30):
+    return {
+        "lower": lower,
+        "upper": upper,
+        "exact": lower == upper,
+        "steps": steps,
+        "option_counts": [steps, 0, 0, 0],
+        "expanded": 7,
+        "wall_time_s": 0.5,
+    }
+
+
+def method(returns, tasks):
+    return {
+        "mean_return": sum(returns) / len(returns),
+        "success_rate": 1.0,
+        "mean_steps": 30.0,
+        "option_pct": {o: 25.0 for o in OPTIONS},
+        "returns": returns,
+        "tasks": tasks,
+    }
+
+
+@pytest.fixture
+def run(tmp_path):
+    """A Navigation run record with two episodes of task start (3, 0) and one of (5, 0)."""
+    cfg = ExperimentConfig(env="navigation", episodes=3)
+    folder = run_dir(tmp_path, cfg, 0)
+    folder.mkdir(parents=True)
+    tasks = [[3, 0], [5, 0], [3, 0]]
+    methods = {name: method([-50.0, -40.0, -50.0], tasks) for name in ("meta", *OPTIONS)}
+    write_json(folder / "eval.json", {"seed": 0, "episodes": 3, "methods": methods})
+    return tmp_path, cfg, folder
+
+
+def test_a_run_resumes_from_its_progress_file_and_gains_the_oracle(run, monkeypatch):
+    out, cfg, folder = run
+    write_json(folder / oracle_bound.PROGRESS, {"budget": 9, "starts": {"3,0": bound(-45.0, -41.0)}})
+    searched = []
+
+    class Search:  # the start not in the progress file is searched, the other is not
+        def __init__(self, env, ensemble, config, task, variant, plans):
+            searched.append((task, variant))
+
+        def bounded(self, budget):
+            assert budget == 9
+            from training.oracle import OracleBound
+
+            return OracleBound(-36.0, -36.0, True, 26, (26, 0, 0, 0), 100)
+
+    monkeypatch.setattr(oracle_bound, "OracleSearch", Search)
+    monkeypatch.setattr(oracle_bound, "ensure_ensemble", lambda out, cfg, seed: (None, {}))
+    record = oracle_bound.bound_run(folder, out, cfg, 0, 9)
+    assert searched == [(5, 0)]
+    assert not (folder / oracle_bound.PROGRESS).exists()
+    saved = json.loads((folder / "eval.json").read_text())["methods"]["oracle"]
+    assert saved == record
+    assert record["returns"] == [-43.0, -36.0, -43.0]  # each episode: its start's midpoint
+    assert record["lower_returns"] == [-45.0, -36.0, -45.0] and record["upper_returns"] == [-41.0, -36.0, -41.0]
+    assert record["exact"] == [False, True, False] and record["exact_share"] == pytest.approx(1 / 3)
+    assert record["mean_lower"] == pytest.approx(-42.0) and record["budget"] == 9
+    assert record["above_upper"] == 0  # no evaluated episode beats its start's upper bound
+    assert oracle_bound.above_upper({"meta": {"returns": [-50.0, -35.0, -50.0]}}, record) == 1
+    # a second call finds the record of this budget and searches nothing
+    searched.clear()
+    assert oracle_bound.bound_run(folder, out, cfg, 0, 9) == record and searched == []
+
+
+def test_the_interval_reaches_summary_gain_share_and_table1():
+    def evaluation(meta, lower, upper):
+        methods = {name: {**method([-44.0], [[0, 0]]), "mean_return": -44.0} for name in OPTIONS}
+        methods["meta"] = {**method([meta], [[0, 0]]), "mean_return": meta}
+        oracle = {**method([(lower + upper) / 2], [[0, 0]]), "mean_return": (lower + upper) / 2}
+        methods["oracle"] = {**oracle, "mean_lower": lower, "mean_upper": upper, "exact_share": 0.5, "budget": 9}
+        return {"methods": methods}
+
+    methods = summarise_methods([evaluation(-38.0, -36.0, -32.0), evaluation(-40.0, -38.0, -34.0)])
+    assert methods["oracle"]["interval"] == [-37.0, -33.0] and methods["oracle"]["budget"] == 9
+    share = gain_share(methods)
+    assert share is not None
+    assert share["share"] == pytest.approx(5.0 / 9.0)  # (-39 + 44) / (-35 + 44)
+    assert share["interval"] == pytest.approx([5.0 / 11.0, 5.0 / 7.0])
+    summary = {
+        "env": "navigation",
+        "methods": methods,
+        "gain_share": share,
+        "uncertainty": {"out_of_distribution": 1e-3},
+        "seeds": [0, 1],
+        "episodes_per_seed": 1,
+        "config": {"alpha": 0.5, "noise": 0.0, "id_fraction": 0.5, "timesteps": 1, "ablation": "none"},
+        "machine": "test",
+    }
+    text = table1([summary])
+    assert "(-37.0 to -33.0)" in text and "56% (45% to 71%)" in text and "stopped after 9 expansions" in text
+
+
+def test_an_oracle_some_seeds_lack_is_left_out_and_an_unbounded_share_says_so():
+    with_oracle = {"methods": {"meta": method([-1.0], [[0, 0]]), "oracle": method([-1.0], [[0, 0]])}}
+    without = {"methods": {"meta": method([-1.0], [[0, 0]])}}
+    assert set(summarise_methods([with_oracle, without])) == {"meta"}
+    assert share_interval(-40.0, -44.0, [-44.0, -30.0]) == [pytest.approx(4.0 / 14.0), None]
+
+
+def test_bad_arguments_are_refused_with_what_is_valid(tmp_path, capsys):
+    assert oracle_bound.main([str(tmp_path), "--env", "maze"]) == 2
+    assert "navigation, fetch" in capsys.readouterr().err
+    assert oracle_bound.main([str(tmp_path), "--env", "navigation", "--budget", "0"]) == 2
+    assert "at least 1" in capsys.readouterr().err
+    assert oracle_bound.main([str(tmp_path), "--env", "navigation", "--seeds", "a"]) == 2
+    assert "comma-separated integers" in capsys.readouterr().err
+    assert oracle_bound.main([str(tmp_path), "--env", "navigation"]) == 2
+    assert "no evaluated run" in capsys.readouterr().err
