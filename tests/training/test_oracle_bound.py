@@ -127,3 +127,12 @@ def test_bad_arguments_are_refused_with_what_is_valid(tmp_path, capsys):
     assert "comma-separated integers" in capsys.readouterr().err
     assert oracle_bound.main([str(tmp_path), "--env", "navigation"]) == 2
     assert "no evaluated run" in capsys.readouterr().err
+
+
+def test_only_deterministic_continuous_runs_with_the_pretrained_ensemble_get_an_interval():
+    from training.evaluation import has_oracle_bound
+
+    assert has_oracle_bound(ExperimentConfig(env="navigation")) and has_oracle_bound(ExperimentConfig(env="fetch"))
+    assert not has_oracle_bound(ExperimentConfig(env="maze"))  # exact, in every evaluation
+    assert not has_oracle_bound(ExperimentConfig(env="navigation", noise=0.1))
+    assert not has_oracle_bound(ExperimentConfig(env="navigation", joint_training=True))
