@@ -44,6 +44,8 @@ IK_TOLERANCE = 1e-3
 """An IK solve is ``ok`` when the final position error is at most this (m)."""
 IK_MAX_JOINT_STEP = 0.2
 """Largest joint change of one IK iteration (rad)."""
+IK_AVOID_STEP = 1.0
+"""Largest joint change per IK iteration of :meth:`FetchArm.avoidance`'s push away from obstacles (rad)."""
 SWEEP_FLOOR = 0.001
 """Smallest advance of the swept check (m of motion of any arm point), where the clearance is below it."""
 
@@ -102,6 +104,7 @@ class FetchArm:
             self.data.qpos[model.joint(name).qposadr[0]] = value
         self.reach = reach_bounds(model, joints)
         self._jacobian = np.zeros((3, model.nv))
+        self._point_jacobian = np.zeros((3, model.nv))
         self._renderer: mujoco.Renderer | None = None
         self.set_q(self.rest_q)
 
@@ -139,7 +142,9 @@ class FetchArm:
         values = np.asarray(q, dtype=np.float64)
         return bool(np.all(values >= self.q_low - 1e-12) and np.all(values <= self.q_high + 1e-12))
 
-    def ik(self, q: Vector, target: Vector, bounded: bool = True, pull: bool = True) -> tuple[np.ndarray, float, bool]:
+    def ik(
+        self, q: Vector, target: Vector, bounded: bool = True, pull: bool = True, avoid: bool = False
+    ) -> tuple[np.ndarray, float, bool]:
         """A configuration that puts the grip site at ``target``, starting from ``q``.
 
         Damped least squares on ``mj_jacSite`` (the 7 arm columns, damping :data:`IK_DAMPING`)
@@ -152,7 +157,11 @@ class FetchArm:
         posture off the rest manifold (after reactive steps) the pull then brings the arm back
         over several steps instead of in one jump; on the manifold it changes nothing. Without
         ``pull`` the null-space term is off (the smallest-motion solution; for a step whose pulled
-        solution does not fit in the bound).
+        solution does not fit in the bound). With ``avoid`` the null-space term is instead
+        :meth:`avoidance` (links pushed away from what is near them) plus the pull, run for all
+        :data:`IK_ITERATIONS`: a posture that reaches the target with its links further from
+        obstacles, for a step that neither other solution makes without a link hitting something
+        (next to a box, after reactive steps left the elbow or wrist leaning towards it).
 
         Returns:
             ``(q_new, error_m, ok)``; ``ok`` when the error is at most :data:`IK_TOLERANCE`
@@ -175,6 +184,7 @@ class FetchArm:
             if iteration == IK_ITERATIONS:
                 break
             mujoco.mj_comPos(model, data)
+            away = self.avoidance() if avoid else 0.0
             mujoco.mj_jacSite(model, data, self._jacobian, None, self.grip_id)
             jac0 = self._jacobian[:, self.dadr]
             free, fixed = np.ones(7, dtype=bool), np.zeros(7)
@@ -185,7 +195,8 @@ class FetchArm:
                 jjt = jac @ jac.T
                 dq = jac.T @ np.linalg.solve(jjt + lam2 * eye3, e - jac0 @ fixed)
                 pinv = jac.T @ np.linalg.inv(jjt + 1e-12 * eye3)
-                null = (eye7 - pinv @ jac) @ (free * (self.rest_q - current)) if pull else np.zeros(7)
+                wanted = (self.rest_q - current) + away
+                null = (eye7 - pinv @ jac) @ (free * wanted) if pull or avoid else np.zeros(7)
                 step = dq + null + fixed
                 scale = float(np.max(np.abs(step))) / IK_MAX_JOINT_STEP
                 if scale > 1.0:
@@ -195,10 +206,35 @@ class FetchArm:
                     break
                 fixed[below], fixed[above] = (low - current)[below], (high - current)[above]
                 free &= ~(below | above)
-            if error < 1e-5 and float(np.max(np.abs(null))) < 1e-6:
+            if not avoid and error < 1e-5 and float(np.max(np.abs(null))) < 1e-6:
                 break
             current = np.clip(current + step, low, high)
         return current, error, error <= IK_TOLERANCE
+
+    def avoidance(self) -> np.ndarray:
+        """A joint direction ``(7,)`` that moves the arm's links away from what is within :data:`SWEEP_MARGIN` of them.
+
+        At the configuration of the last forward kinematics (``mj_comPos`` done): for each
+        contact MuJoCo reports within the arm geoms' margin, the transposed point Jacobian of each
+        moving geom's body at the contact point times the unit normal pointing away from the other
+        geom, weighted by how deep into the margin the pair is (1 at touching, 0 at the margin),
+        scaled to at most :data:`IK_AVOID_STEP` rad per joint. Zero where nothing is near.
+        """
+        model, data = self.model, self.data
+        mujoco.mj_collision(model, data)
+        direction = np.zeros(7)
+        for contact in data.contact[: data.ncon]:
+            depth = (SWEEP_MARGIN - float(contact.dist)) / SWEEP_MARGIN
+            if depth <= 0.0:
+                continue
+            normal = np.asarray(contact.frame[:3])  # from geom1 towards geom2
+            for geom, sign in ((contact.geom1, -1.0), (contact.geom2, 1.0)):
+                if not self.reach[geom].any():  # a static geom (box, table, robot body)
+                    continue
+                mujoco.mj_jac(model, data, self._point_jacobian, None, contact.pos, model.geom_bodyid[geom])
+                direction += depth * sign * (self._point_jacobian[:, self.dadr].T @ normal)
+        largest = float(np.max(np.abs(direction)))
+        return direction * (IK_AVOID_STEP / largest) if largest > IK_AVOID_STEP else direction
 
     # -- the step rule ----------------------------------------------------------------------
 

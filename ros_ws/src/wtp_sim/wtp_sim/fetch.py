@@ -44,7 +44,9 @@ Spec
   anchor keeps the share of its margin that leaves the anchor outside). The found Cartesian
   moves become joint actions by chaining the inverse kinematics (:meth:`wtp_sim.arm.FetchArm.ik`,
   bounded to one action; the smallest-motion solution when the pulled one does not fit or
-  collides) through the env's own step rule, so every move is checked against the whole arm.
+  collides, then one that pushes the links away from nearby obstacles: :data:`IK_MODES`) through
+  the env's own step rule, so every move is checked against the whole arm. Next to an obstacle
+  the 26 first moves are checked before the search.
   A move the arm cannot make (out of one action's reach, or a link would hit something) is
   forbidden and the search runs again (:func:`wtp_planner.plan_from`'s repair: the move, and
   after a second failed way in, its node); only a plan whose every move executes is returned
@@ -66,6 +68,7 @@ import gymnasium as gym
 import numpy as np
 
 from wtp_sim.arm import START_Q, TABLE_TOP_Z, Box, FetchArm, Vector
+from wtp_sim.arm_model import SWEEP_MARGIN
 from wtp_sim.base import EnvConfig, PlanningProblem, TaskEnv
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
 
@@ -83,6 +86,12 @@ GRIPPER_MARGIN_XY = 0.07
 GRIPPER_MARGIN_Z = 0.03
 """Boxes are inflated upward by this for the grip site (the fingers reach 1.85 cm below it)."""
 MIN_PATH, MAX_PATH = 8, 24
+IK_MODES = ((True, False), (False, False), (True, True))
+"""``(pull, avoid)`` of the inverse kinematics a planned step tries, in order (:meth:`FetchArm.ik`): pulled
+towards the rest posture, smallest motion, and pushed away from nearby obstacles (the last added on
+2026-12-20 for postures the reactive policy leaves next to a box). The task generator checks its
+paths with the first two only (:data:`GENERATOR_IK_MODES`), so the task set stayed what it was."""
+GENERATOR_IK_MODES = IK_MODES[:2]
 
 Joints = tuple[float, float, float, float, float, float, float]
 
@@ -252,6 +261,14 @@ class FetchEnv(TaskEnv[Joints]):
         def to_env_actions(moves: tuple[Any, ...]) -> tuple[tuple[float, ...], ...]:
             return _joint_actions(self._use(task), lattice, state, moves, memo)
 
+        # Next to something, many first moves fail their conversion (a link would hit the box), and
+        # each failure found by the search costs one of its repairs: check the 26 first moves here
+        # (exactly what the repairs would find, at the cost of their conversions) and remove those
+        # that fail before the first search. In free space nothing is checked.
+        if arm.clearance(state) < SWEEP_MARGIN:
+            for move, _ in lattice.successors((0, 0, 0)):
+                if not to_env_actions((move,)):
+                    lattice.block((move,), 0)
         return PlanningProblem(lattice, (0, 0, 0), to_env_actions=to_env_actions, forbid=lattice.block)
 
     # -- observations ----------------------------------------------------------------------
@@ -314,13 +331,14 @@ def _joint_actions(
     state: Vector,
     moves: tuple[Any, ...],
     memo: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray] | None] | None = None,
+    modes: Sequence[tuple[bool, bool]] = IK_MODES,
 ) -> tuple[tuple[float, ...], ...]:
     """Cartesian lattice moves as joint actions: chained bounded IK through the env's step rule (module docstring).
 
-    Each point is tried with the pulled IK solution, then with the smallest-motion one (off the
-    rest manifold the pulled one may not fit in one action, or may swing a link into something).
-    Stops before the first lattice point neither reaches within one action without an arm link
-    hitting something (the planner then forbids that move and searches again). ``memo`` keeps
+    Each point is tried with the IK solutions of ``modes`` in order (:data:`IK_MODES`: pulled,
+    smallest motion, pushed away from obstacles; off the rest manifold the pulled one may not fit
+    in one action, or may swing a link into something). Stops before the first lattice point none
+    reaches within one action without an arm link hitting something (the planner then forbids that move and searches again). ``memo`` keeps
     each converted prefix (its last action and configuration), so that the searches of one
     repaired plan convert a shared prefix once.
     """
@@ -332,7 +350,7 @@ def _joint_actions(
         node = node + np.rint(np.asarray(move) / lattice.spacing).astype(np.int64)
         key = tuple(moves[: i + 1])
         if key not in memo:
-            memo[key] = _joint_step(arm, q, lattice.position(tuple(int(v) for v in node)))
+            memo[key] = _joint_step(arm, q, lattice.position(tuple(int(v) for v in node)), modes)
         step = memo[key]
         if step is None:
             break
@@ -341,10 +359,12 @@ def _joint_actions(
     return tuple(actions)
 
 
-def _joint_step(arm: FetchArm, q: np.ndarray, target: Vector) -> tuple[np.ndarray, np.ndarray] | None:
+def _joint_step(
+    arm: FetchArm, q: np.ndarray, target: Vector, modes: Sequence[tuple[bool, bool]] = IK_MODES
+) -> tuple[np.ndarray, np.ndarray] | None:
     """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`_joint_actions`)."""
-    for pull in (True, False):
-        q_target, _, ok = arm.ik(q, target, pull=pull)
+    for pull, avoid in modes:
+        q_target, _, ok = arm.ik(q, target, pull=pull, avoid=avoid)
         if not ok:
             continue
         delta = np.clip(q_target - q, -arm.action_bound, arm.action_bound)
@@ -359,7 +379,7 @@ def _executable_path_length(arm: FetchArm, lattice: LatticeProblem, start_q: np.
     moves = shortest_path(lattice, MAX_PATH)
     if moves is None:
         return None
-    actions = _joint_actions(arm, lattice, start_q, tuple(moves))
+    actions = _joint_actions(arm, lattice, start_q, tuple(moves), modes=GENERATOR_IK_MODES)
     return len(actions) if len(actions) == len(moves) else None
 
 
