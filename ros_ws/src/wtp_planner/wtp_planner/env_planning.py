@@ -16,6 +16,11 @@ and the search runs again, up to :attr:`PlannerConfig.repairs` times. The first 
 converts whole is returned; if none does, the executable prefix found whose end has the
 smallest heuristic (ties: the longer, then the earlier search). Nodes and time are summed over
 the searches.
+
+Moving worlds (``wtp_sim.moving``): ``model="snapshot"`` plans on the env's
+:meth:`~wtp_sim.TaskEnv.planning_problem` (the moving obstacles frozen at plan time),
+``"predictive"`` on its :meth:`~wtp_sim.TaskEnv.predictive_problem` (their schedule known). In a
+static world the two are the same problem.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from collections.abc import Hashable
 from dataclasses import dataclass
 
 from wtp_planner.astar import Plan, PlanStatus, plan
-from wtp_sim import TaskEnv
+from wtp_sim import PLANNER_MODELS, TaskEnv
 
 
 @dataclass(frozen=True)
@@ -46,15 +51,24 @@ class PlannerConfig:
 
 
 def plan_from(
-    env: TaskEnv, task: int, variant: int, state: Hashable, horizon: int, config: PlannerConfig | None = None
+    env: TaskEnv,
+    task: int,
+    variant: int,
+    state: Hashable,
+    horizon: int,
+    config: PlannerConfig | None = None,
+    model: str = "snapshot",
 ) -> Plan:
     """A plan of at most ``horizon`` env actions from ``state`` of task ``task`` variant ``variant``.
 
+    ``model``: how moving obstacles are modelled, ``snapshot`` or ``predictive`` (module docstring).
     ``planning_time_s`` covers the search and the action mapping.
     """
+    if model not in PLANNER_MODELS:
+        raise ValueError(f"planner model must be one of {', '.join(PLANNER_MODELS)}; got {model!r}")
     config = config or PlannerConfig()
     t0 = time.perf_counter()
-    problem = env.planning_problem(task, variant, state)
+    problem = (env.planning_problem if model == "snapshot" else env.predictive_problem)(task, variant, state)
     best: tuple[tuple[float, int], Plan, tuple] | None = None
     expanded = generated = 0
     for _ in range(config.repairs + 1):

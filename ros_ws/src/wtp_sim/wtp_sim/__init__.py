@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 
-from wtp_sim.base import EnvConfig, EnvConfigError, PlanningProblem, TaskEnv
+from wtp_sim.base import DYNAMICS, PLANNER_MODELS, EnvConfig, EnvConfigError, PlanningProblem, TaskEnv
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,8 @@ for _entry in REGISTRY.values():
         gym.register(id=_entry.gym_id, entry_point=_entry.entry_point)
 
 __all__ = [
+    "DYNAMICS",
+    "PLANNER_MODELS",
     "REGISTRY",
     "EnvConfig",
     "EnvConfigError",

@@ -58,6 +58,12 @@ class EnvConfigError(ValueError):
     """An environment setting outside its valid range."""
 
 
+DYNAMICS = ("static", "moving")
+"""``static``: the paper's worlds. ``moving``: obstacles patrol on seeded schedules (:mod:`wtp_sim.moving`)."""
+PLANNER_MODELS = ("snapshot", "predictive")
+"""How the planner models moving obstacles: frozen at plan time, or their known schedule (:mod:`wtp_sim.moving`)."""
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Settings shared by every task environment."""
@@ -72,6 +78,8 @@ class EnvConfig:
     """Seed of the task-set generator (fixed so every machine sees the same tasks)."""
     max_steps: int | None = None
     """Episode time limit in world steps; None uses the environment's default_max_steps."""
+    dynamics: str = "static"
+    """static (the paper) or moving: obstacles patrol on seeded schedules (envs with moving_supported)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.id_fraction, (int, float)) and 0.0 <= self.id_fraction <= 1.0):
@@ -82,6 +90,8 @@ class EnvConfig:
             raise EnvConfigError(f"num_tasks must be a positive integer, got {self.num_tasks!r}")
         if self.max_steps is not None and not (isinstance(self.max_steps, int) and self.max_steps >= 1):
             raise EnvConfigError(f"max_steps must be a positive integer or None, got {self.max_steps!r}")
+        if self.dynamics not in DYNAMICS:
+            raise EnvConfigError(f"dynamics must be one of {', '.join(DYNAMICS)}; got {self.dynamics!r}")
 
     @property
     def num_in_distribution(self) -> int:
@@ -159,9 +169,20 @@ class TaskEnv(gym.Env, Generic[S]):
     tasks, and the registry test says so."""
     state_size: ClassVar[int]
     """Length of :meth:`encode_state`."""
+    moving_supported: ClassVar[bool] = False
+    """Whether the env implements ``wtp_sim.moving.MovingHooks`` (``EnvConfig.dynamics="moving"``)."""
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     action_space: gym.spaces.Discrete | gym.spaces.Box
+
+    def __new__(cls, config: EnvConfig | None = None, render_mode: str | None = None) -> TaskEnv:
+        # A moving world is the env class with wtp_sim.moving.MovingWorld before it, however it is built.
+        if config is not None and config.dynamics == "moving":
+            from wtp_sim.moving import MovingWorld, moving_class
+
+            if not issubclass(cls, MovingWorld):
+                cls = moving_class(cls)
+        return super().__new__(cls)
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         self.config = config if config is not None else EnvConfig()
@@ -330,8 +351,24 @@ class TaskEnv(gym.Env, Generic[S]):
         return bool(self.model_for(task, variant).is_goal(state))
 
     def planning_problem(self, task: int, variant: int, state: S) -> PlanningProblem:
-        """What the planner searches from ``state`` (default: the task's world model, actions as they are)."""
+        """What the planner searches from ``state`` (default: the task's world model, actions as they are).
+
+        In a moving world (:mod:`wtp_sim.moving`) this is the snapshot model: the movers frozen.
+        """
         return PlanningProblem(self.model_for(task, variant), state)
+
+    def predictive_problem(self, task: int, variant: int, state: S) -> PlanningProblem:
+        """The planning problem with the moving obstacles' schedule known (a static world: :meth:`planning_problem`)."""
+        return self.planning_problem(task, variant, state)
+
+    # -- time passing without the agent (planning time) ------------------------------------------
+
+    def pass_time(self, ticks: int) -> None:
+        """``ticks`` world ticks in which the agent stands still: nothing happens in a static world."""
+
+    def idle_state(self, task: int, variant: int, state: S, ticks: int) -> S:
+        """``state`` after ``ticks`` ticks in which the agent stands still (a static world: ``state``)."""
+        return state
 
     # -- flat state vectors (ROS messages, recordings) ---------------------------------------
 

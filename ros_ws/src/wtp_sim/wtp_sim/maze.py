@@ -13,6 +13,11 @@ Spec
 * Distance feature: Manhattan distance from the agent to the goal (no search).
 * World model: state ``(row, col)``; heuristic = Manhattan distance (consistent).
 * Valid states: the agent on an open cell of the task's layout.
+* Moving world (``EnvConfig(dynamics="moving")``, :mod:`wtp_sim.moving`): ``NUM_MOVERS`` = 2
+  obstacles per variant, each patrolling a straight run of 3-5 open cells, first runs that cross
+  a shortest start-goal path, then others (runs disjoint, without the start and the goal). A
+  move into a mover is blocked like a move into a wall. The observation keeps its shape: the
+  movers are drawn in the wall channel. State ``((row, col), movers)``.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from wtp_sim.base import TaskEnv
+from wtp_sim.base import PlanningProblem, TaskEnv
 from wtp_sim.render import cell_centres, grid_image
 
 SIZE = 11
@@ -32,6 +37,10 @@ WALL_PROBABILITY = 0.3
 NUM_VARIANTS = 5
 MIN_PATH, MAX_PATH = 6, 16
 MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))  # up, right, down, left
+NUM_MOVERS = 2
+"""Moving obstacles per variant in a moving world."""
+ROUTE_CELLS = (3, 5)
+"""Shortest and longest patrol route of a mover (cells)."""
 
 Cell = tuple[int, int]
 
@@ -72,6 +81,21 @@ class MazeModel:
         return float(abs(state[0] - self.goal[0]) + abs(state[1] - self.goal[1]))
 
 
+class BlockedMazeModel(MazeModel):
+    """A maze variant with extra blocked cells (movers frozen where they are: the snapshot model)."""
+
+    def __init__(self, walls: tuple[tuple[bool, ...], ...], goal: Cell, blocked: frozenset[Cell]) -> None:
+        super().__init__(walls, goal)
+        self.blocked = blocked
+
+    def transition(self, state: Cell, action: int) -> Cell:
+        target = super().transition(state, action)
+        return state if target in self.blocked else target
+
+    def successors(self, state: Cell) -> list[tuple[int, Cell]]:
+        return [(a, c) for a, c in super().successors(state) if c not in self.blocked]
+
+
 def shortest_distances(walls: np.ndarray, source: Cell) -> dict[Cell, int]:
     """Breadth-first distances from ``source`` over open cells."""
     dist = {source: 0}
@@ -98,6 +122,7 @@ class MazeEnv(TaskEnv[Cell]):
     distance_scale: ClassVar[float] = 2.0 * (SIZE - 2)
     task_fingerprint: ClassVar[str] = "fe7cd2cbec51e371"
     camera_names: ClassVar[tuple[str, ...]] = ("grid",)
+    moving_supported: ClassVar[bool] = True
 
     def __init__(self, config=None, render_mode=None) -> None:
         super().__init__(config, render_mode)
@@ -174,7 +199,7 @@ class MazeEnv(TaskEnv[Cell]):
 
     def render(self) -> np.ndarray:
         """RGB image, 16 pixels per cell: walls grey, agent blue, goal green."""
-        goal, agent = (int(self._goal[0]), int(self._goal[1])), self.state
+        goal, agent = (int(self._goal[0]), int(self._goal[1])), (int(self._agent[0]), int(self._agent[1]))
         return grid_image(self._walls, [(goal, (40, 170, 60)), (agent, (40, 90, 220))])
 
     def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
@@ -183,6 +208,63 @@ class MazeEnv(TaskEnv[Cell]):
         start, goal = spec.variants[variant]
         frame = grid_image(np.array(spec.walls, dtype=bool), [(goal, (40, 170, 60)), (start, (40, 90, 220))])
         return frame, cell_centres(list(states))
+
+    # -- moving world hooks (wtp_sim.moving.MovingHooks) -----------------------------------------
+
+    def mover_routes(self, task: int, variant: int, rng: np.random.Generator) -> tuple[tuple[Cell, ...], ...]:
+        """Straight runs of open cells, preferably crossing a shortest start-goal path (module docstring)."""
+        spec = self.tasks[task]
+        walls = np.array(spec.walls, dtype=bool)
+        start, goal = spec.variants[variant]
+        to_goal = shortest_distances(walls, goal)
+        path, cell = {start}, start
+        while cell != goal:
+            cell = next(
+                n for n in ((cell[0] + dr, cell[1] + dc) for dr, dc in MOVES) if to_goal.get(n) == to_goal[cell] - 1
+            )
+            path.add(cell)
+        runs = []
+        for r, c in sorted(to_goal):
+            for dr, dc in ((0, 1), (1, 0)):
+                for length in range(ROUTE_CELLS[0], ROUTE_CELLS[1] + 1):
+                    run = tuple((r + i * dr, c + i * dc) for i in range(length))
+                    if all(cell in to_goal for cell in run) and start not in run and goal not in run:
+                        runs.append(run)
+        crossing = [run for run in runs if path.intersection(run)]
+        others = [run for run in runs if not path.intersection(run)]
+        pool = [crossing[int(i)] for i in rng.permutation(len(crossing))]
+        pool += [others[int(i)] for i in rng.permutation(len(others))]  # where too few runs cross the path
+        chosen: list[tuple[Cell, ...]] = []
+        used: set[Cell] = set()
+        for run in pool:
+            if used.isdisjoint(run):
+                chosen.append(run)
+                used.update(run)
+                if len(chosen) == NUM_MOVERS:
+                    break
+        return tuple(chosen)
+
+    def transition_among(self, task: int, variant: int, agent: Cell, action: int, obstacles) -> Cell:
+        target = self.model_for(task, variant).transition(agent, action)
+        return agent if target in obstacles else target
+
+    def mover_overlaps(self, agent: Cell, position: Cell) -> bool:
+        return agent == position
+
+    def observation_among(self, task: int, variant: int, agent: Cell, obstacles) -> np.ndarray:
+        image = MazeEnv.observation_for(self, task, variant, agent)
+        for r, c in obstacles:
+            image[0, r, c] = 1.0
+        return image
+
+    def problem_among(self, task: int, variant: int, agent: Cell, obstacles) -> PlanningProblem:
+        if not obstacles:
+            return PlanningProblem(self.model_for(task, variant), agent)
+        spec = self.tasks[task]
+        return PlanningProblem(BlockedMazeModel(spec.walls, spec.variants[variant][1], frozenset(obstacles)), agent)
+
+    def put_agent(self, agent: Cell) -> None:
+        self._agent = np.array(agent, dtype=np.int64)
 
 
 def _random_layout(rng: np.random.Generator) -> MazeTask | None:

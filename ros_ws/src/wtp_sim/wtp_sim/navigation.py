@@ -60,6 +60,12 @@ Spec
   it), and a lattice path from start to goal of at most 60 steps (breadth-first on the lattice).
 * State: the agent's position ``(x, y)`` (floats); valid when inside the shrunk square and in no
   inflated obstacle.
+* Moving world (``EnvConfig(dynamics="moving")``, :mod:`wtp_sim.moving`): ``NUM_MOVERS`` = 2
+  square obstacles of side ``2 * MOVER_HALF`` = 0.06 per task, each patrolling ``ROUTE_POINTS``
+  = 8 positions one lattice spacing apart, across the straight start-goal line (routes clear of
+  the boxes, the start, the goal and each other). The agent's move stops at a mover's face as at
+  a box's; the movers are drawn in the obstacle channel (same image shape). State
+  ``((x, y), movers)``.
 """
 
 from __future__ import annotations
@@ -89,6 +95,13 @@ MIN_STEPS, MAX_STEPS = 20, 32
 MAX_PATH = 60
 BOX_CLEARANCE = 2 * AGENT_RADIUS + STEP
 """Free gap kept between any two obstacles, so every obstacle is a convex box the agent can pass around."""
+
+NUM_MOVERS = 2
+"""Moving obstacles per task in a moving world."""
+MOVER_HALF = 0.03
+"""Half the side of a moving square obstacle."""
+ROUTE_POINTS = 8
+"""Positions of a mover's patrol route, ``STEP`` apart."""
 
 Position = tuple[float, float]
 
@@ -124,6 +137,7 @@ class NavigationEnv(TaskEnv[Position]):
     camera_names: ClassVar[tuple[str, ...]] = ("arena",)
     integer_state: ClassVar[bool] = False
     state_size: ClassVar[int] = 2
+    moving_supported: ClassVar[bool] = True
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         super().__init__(config, render_mode)
@@ -198,10 +212,10 @@ class NavigationEnv(TaskEnv[Position]):
         return self._position
 
     def is_success(self) -> bool:
-        return self.is_goal_state(self.task_index, self.variant_index, self.state)
+        return NavigationEnv.is_goal_state(self, self.task_index, self.variant_index, self._position)
 
     def distance_to_goal(self) -> float:
-        return self._steps_left(self.task_index, self.state)
+        return self._steps_left(self.task_index, self._position)
 
     def _steps_left(self, task: int, state: Position) -> float:
         goal = self.tasks[task].goal
@@ -258,7 +272,7 @@ class NavigationEnv(TaskEnv[Position]):
         Obstacles grey, goal green, agent blue, each laid over the background in proportion to
         its coverage.
         """
-        return self._frame(self.task_index, self.state)
+        return self._frame(self.task_index, self._position)
 
     def draw(self, task: int, variant: int, states) -> tuple[np.ndarray, np.ndarray]:
         """The start frame (as :meth:`render`) and the agent's positions in its pixels (x right, y down)."""
@@ -272,6 +286,84 @@ class NavigationEnv(TaskEnv[Position]):
         channels = _static_coverage(self.tasks[task], size)
         channels[1] = _disc_coverage(state, AGENT_RADIUS, size)
         return _rgb(channels)
+
+    # -- moving world hooks (wtp_sim.moving.MovingHooks) -----------------------------------------
+
+    def mover_routes(self, task: int, variant: int, rng: np.random.Generator) -> tuple[tuple[Position, ...], ...]:
+        """Routes across the start-goal line, clear of the boxes, start, goal and each other (module docstring)."""
+        spec = self.tasks[task]
+        start, goal = np.asarray(spec.start), np.asarray(spec.goal)
+        dx, dy = goal - start
+        along = np.array([1.0, 0.0]) if abs(dy) > abs(dx) else np.array([0.0, 1.0])
+        routes: list[tuple[Position, ...]] = []
+        spans: list[tuple[float, float, float, float]] = []
+        for _ in range(200):
+            if len(routes) == NUM_MOVERS:
+                break
+            crossing = start + float(rng.uniform(0.25, 0.75)) * (goal - start)
+            shift = int(rng.integers(ROUTE_POINTS))
+            points = [crossing + (i - shift) * STEP * along for i in range(ROUTE_POINTS)]
+            route = tuple((float(p[0]), float(p[1])) for p in points)
+            lo, hi = np.min(points, axis=0) - MOVER_HALF, np.max(points, axis=0) + MOVER_HALF
+            span = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+            if lo.min() < 0.0 or hi.max() > 1.0 or any(_too_close([box, span], 0.0) for box in [*spec.boxes, *spans]):
+                continue  # outside the arena, or overlapping a box or another route
+            if any(
+                self.mover_overlaps(end, p, GOAL_RADIUS + AGENT_RADIUS)
+                for p in route
+                for end in (spec.start, spec.goal)
+            ):
+                continue
+            routes.append(route)
+            spans.append(span)
+        return tuple(routes)
+
+    def transition_among(self, task: int, variant: int, agent: Position, action, obstacles) -> Position:
+        x, y = self._world_among(task, tuple(obstacles)).move(agent, action)
+        return (x, y)
+
+    def mover_overlaps(self, agent: Position, position: Position, margin: float = AGENT_RADIUS) -> bool:
+        # The same arithmetic as the inflated box's interior in BoxWorld (lo < v < hi, lo = (p - half) - margin).
+        return all(
+            (p - MOVER_HALF) - margin < a < (p + MOVER_HALF) + margin for a, p in zip(agent, position, strict=True)
+        )
+
+    def observation_among(self, task: int, variant: int, agent: Position, obstacles) -> np.ndarray:
+        channels = _static_coverage(self.tasks[task], IMAGE)
+        for px, py in obstacles:
+            channels[0] += _box_coverage((px - MOVER_HALF, py - MOVER_HALF), (px + MOVER_HALF, py + MOVER_HALF), IMAGE)
+        image = _quantised(channels)
+        row, column, block = _disc_block(agent, AGENT_RADIUS, IMAGE)
+        image[1, row : row + block.shape[0], column : column + block.shape[1]] = _quantised(block)
+        return image
+
+    def problem_among(self, task: int, variant: int, agent: Position, obstacles) -> PlanningProblem:
+        lattice = LatticeProblem(
+            self._world_among(task, tuple(obstacles)), agent, STEP, self.tasks[task].goal, GOAL_RADIUS
+        )
+
+        def state_of(node: tuple[int, ...]) -> Position:
+            x, y = lattice.position(node)
+            return (x, y)
+
+        return PlanningProblem(lattice, (0, 0), state_of=state_of)
+
+    def put_agent(self, agent: Position) -> None:
+        self._position = agent
+
+    def _world_among(self, task: int, obstacles: tuple[Position, ...]) -> BoxWorld:
+        """The task's world with square movers at ``obstacles`` (memoised; the static world for none)."""
+        if not obstacles:
+            return self._worlds[task]
+        cache = self.__dict__.setdefault("_mover_worlds", {})
+        key = (task, obstacles)
+        world = cache.get(key)
+        if world is None:
+            if len(cache) >= 20_000:
+                cache.clear()
+            movers = [(px - MOVER_HALF, py - MOVER_HALF, px + MOVER_HALF, py + MOVER_HALF) for px, py in obstacles]
+            world = cache[key] = _world([*self.tasks[task].boxes, *movers])
+        return world
 
 
 def within_reach(displacement: np.ndarray) -> Action:
