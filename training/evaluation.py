@@ -77,12 +77,14 @@ def has_oracle(cfg: ExperimentConfig) -> bool:
 
 def has_oracle_bound(cfg: ExperimentConfig) -> bool:
     """Whether a continuous env's run has a certified oracle interval (``training.oracle_bound``):
-    deterministic world and planning cost, an admissible heuristic for the env, and the pretrained
-    ensemble acting (no joint training, no worsening)."""
+    deterministic world and planning cost, a static world (moving obstacles' phases come from the
+    episode seed), an admissible heuristic for the env, and the pretrained ensemble acting (no
+    joint training, no worsening)."""
     from training.oracle_heuristics import SUPPORTED
 
     return (
         cfg.noise == 0.0
+        and cfg.dynamics == "static"
         and cfg.planning_cost == "alpha"
         and cfg.env in SUPPORTED
         and not cfg.joint_training

@@ -187,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     refused = [f"{folder}" for folder, cfg, _ in runs if not has_oracle_bound(cfg)]
     if refused:
         print(
-            f"error: no oracle interval for {', '.join(refused)}: it needs noise 0, planning cost alpha, no joint "
-            "training and no worsening",
+            f"error: no oracle interval for {', '.join(refused)}: it needs noise 0, planning cost alpha, a static "
+            "world, no joint training and no worsening",
             file=sys.stderr,
         )
         return 2

@@ -60,6 +60,11 @@ def steps_lower_bound(env: TaskEnv) -> Heuristic:
     """The admissible heuristic of ``env`` (module docstring); ValueError for an env without one."""
     if env.integer_state:
         return _zero
+    if env.config.dynamics != "static":
+        raise ValueError(
+            f"no admissible heuristic for {env.name} with dynamics {env.config.dynamics!r}: the oracle's A* "
+            "knows the static worlds"
+        )
     if env.name == "navigation":
         return _navigation(env)
     if env.name == "fetch":

@@ -136,3 +136,4 @@ def test_only_deterministic_continuous_runs_with_the_pretrained_ensemble_get_an_
     assert not has_oracle_bound(ExperimentConfig(env="maze"))  # exact, in every evaluation
     assert not has_oracle_bound(ExperimentConfig(env="navigation", noise=0.1))
     assert not has_oracle_bound(ExperimentConfig(env="navigation", joint_training=True))
+    assert not has_oracle_bound(ExperimentConfig(env="navigation", dynamics="moving"))

@@ -165,8 +165,12 @@ EXPECTED_MAZE = [(-21.0, 15, (3, 0, 0, 2), 35), (-11.0, 7, (0, 1, 0, 1), 11), (-
 
 
 def test_a_continuous_env_without_a_heuristic_is_refused():
+    from wtp_sim.base import EnvConfig
+
     class Fake:
-        integer_state, name = False, "pendulum"
+        integer_state, name, config = False, "pendulum", EnvConfig()
 
     with pytest.raises(ValueError, match="integer-state envs and navigation, fetch"):
         steps_lower_bound(Fake())  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="dynamics 'moving'.*static worlds"):
+        steps_lower_bound(make_env("navigation", EnvConfig(dynamics="moving")))
