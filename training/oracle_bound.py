@@ -55,11 +55,13 @@ def bound_run(folder: Path, out: Path, cfg: ExperimentConfig, seed: int, budget:
     """The run's ``oracle`` record (computed, or the one in ``eval.json`` if it has this budget's)."""
     eval_path = folder / "eval.json"
     saved = json.loads(eval_path.read_text())
-    present = saved["methods"].get("oracle")
-    if present is not None and present.get("budget") == budget:
-        return present
     tasks = [tuple(t) for t in saved["methods"]["meta"]["tasks"]]
     starts = sorted(set(tasks))
+    present = saved["methods"].get("oracle")
+    if present is not None and present.get("budget") == budget:
+        if bar is not None:
+            bar.update(len(starts))
+        return present
     progress_path = folder / PROGRESS
     done: dict[str, dict[str, Any]] = {}
     if progress_path.exists():
