@@ -205,6 +205,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-random-walks", action="store_true", help="measure the ensemble's states only")
     parser.add_argument("--no-rescue", action="store_true", help="skip measurements 2 and 3's rescue episodes")
+    parser.add_argument("--no-plans", action="store_true", help="skip measurement 1 (plans from visited states)")
     args = parser.parse_args()
     env = FetchEnv()
     horizon = env.plan_horizons[1]
@@ -224,10 +225,11 @@ def main() -> None:
         rng = np.random.default_rng(args.seed)
         t0 = time.perf_counter()
         states = visited_states(env, ensemble, args.walks, args.length, rng)
-        figures = plans_improve(env, checker, states, horizon, args.checks)
-        print(f"\n[{name}] plans from visited states ({time.perf_counter() - t0:.0f} s)")
-        for key, value in figures.items():
-            print(f"  {key:22s} {value:.4g}")
+        if not args.no_plans:
+            figures = plans_improve(env, checker, states, horizon, args.checks)
+            print(f"\n[{name}] plans from visited states ({time.perf_counter() - t0:.0f} s)")
+            for key, value in figures.items():
+                print(f"  {key:22s} {value:.6g}")
         if args.no_rescue:
             continue
         t0 = time.perf_counter()

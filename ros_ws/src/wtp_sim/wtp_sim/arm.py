@@ -98,6 +98,7 @@ class FetchArm:
         self.grip_id = model.site("robot0:grip").id
         self.goal_id = model.site("goal").id
         self.slots = [model.body(f"obstacle{i}").id for i in range(max_boxes)]
+        self._box_geoms = np.asarray([model.body_geomadr[body] for body in self.slots])
         self.camera_ids = {c.name: model.camera(f"wtp_{c.name}").id for c in CAMERAS}
         self.image_size = int(image_size)
         for name, value in FIXED_QPOS.items():
@@ -268,6 +269,16 @@ class FetchArm:
         if not count:
             return SWEEP_MARGIN
         return min(SWEEP_MARGIN, float(np.min(self.data.contact.dist[:count])))
+
+    def box_clearance(self, q: Vector) -> float:
+        """The smallest distance between an arm link and a box, capped at :data:`SWEEP_MARGIN` (m; < 0: penetration)."""
+        self.set_q(q)
+        mujoco.mj_collision(self.model, self.data)
+        count = self.data.ncon
+        if not count:
+            return SWEEP_MARGIN
+        near_box = np.isin(self.data.contact.geom[:count], self._box_geoms).any(axis=1)
+        return min(SWEEP_MARGIN, float(np.min(self.data.contact.dist[:count][near_box], initial=SWEEP_MARGIN)))
 
     def sweep_collides(self, q: np.ndarray, q_new: np.ndarray) -> bool:
         """Whether an arm link hits anything on the joint-space segment from ``q`` to ``q_new`` (end included).

@@ -261,11 +261,11 @@ class FetchEnv(TaskEnv[Joints]):
         def to_env_actions(moves: tuple[Any, ...]) -> tuple[tuple[float, ...], ...]:
             return _joint_actions(self._use(task), lattice, state, moves, memo)
 
-        # Next to something, many first moves fail their conversion (a link would hit the box), and
+        # Next to a box, many first moves fail their conversion (a link would hit the box), and
         # each failure found by the search costs one of its repairs: check the 26 first moves here
         # (exactly what the repairs would find, at the cost of their conversions) and remove those
-        # that fail before the first search. In free space nothing is checked.
-        if arm.clearance(state) < SWEEP_MARGIN:
+        # that fail before the first search. Further than the margin from every box nothing is checked.
+        if arm.box_clearance(state) < SWEEP_MARGIN:
             for move, _ in lattice.successors((0, 0, 0)):
                 if not to_env_actions((move,)):
                     lattice.block((move,), 0)
