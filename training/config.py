@@ -45,6 +45,12 @@ class ExperimentConfig:
     """Planning cost mode: alpha (alpha * k) or latency (measured time / control_period)."""
     control_period: float = MetaConfig.control_period
     """Seconds per world step in latency mode."""
+    dynamics: str = EnvConfig.dynamics
+    """World dynamics: static (the paper) or moving (obstacles patrol; maze, navigation; docs/moving.md)."""
+    planning: str = MetaConfig.planning
+    """While a plan is made: blocking (the agent stands still) or async (it acts reactively); docs/moving.md."""
+    planner_model: str = MetaConfig.planner_model
+    """The planner's model of moving obstacles: snapshot or predictive (docs/moving.md)."""
     demo_steps: int | None = None
     """Planner-labelled states collected from ID tasks for behaviour cloning; none: the env's demo_steps."""
     demo_deviation: float = 0.25
@@ -114,6 +120,8 @@ class ExperimentConfig:
             raise ConfigError(
                 f"planning_cost must be one of {', '.join(PLANNING_COST_MODES)}; got {self.planning_cost!r}"
             )
+        if self.dynamics == "moving" and not cls.moving_supported:
+            raise ConfigError(f"{self.env} has no moving obstacles: dynamics must be static for it")
         try:  # the component configs validate their own fields with clear messages
             self.env_config()
             self.meta_config()
@@ -122,7 +130,9 @@ class ExperimentConfig:
 
     def env_config(self, noise: float | None = None) -> EnvConfig:
         """The world-env settings (``noise`` overrides the action noise, e.g. 0 for demonstrations)."""
-        return EnvConfig(id_fraction=self.id_fraction, noise=self.noise if noise is None else noise)
+        return EnvConfig(
+            id_fraction=self.id_fraction, noise=self.noise if noise is None else noise, dynamics=self.dynamics
+        )
 
     def meta_config(self) -> MetaConfig:
         """The meta-MDP settings."""
@@ -133,11 +143,14 @@ class ExperimentConfig:
             ablation=self.ablation,
             planning_cost=self.planning_cost,
             control_period=self.control_period,
+            planning=self.planning,
+            planner_model=self.planner_model,
         )
 
     def demo_tag(self) -> str:
         """Names the demonstration set (what it depends on)."""
-        return f"id{self.id_fraction:.2f}_n{self.demo_steps}_dev{self.demo_deviation:.2f}"
+        tag = f"id{self.id_fraction:.2f}_n{self.demo_steps}_dev{self.demo_deviation:.2f}"
+        return tag if self.dynamics == "static" else f"{tag}_{self.dynamics}"  # collected in that world
 
     def ensemble_tag(self, seed: int) -> str:
         """Names a pretrained ensemble (demonstrations, BC settings, seed)."""
@@ -155,6 +168,12 @@ class ExperimentConfig:
         ]
         if self.planning_cost != "alpha":
             parts.append(f"latency{self.control_period:g}")
+        if self.dynamics != "static":
+            parts.append(self.dynamics)
+        if self.planning != "blocking":
+            parts.append(self.planning)
+        if self.planner_model != "snapshot":
+            parts.append(self.planner_model)
         if self.ent_coef != 0.0:
             parts.append(f"ent{self.ent_coef:g}")
         if self.gamma != 0.99:

@@ -173,7 +173,7 @@ def test_empty_plan_falls_back_to_the_reactive_action(monkeypatch):
     env = maze_meta()
     env.reset(seed=0, options={"task": 0, "variant": 0})
     failed = PlanOutcome((), 1e-5, status="failed")
-    monkeypatch.setattr(PlanCache, "plan", lambda self, world, horizon: failed)
+    monkeypatch.setattr(PlanCache, "plan", lambda self, world, horizon, *model_and_delay: failed)
     before = env.world.state
     expected = dict(env.world.world_model().successors(before)).get(env.reactive.policy.action, before)
     _, reward, _, _, info = env.step(2)

@@ -119,6 +119,11 @@ class Arbiter:
     """Every decision of every episode run so far, in order (when ``keep_decisions``)."""
 
     def __post_init__(self) -> None:
+        if self.config.planning != "blocking":
+            raise ArbiterError(
+                f"planning {self.config.planning!r} runs offline only so far (the gym bridge); the graph plans "
+                "blocking (issue 24: the planner as a ROS 2 action)"
+            )
         self.config = self.config.resolved(self.env)
         self.builder = MetaObservationBuilder(self.config, self.uncertainty_scale, self.distance_scale)
         shape = getattr(getattr(self.policy, "observation_space", None), "shape", None)

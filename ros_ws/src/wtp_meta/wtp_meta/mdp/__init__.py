@@ -2,13 +2,14 @@
 
 from wtp_meta.mdp.bridge import MetaEnv
 from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache, plan_outcome
-from wtp_meta.mdp.config import ABLATIONS, PLANNING_COST_MODES, MetaConfig, MetaConfigError
+from wtp_meta.mdp.config import ABLATIONS, PLANNING_COST_MODES, PLANNING_MODES, MetaConfig, MetaConfigError
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, uncertainty_feature
 from wtp_meta.mdp.option import (
     EpisodeAccount,
     ExecuteActions,
     Execution,
     OptionError,
+    PassTime,
     RequestPlan,
     check_option,
     drive,
@@ -20,6 +21,7 @@ __all__ = [
     "ABLATIONS",
     "DISTANCE_CLIP",
     "PLANNING_COST_MODES",
+    "PLANNING_MODES",
     "EpisodeAccount",
     "ExecuteActions",
     "Execution",
@@ -29,6 +31,7 @@ __all__ = [
     "MetaObservationBuilder",
     "NoPlanCache",
     "OptionError",
+    "PassTime",
     "PlanCache",
     "ReactiveCache",
     "RequestPlan",

@@ -8,6 +8,13 @@ planner through a :class:`~wtp_meta.mdp.caches.PlanCache`, the world by stepping
 :class:`~wtp_sim.records.DecisionRecord` (what the arbiter publishes as ``MetaDecision``) and the
 last step of an episode carries ``info["episode_summary"]``, its
 :class:`~wtp_sim.records.EpisodeRecord`.
+
+Time while planning (``MetaConfig.planning``): answering a :class:`RequestPlan` in blocking mode
+also lets the plan's ``ceil(planning cost)`` ticks pass in the world, the agent standing still
+(``TaskEnv.pass_time``: nothing happens in a static world); a :class:`PassTime` (async mode) is
+answered with one reactive step per tick. Plans use the config's ``planner_model``; with the
+predictive model and blocking planning they are made for the state after those ticks
+(:meth:`MetaConfig.planning_delay`).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from wtp_meta.mdp.option import (
     EpisodeAccount,
     ExecuteActions,
     Execution,
+    PassTime,
     RequestPlan,
     check_option,
     drive,
@@ -148,9 +156,11 @@ class MetaEnv(gym.Env):
             )
         return obs, float(record.cost), execution.terminated, execution.truncated, info
 
-    def _perform(self, request: RequestPlan | ExecuteActions) -> PlanOutcome | Execution:
+    def _perform(self, request: RequestPlan | ExecuteActions | PassTime) -> PlanOutcome | Execution:
         if isinstance(request, RequestPlan):
-            return self.plans.plan(self.world, request.horizon)
+            return self._plan(request.horizon)
+        if isinstance(request, PassTime):
+            return self._act_reactively(request.ticks)
         rewards: list[float] = []
         terminated = truncated = False
         for action in request.actions:
@@ -163,6 +173,29 @@ class MetaEnv(gym.Env):
             if terminated or truncated:
                 break
         return Execution(tuple(rewards), terminated, truncated)
+
+    def _plan(self, horizon: int) -> PlanOutcome:
+        config = self.config
+        outcome = self.plans.plan(self.world, horizon, config.planner_model, config.planning_delay(horizon))
+        if config.planning == "blocking":
+            self.world.pass_time(config.planning_ticks(horizon, outcome.planning_time_s))
+        return outcome
+
+    def _act_reactively(self, ticks: int) -> Execution:
+        """Asynchronous planning: one reactive step per tick while the plan is made."""
+        actions: list[Action] = []
+        rewards: list[float] = []
+        terminated = truncated = False
+        for _ in range(ticks):
+            action = self.reactive.act_in(self.world).action
+            reward, terminated, truncated, world_info = self.world.advance(action)
+            if self.on_world_step is not None:
+                self.on_world_step(self.world, action, world_info["executed_action"], world_info)
+            actions.append(action)
+            rewards.append(reward)
+            if terminated or truncated:
+                break
+        return Execution(tuple(rewards), terminated, truncated, actions=tuple(actions))
 
     def _info(self) -> StepInfo:
         return StepInfo(

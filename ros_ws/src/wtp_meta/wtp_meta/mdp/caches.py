@@ -22,9 +22,15 @@ from wtp_sim import TaskEnv
 from wtp_sim.records import PlanOutcome, ReactiveOutput
 
 
-def plan_outcome(env: TaskEnv, horizon: int, config: PlannerConfig) -> PlanOutcome:
-    """Plan from the env's current state (``wtp_planner.plan_from``) as the meta-step's PlanOutcome."""
-    result = plan_from(env, env.task_index, env.variant_index, env.state, horizon, config)
+def plan_outcome(
+    env: TaskEnv, horizon: int, config: PlannerConfig, model: str = "snapshot", state: Hashable | None = None
+) -> PlanOutcome:
+    """Plan from ``state`` (default: the env's current state) with ``wtp_planner.plan_from`` as the meta-step's PlanOutcome.
+
+    ``model``: the planner's model of moving obstacles (``snapshot`` or ``predictive``).
+    """
+    start = env.state if state is None else state
+    result = plan_from(env, env.task_index, env.variant_index, start, horizon, config, model)
     return PlanOutcome(
         actions=result.actions,
         planning_time_s=result.planning_time_s,
@@ -51,14 +57,19 @@ class PlanCache:
         self.misses = 0
         self._plans: dict[tuple[Hashable, ...], PlanOutcome] = {}
 
-    def plan(self, env: TaskEnv, horizon: int) -> PlanOutcome:
-        key = (env.task_index, env.variant_index, env.state, horizon)
+    def plan(self, env: TaskEnv, horizon: int, model: str = "snapshot", delay: int = 0) -> PlanOutcome:
+        """The plan from the env's state, or (``delay`` ticks) from that state after the agent stood still so long.
+
+        Memoised on the state planned from, the horizon and the ``model`` (``snapshot``, ``predictive``).
+        """
+        state = env.idle_state(env.task_index, env.variant_index, env.state, delay) if delay else env.state
+        key = (env.task_index, env.variant_index, state, horizon, model)
         cached = self._plans.get(key)
         if cached is not None:
             self.hits += 1
             return cached
         self.misses += 1
-        outcome = plan_outcome(env, horizon, self.config)
+        outcome = plan_outcome(env, horizon, self.config, model, state)
         if len(self._plans) >= self.max_entries:
             self._plans.clear()
         self._plans[key] = outcome
@@ -68,9 +79,10 @@ class PlanCache:
 class NoPlanCache(PlanCache):
     """Plans every call afresh (benchmarks, planners that are not deterministic)."""
 
-    def plan(self, env: TaskEnv, horizon: int) -> PlanOutcome:
+    def plan(self, env: TaskEnv, horizon: int, model: str = "snapshot", delay: int = 0) -> PlanOutcome:
         self.misses += 1
-        return plan_outcome(env, horizon, self.config)
+        state = env.idle_state(env.task_index, env.variant_index, env.state, delay) if delay else env.state
+        return plan_outcome(env, horizon, self.config, model, state)
 
 
 class ReactiveCache:

@@ -7,13 +7,18 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from wtp_sim import env_class
+from wtp_sim import PLANNER_MODELS, env_class
 from wtp_sim.records import OPTIONS
 
 ABLATIONS = ("none", "distance", "history", "previous_action", "uncertainty")
 """Meta-observation components that can be removed (``none``: the full method)."""
 PLANNING_COST_MODES = ("alpha", "latency")
 """``alpha``: a plan of horizon k costs alpha*k (the paper). ``latency``: its measured planning time in control periods."""
+
+
+PLANNING_MODES = ("blocking", "async")
+"""While a plan is made (ceil of its planning cost in world ticks): ``blocking``, the agent stands still (the
+paper); ``async``, it keeps acting reactively and the plan's remaining actions run after (wtp_meta.mdp.option)."""
 
 
 class MetaConfigError(ValueError):
@@ -36,6 +41,10 @@ class MetaConfig:
     """Planning cost mode: alpha (alpha * k) or latency (measured planning time / control_period)."""
     control_period: float = 0.05
     """Seconds per world step, used by planning_cost latency."""
+    planning: str = "blocking"
+    """While planning (ceil(planning cost) world ticks): blocking, the agent stands still; async, it acts reactively."""
+    planner_model: str = "snapshot"
+    """The planner's model of moving obstacles: snapshot (frozen at plan time) or predictive (their schedule)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.alpha, (int, float)) and math.isfinite(self.alpha) and self.alpha >= 0):
@@ -59,6 +68,17 @@ class MetaConfig:
             raise MetaConfigError(f"control_period must be a positive number of seconds, got {self.control_period!r}")
         if not math.isfinite(self.control_period):
             raise MetaConfigError(f"control_period must be finite, got {self.control_period!r}")
+        if self.planning not in PLANNING_MODES:
+            raise MetaConfigError(f"planning must be one of {', '.join(PLANNING_MODES)}; got {self.planning!r}")
+        if self.planner_model not in PLANNER_MODELS:
+            raise MetaConfigError(
+                f"planner_model must be one of {', '.join(PLANNER_MODELS)}; got {self.planner_model!r}"
+            )
+        if self.planner_model == "predictive" and self.planning_cost == "latency":
+            raise MetaConfigError(
+                "planner_model predictive needs planning_cost alpha: a predictive plan must know how many ticks its "
+                "planning takes before it is made, and latency mode measures them afterwards"
+            )
 
     @classmethod
     def for_env(cls, env_name: str, **overrides: Any) -> MetaConfig:
@@ -98,3 +118,21 @@ class MetaConfig:
         if self.planning_cost == "alpha":
             return self.alpha * horizon
         return planning_time_s / self.control_period
+
+    def planning_ticks(self, horizon: int, planning_time_s: float) -> int:
+        """World ticks that pass while a plan is made: the planning cost rounded up (``ceil(alpha * k)``).
+
+        A thousandth of a tick is forgiven, so that float products such as ``0.1 * 30`` round to 3.
+        """
+        return max(0, math.ceil(self.planning_cost_of(horizon, planning_time_s) - 1e-3))
+
+    def planning_delay(self, horizon: int) -> int:
+        """Ticks between the decision and a plan's first action, as the planner models them.
+
+        Blocking planning with the predictive model: the planner searches from the state after the
+        planning ticks (the agent standing still). Otherwise 0: a snapshot plan is the decision
+        state's, and an asynchronous plan is a timetable from the decision (wtp_meta.mdp.option).
+        """
+        if self.planning == "blocking" and self.planner_model == "predictive":
+            return self.planning_ticks(horizon, 0.0)
+        return 0

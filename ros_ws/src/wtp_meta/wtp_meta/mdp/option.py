@@ -7,7 +7,9 @@ what it needs done and receives each answer through ``send``:
 
 * :class:`RequestPlan` (plan options only) -> a :class:`~wtp_sim.records.PlanOutcome`;
 * :class:`ExecuteActions` -> an :class:`Execution` (the world ran the actions in order and
-  stopped early only when its episode ended).
+  stopped early only when its episode ended);
+* :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
+  the agent took while the plan was being made.
 
 Semantics, with ``u``, ``d`` the reactive uncertainty and distance at the decision state:
 
@@ -20,6 +22,18 @@ Semantics, with ``u``, ``d`` the reactive uncertainty and distance at the decisi
   current state, refused the request, is unavailable or timed out) takes the reactive action for
   one step; it is still charged its planning cost (in latency mode the time waited for an answer),
   and the record says why (:func:`fallback_reason`).
+
+Time passing while planning (issue 24; ``MetaConfig.planning``): a plan takes
+``ceil(planning cost)`` world ticks (:meth:`MetaConfig.planning_ticks`). ``blocking`` (the
+paper's model): the agent stands still meanwhile; whoever answers :class:`RequestPlan` lets those
+ticks pass in the world (in a static world nothing changes, so every result is the paper
+setting's), and the option is charged as above. ``async``: the agent keeps acting, one reactive
+step per tick (:class:`PassTime`), and the plan, computed from the decision state, is a
+timetable: its first actions were meant for the ticks already spent, so the rest of it (from
+action ``ticks`` on) runs from wherever the agent is. The option is charged -1 per world step,
+reactive or planned, and no planning cost: the planning time is the ticks the agent spent acting,
+not on top of them. A plan shorter than the ticks leaves nothing to run; an empty plan with no
+ticks (alpha 0) falls back as above.
 
 :class:`EpisodeAccount` adds the records of one episode up into its
 :class:`~wtp_sim.records.EpisodeRecord`; :func:`drive` runs any such generator against a plain
@@ -62,6 +76,16 @@ class ExecuteActions:
 
 
 @dataclass(frozen=True)
+class PassTime:
+    """Asynchronous planning: the agent acts reactively for ``ticks`` world steps (fewer if the episode ends).
+
+    Answered with an Execution whose ``actions`` are the reactive actions taken.
+    """
+
+    ticks: int
+
+
+@dataclass(frozen=True)
 class Execution:
     """What executing actions did to the world.
 
@@ -70,19 +94,21 @@ class Execution:
         terminated: the goal was reached.
         truncated: the time limit was reached.
         snapshots: the world after each executed action, when the executor has them (the ROS graph).
+        actions: the actions the executor chose itself (the reactive steps of :class:`PassTime`).
     """
 
     rewards: tuple[float, ...]
     terminated: bool
     truncated: bool
     snapshots: tuple[WorldSnapshot, ...] = ()
+    actions: tuple[Action, ...] = ()
 
     @property
     def done(self) -> bool:
         return self.terminated or self.truncated
 
 
-OptionRequest = RequestPlan | ExecuteActions
+OptionRequest = RequestPlan | ExecuteActions | PassTime
 OptionAnswer = PlanOutcome | Execution
 
 
@@ -134,6 +160,7 @@ def run_option(
     reason = status = ""
     outcome: PlanOutcome | None = None
     actions: tuple[Action, ...] = (reactive.action,)
+    meanwhile = Execution((), False, False)  # the reactive steps taken while planning (async)
     if option != REACTIVE:
         horizon = config.horizon(option)
         answer = yield RequestPlan(horizon)
@@ -141,15 +168,38 @@ def run_option(
         outcome = answer
         planning_time_s, round_trip_s = outcome.planning_time_s, outcome.round_trip_s
         nodes, status = outcome.nodes_expanded, outcome.status
-        cost = -config.planning_cost_of(horizon, planning_time_s)
-        if outcome.actions:
-            actions = outcome.actions
+        if config.planning == "async":
+            ticks = config.planning_ticks(horizon, planning_time_s)
+            if ticks:
+                passed = yield PassTime(ticks)
+                assert isinstance(passed, Execution), f"PassTime must be answered with an Execution, got {passed!r}"
+                meanwhile = passed
+            actions = outcome.actions[ticks:]
         else:
+            cost = -config.planning_cost_of(horizon, planning_time_s)
+            actions = outcome.actions
+        if not outcome.actions:
             reason = fallback_reason(outcome)
-    execution = yield ExecuteActions(actions, planned=outcome is not None and bool(outcome.actions))
-    assert isinstance(execution, Execution), f"ExecuteActions must be answered with an Execution, got {execution!r}"
-    for reward in execution.rewards:
+            if not meanwhile.rewards:
+                actions = (reactive.action,)
+    if meanwhile.done or not actions:
+        execution = Execution((), meanwhile.terminated, meanwhile.truncated)
+    else:
+        executed_answer = yield ExecuteActions(actions, planned=outcome is not None and bool(outcome.actions))
+        assert isinstance(executed_answer, Execution), (
+            f"ExecuteActions must be answered with an Execution, got {executed_answer!r}"
+        )
+        execution = executed_answer
+    for reward in (*meanwhile.rewards, *execution.rewards):
         cost += reward
+    if meanwhile.rewards:
+        actions = meanwhile.actions + actions[: len(execution.rewards)]
+        execution = Execution(
+            meanwhile.rewards + execution.rewards,
+            execution.terminated,
+            execution.truncated,
+            meanwhile.snapshots + execution.snapshots,
+        )
     executed = len(execution.rewards)
     record = DecisionRecord(
         episode=episode,

@@ -1,0 +1,197 @@
+"""Time passing while planning (issue 24): blocking and asynchronous planning, the planner's model, validation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from training.config import ConfigError, ExperimentConfig
+from wtp_meta.mdp import (
+    ExecuteActions,
+    Execution,
+    MetaConfig,
+    MetaConfigError,
+    MetaEnv,
+    PassTime,
+    RequestPlan,
+    drive,
+    run_option,
+)
+from wtp_sim import EnvConfig, make_env
+from wtp_sim.records import PlanOutcome, ReactiveOutput
+
+
+class FixedReactive:
+    """A reactive option that always proposes the same action (as in test_mdp)."""
+
+    uncertainty_scale = 1.0
+
+    def __init__(self, action=1):
+        self.action = action
+
+    def act(self, observation):
+        return ReactiveOutput(self.action, 0.1)
+
+
+class Wandering:
+    """A deterministic reactive option whose action depends on what it sees (movers included)."""
+
+    uncertainty_scale = 1.0
+
+    def act(self, observation):
+        return ReactiveOutput(int(abs(float(observation.sum()) * 1000)) % 4, 0.1)
+
+
+def episodes(name, meta, world=None, count=3, options=(0, 1, 2, 3)):
+    """The decisions of fixed-option episodes: (option, seed) -> [DecisionRecord, ...]."""
+    world = world or EnvConfig()
+    out = {}
+    for option in options:
+        env = MetaEnv(make_env(name, world), Wandering() if name != "navigation" else FixedNav(), meta)
+        for seed in range(count):
+            env.reset(seed=seed)
+            done, decisions = False, []
+            while not done:
+                _, _, terminated, truncated, info = env.step(option)
+                decisions.append(info["decision"])
+                done = terminated or truncated
+            out[option, seed] = decisions
+    return out
+
+
+class FixedNav(FixedReactive):
+    def __init__(self):
+        super().__init__((0.02, -0.01))
+
+
+def strip_times(decisions):
+    return {
+        key: [(d.option, d.cost, d.actions, d.steps_executed, d.fallback, d.plan_status) for d in value]
+        for key, value in decisions.items()
+    }
+
+
+@pytest.mark.parametrize("name", ["maze", "boxpush", "navigation"])
+def test_a_static_world_with_blocking_planning_is_todays_meta_mdp(name):
+    count = 2 if name == "maze" else 1
+    today = episodes(name, MetaConfig.for_env(name), count=count)
+    explicit = MetaConfig.for_env(name, planning="blocking", planner_model="snapshot")
+    spelled = episodes(name, explicit, EnvConfig(dynamics="static"), count=count)
+    predictive = episodes(name, MetaConfig.for_env(name, planner_model="predictive"), count=count)
+    assert strip_times(today) == strip_times(spelled) == strip_times(predictive)
+
+
+@pytest.mark.parametrize("alpha", [0.5, 0.25, 0.3, 0.1])
+def test_a_blocking_plan_lets_ceil_alpha_k_ticks_pass_while_the_agent_stands(alpha):
+    world = make_env("maze", EnvConfig(dynamics="moving"))
+    env = MetaEnv(world, FixedReactive(), MetaConfig.for_env("maze", alpha=alpha))
+    ticks, at = [], []
+    original = world.pass_time
+
+    def counted(n):
+        at.append((world.agent_state, world.steps))
+        ticks.append(n)
+        original(n)
+        at.append((world.agent_state, world.steps))
+
+    world.pass_time = counted
+    env.reset(seed=4)
+    start = (world.agent_state, world.steps)
+    _, reward, *_ = env.step(2)  # medium, k = 4
+    assert ticks == [math.ceil(alpha * 4 - 1e-3)] and at == [start, start]
+    assert reward == pytest.approx(-alpha * 4 - world.steps)
+
+
+def test_predictive_blocking_plans_are_made_for_the_state_after_the_ticks_and_never_collide():
+    world = make_env("maze", EnvConfig(dynamics="moving"))
+    env = MetaEnv(world, FixedReactive(), MetaConfig.for_env("maze", planner_model="predictive"))
+    collisions = []
+    env.on_world_step = lambda w, a, e, i: collisions.append(i["collision"])
+    for seed in range(10):
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            _, _, terminated, truncated, _ = env.step(2)
+            done = terminated or truncated
+    assert collisions and not any(collisions)
+
+
+def scripted(option, outcome, config, rewards_per_step=-1.0):
+    seen = []
+
+    def perform(request):
+        seen.append(request)
+        if isinstance(request, RequestPlan):
+            return outcome
+        if isinstance(request, PassTime):
+            return Execution((rewards_per_step,) * request.ticks, False, False, actions=(7,) * request.ticks)
+        return Execution((rewards_per_step,) * len(request.actions), False, False)
+
+    record, _ = drive(run_option(option, ReactiveOutput(3, 0.2), 4.0, 0, 0, config), perform)
+    return record, seen
+
+
+def test_async_planning_acts_reactively_for_the_ticks_then_runs_the_rest_of_the_timetable():
+    config = MetaConfig.for_env("maze", planning="async")
+    outcome = PlanOutcome((1, 1, 2, 0), 0.001, status="horizon")
+    record, seen = scripted(2, outcome, config)
+    assert seen == [RequestPlan(4), PassTime(2), ExecuteActions((2, 0), planned=True)]
+    assert record.actions == (7, 7, 2, 0) and record.steps_executed == 4
+    assert record.cost == -4.0  # the planning time is the ticks spent acting, not on top of them
+
+
+def test_async_plans_shorter_than_the_ticks_leave_nothing_to_run():
+    config = MetaConfig.for_env("maze", planning="async", alpha=1.0)
+    record, seen = scripted(3, PlanOutcome((1, 2), 0.001, status="goal"), config)  # 6 ticks
+    assert seen == [RequestPlan(6), PassTime(6)]
+    assert record.actions == (7,) * 6 and record.cost == -6.0
+
+
+def test_async_with_no_ticks_and_an_empty_plan_falls_back_to_the_reactive_action():
+    config = MetaConfig.for_env("maze", planning="async", alpha=0.0)
+    record, seen = scripted(1, PlanOutcome((), 0.001, status="failed"), config)
+    assert seen == [RequestPlan(2), ExecuteActions((3,), planned=False)]
+    assert record.fallback and record.cost == -1.0
+
+
+def test_async_planning_in_the_bridge_takes_reactive_steps_while_planning():
+    world = make_env("maze", EnvConfig(dynamics="moving"))
+    env = MetaEnv(world, Wandering(), MetaConfig.for_env("maze", planning="async"))
+    env.reset(seed=3)
+    _, reward, terminated, truncated, info = env.step(2)
+    decision = info["decision"]
+    assert decision.steps_executed == world.steps and reward == -world.steps
+    assert decision.steps_executed >= 2 or terminated or truncated
+
+
+def test_a_moving_episode_of_the_meta_mdp_is_reproducible():
+    config = MetaConfig.for_env("maze", planning="async", planner_model="predictive")
+    first = episodes("maze", config, EnvConfig(dynamics="moving", noise=0.1), count=2, options=(0, 2))
+    again = episodes("maze", config, EnvConfig(dynamics="moving", noise=0.1), count=2, options=(0, 2))
+    assert strip_times(first) == strip_times(again)
+
+
+def test_bad_planning_settings_are_refused_naming_the_valid_ones():
+    with pytest.raises(MetaConfigError, match="planning must be one of blocking, async; got 'later'"):
+        MetaConfig(planning="later")
+    with pytest.raises(MetaConfigError, match="planner_model must be one of snapshot, predictive; got 'psychic'"):
+        MetaConfig(planner_model="psychic")
+    with pytest.raises(MetaConfigError, match="predictive needs planning_cost alpha"):
+        MetaConfig(planner_model="predictive", planning_cost="latency")
+    with pytest.raises(ConfigError, match="dynamics must be one of static, moving"):
+        ExperimentConfig(env="maze", dynamics="wobbly")
+    with pytest.raises(ConfigError, match="boxpush has no moving obstacles"):
+        ExperimentConfig(env="boxpush", dynamics="moving")
+    with pytest.raises(ConfigError, match="planning must be one of"):
+        ExperimentConfig(env="maze", planning="sometimes")
+
+
+def test_the_run_and_demonstration_tags_name_a_moving_world_and_leave_the_default_alone():
+    default = ExperimentConfig(env="maze")
+    assert ExperimentConfig(env="maze", dynamics="static", planning="blocking").run_tag() == default.run_tag()
+    moving = ExperimentConfig(env="maze", dynamics="moving", planning="async", planner_model="predictive")
+    assert "moving_async_predictive" in moving.run_tag() and moving.demo_tag().endswith("_moving")
+    assert not moving.is_default() and default.is_default()
+    assert moving.env_config().dynamics == "moving"
+    assert (moving.meta_config().planning, moving.meta_config().planner_model) == ("async", "predictive")
