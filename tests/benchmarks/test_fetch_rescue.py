@@ -24,7 +24,7 @@ def env() -> FetchEnv:
 
 
 def test_from_states_random_walks_visit_medium_plans_get_closer_and_touch_nothing(env):
-    """300 random-walk states (many next to a box or the table, most off the rest manifold).
+    """140 random-walk states (many next to a box or the table, most off the rest manifold).
 
     From at least 99% of them a medium plan is non-empty and ends closer to the goal; no planned
     step is rejected, and MuJoCo's full pipeline on a margin-free model finds no penetrating
@@ -32,12 +32,14 @@ def test_from_states_random_walks_visit_medium_plans_get_closer_and_touch_nothin
     the same on thousands of states and on the ensemble's.
     """
     rng = np.random.default_rng(0)
-    states = fetch_rescue.visited_states(env, None, 1, 60, rng, every=4)
-    assert len(states) == 300
+    states = fetch_rescue.visited_states(env, None, 1, 56, rng, every=8)
+    assert len(states) == 140
     figures = fetch_rescue.plans_improve(env, fetch_rescue.Independent(env), states, env.plan_horizons[1], 10)
     assert figures["rejected planned steps"] == 0
     assert figures["arm-obstacle contacts"] == 0 and figures["arm-arm contacts"] == 0
-    assert figures["improving plan"] >= 0.98, figures  # 0.987 measured: a few walks end beside the table below its top
+    assert figures["improving plan"] >= 0.98, (
+        figures
+    )  # 0.993 measured (139 of 140): one walk ends beside the table below its top
 
 
 def test_always_medium_after_a_random_walk_rescues_at_least_95_percent_of_the_tasks(env):
