@@ -21,6 +21,12 @@ class ConfigError(ValueError):
     """An experiment setting outside its valid range."""
 
 
+WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model")
+"""Settings added after the committed records (issue 24, docs/moving.md): ``config.json`` and the summaries
+hold them only when they are not the default, so those records, and what is derived from them, stay as they
+are (a missing field reads back as its default)."""
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
     """Everything that defines one training/evaluation run of one env (the seed aside)."""
@@ -200,8 +206,13 @@ class ExperimentConfig:
         return self.run_tag() == ExperimentConfig(env=self.env, episodes=self.episodes).run_tag()
 
     def to_dict(self) -> dict[str, Any]:
+        """The config as JSON data; the fields of :data:`WRITTEN_WHEN_SET` only when not at their default."""
         data = dataclasses.asdict(self)
         data["horizons"] = list(self.horizons or ())
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        for name in WRITTEN_WHEN_SET:
+            if data[name] == defaults[name]:
+                del data[name]
         return data
 
     @classmethod

@@ -195,3 +195,6 @@ def test_the_run_and_demonstration_tags_name_a_moving_world_and_leave_the_defaul
     assert not moving.is_default() and default.is_default()
     assert moving.env_config().dynamics == "moving"
     assert (moving.meta_config().planning, moving.meta_config().planner_model) == ("async", "predictive")
+    # config.json and the summaries of the committed records stay as they were
+    assert not {"dynamics", "planning", "planner_model"} & set(default.to_dict())
+    assert moving.to_dict()["dynamics"] == "moving" and ExperimentConfig.from_dict(moving.to_dict()) == moving
