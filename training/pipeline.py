@@ -27,7 +27,6 @@ a re-derived model's returns episode by episode).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import os
@@ -344,7 +343,7 @@ def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Pat
         seed=seed,
         ensemble=os.path.relpath(run_ensemble_path(out, cfg, seed), folder),
         meta_policy=os.path.relpath(model_path, folder),
-        meta_config=dataclasses.asdict(cfg.meta_config()),
+        meta_config=cfg.meta_config().to_dict(),
         env_config={"noise": cfg.noise, "id_fraction": cfg.id_fraction},
         training={"timesteps": cfg.timesteps, "ent_coef": cfg.ent_coef, "run_tag": cfg.run_tag()},
         default=cfg.is_default(),

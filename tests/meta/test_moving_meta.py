@@ -195,6 +195,8 @@ def test_the_run_and_demonstration_tags_name_a_moving_world_and_leave_the_defaul
     assert not moving.is_default() and default.is_default()
     assert moving.env_config().dynamics == "moving"
     assert (moving.meta_config().planning, moving.meta_config().planner_model) == ("async", "predictive")
-    # config.json and the summaries of the committed records stay as they were
+    # config.json, the summaries and the run manifests of the committed records stay as they were
+    assert not {"planning", "planner_model"} & set(default.meta_config().to_dict())
+    assert moving.meta_config().to_dict()["planning"] == "async"
     assert not {"dynamics", "planning", "planner_model"} & set(default.to_dict())
     assert moving.to_dict()["dynamics"] == "moving" and ExperimentConfig.from_dict(moving.to_dict()) == moving

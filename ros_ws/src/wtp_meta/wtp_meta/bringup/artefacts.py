@@ -103,7 +103,7 @@ def _preference(folder: Path, path: Path, manifest: Manifest) -> tuple[bool, boo
 
 
 def _settings(meta: MetaConfig, world: EnvConfig) -> dict[str, Any]:
-    values = dataclasses.asdict(meta)
+    values = meta.to_dict()
     values["horizons"] = list(meta.horizons or ())
     values.update(noise=world.noise, id_fraction=world.id_fraction)
     return values

@@ -80,6 +80,18 @@ class MetaConfig:
                 "planning takes before it is made, and latency mode measures them afterwards"
             )
 
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as JSON data (run manifests); ``planning`` and ``planner_model`` only when not the default.
+
+        Those two came after the committed runs (issue 24): left out at their defaults, the manifests
+        saved before them stay unchanged and still match a request for the default settings.
+        """
+        data = dataclasses.asdict(self)
+        for name in ("planning", "planner_model"):
+            if data[name] == getattr(MetaConfig, name):
+                del data[name]
+        return data
+
     @classmethod
     def for_env(cls, env_name: str, **overrides: Any) -> MetaConfig:
         """The config of ``env_name`` with ``overrides``, horizons resolved from the env."""
