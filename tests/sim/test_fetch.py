@@ -7,6 +7,8 @@ the wire format) run for Fetch through ``tests/sim/test_registry.py``.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -367,3 +369,17 @@ def test_arm_links_that_touch_each_other_count_as_a_collision(env):
             if hits == 5:
                 return
     pytest.fail(f"only {hits} self-touching configurations in 5000 random draws")
+
+
+def test_fetch_renders_headless_without_mujoco_gl_set():
+    """``python -m training reproduce --envs fetch`` in a plain shell: the package picks EGL itself.
+
+    MUJOCO_GL is read when mujoco is first imported; an import order that loads mujoco before
+    ``wtp_sim.arm_model`` sets it crashed the first render (``an OpenGL platform library has not
+    been loaded``). conftest sets it for this process, so the check runs in a fresh interpreter.
+    """
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    code = "from wtp_sim import make_env; o, _ = make_env('fetch').reset(seed=0); print(sorted(o))"
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "front" in done.stdout

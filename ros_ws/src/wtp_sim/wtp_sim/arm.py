@@ -17,6 +17,9 @@ import math
 import weakref
 from collections.abc import Sequence
 
+from wtp_sim import arm_model  # noqa: F401  (first: it sets MUJOCO_GL before mujoco loads)
+
+# isort: split
 import mujoco
 import numpy as np
 
