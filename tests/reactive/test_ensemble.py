@@ -147,6 +147,42 @@ def test_behaviour_cloning_fits_and_disagrees_off_distribution():
     assert u_ood.mean() > 5 * u_id.mean()
 
 
+def test_a_bootstrapped_member_learns_only_its_own_resample():
+    """``BCConfig(bootstrap=True)``: member i is fit on ``member_samples``' row i (drawn first from the seed's generator).
+
+    40 one-hot states with random labels, cloned to convergence: each member gets the states of its
+    resample right and knows nothing of the others (their input weights never get a gradient), so
+    the members disagree on training states, where the paper's ensemble (every member on every
+    state) agrees.
+    """
+    from wtp_reactive.training import member_samples
+
+    n, m = 40, 4
+    labels = np.random.default_rng(0).integers(0, 4, n)
+    obs = np.eye(n, dtype=np.float32)
+    spec = EnsembleSpec("vector", (("vector", (n,)),), 4, members=m, hidden=64)
+    uncertainty = {}
+    for bootstrap in (False, True):
+        torch.manual_seed(1)
+        net = EnsembleNet(spec)
+        train_behaviour_cloning(net, obs, labels, BCConfig(epochs=150, bootstrap=bootstrap), seed=3)
+        uncertainty[bootstrap] = float(ReactiveEnsemble(net).predict(obs)[1].mean())
+    samples = member_samples(n, m, torch.Generator().manual_seed(3)).numpy()
+    with torch.no_grad():
+        predicted = net(torch.as_tensor(obs)).argmax(-1).numpy()  # (M, N), the bootstrapped net
+    for i in range(m):
+        seen = np.zeros(n, dtype=bool)
+        seen[samples[i]] = True
+        assert 0.5 < seen.mean() < 0.8  # a resample holds about 63% of the states
+        assert (predicted[i][seen] == labels[seen]).mean() == 1.0
+        assert (predicted[i][~seen] == labels[~seen]).mean() < 0.7
+    assert uncertainty[True] > 5 * uncertainty[False]  # measured 0.79 against 0.11 nats
+    with pytest.raises(ValueError, match="bootstrap must be true or false"):
+        from training.config import ExperimentConfig
+
+        ExperimentConfig(env="maze", bootstrap="yes")  # type: ignore[arg-type]
+
+
 def test_regression_cloning_fits_with_mse_and_disagrees_off_distribution():
     rng = np.random.default_rng(0)
     spec = EnsembleSpec(

@@ -40,6 +40,11 @@ class BCConfig:
     """Minibatch size per member."""
     learning_rate: float = 1e-3
     """Adam learning rate (the paper gives none for pretraining; 1e-4 for joint training)."""
+    bootstrap: bool = False
+    """Bootstrapped ensemble (issue 22's improvement rows, not the paper's method): each member is
+    fit on its own resample of the data set, ``N`` states drawn with replacement once (about 63% of
+    them distinct), so members disagree more where the data are thin. Off: every member sees every
+    state, in its own order (the paper)."""
 
 
 def train_behaviour_cloning(
@@ -87,8 +92,11 @@ def train_behaviour_cloning(
     net.train()
     history = []
     batches = max(1, n // config.batch_size)
+    samples = member_samples(n, m, generator) if config.bootstrap else None
     for _ in range(config.epochs):
         orders = torch.stack([torch.randperm(n, generator=generator) for _ in range(m)])  # (M, N)
+        if samples is not None:  # each member's epoch runs over its own resample, in a fresh order
+            orders = torch.gather(samples, 1, orders)
         total = 0.0
         for b in range(batches):
             idx = orders[:, b * config.batch_size : (b + 1) * config.batch_size]  # (M, B)
@@ -105,6 +113,11 @@ def train_behaviour_cloning(
         history.append(total / batches)
     net.eval()
     return history
+
+
+def member_samples(n: int, members: int, generator: torch.Generator) -> torch.Tensor:
+    """``(members, n)`` row indices: per member, ``n`` draws with replacement from ``range(n)`` (a bootstrap resample)."""
+    return torch.randint(0, n, (members, n), generator=generator)
 
 
 def save_ensemble(net: EnsembleNet, path: str | os.PathLike, metadata: dict[str, Any] | None = None) -> None:
