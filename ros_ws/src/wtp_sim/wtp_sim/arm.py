@@ -264,24 +264,15 @@ class FetchArm:
         """Whether an arm link (gripper and fingers included) penetrates an obstacle, the table, the robot body or another link."""
         return self.clearance(q) < 0.0
 
-    def clearance(self, q: Vector) -> float:
-        """The smallest distance between an arm link and anything it may hit, capped at :data:`SWEEP_MARGIN` (m; < 0: penetration)."""
+    def clearance(self, q: Vector, boxes_only: bool = False) -> float:
+        """The smallest distance between an arm link and anything it may hit (``boxes_only``: a box), capped at :data:`SWEEP_MARGIN` (m; < 0: penetration)."""
         self.set_q(q)
         mujoco.mj_collision(self.model, self.data)
         count = self.data.ncon
-        if not count:
-            return SWEEP_MARGIN
-        return min(SWEEP_MARGIN, float(np.min(self.data.contact.dist[:count])))
-
-    def box_clearance(self, q: Vector) -> float:
-        """The smallest distance between an arm link and a box, capped at :data:`SWEEP_MARGIN` (m; < 0: penetration)."""
-        self.set_q(q)
-        mujoco.mj_collision(self.model, self.data)
-        count = self.data.ncon
-        if not count:
-            return SWEEP_MARGIN
-        near_box = np.isin(self.data.contact.geom[:count], self._box_geoms).any(axis=1)
-        return min(SWEEP_MARGIN, float(np.min(self.data.contact.dist[:count][near_box], initial=SWEEP_MARGIN)))
+        distances = self.data.contact.dist[:count]
+        if boxes_only:
+            distances = distances[np.isin(self.data.contact.geom[:count], self._box_geoms).any(axis=1)]
+        return min(SWEEP_MARGIN, float(np.min(distances, initial=SWEEP_MARGIN)))
 
     def sweep_collides(self, q: np.ndarray, q_new: np.ndarray) -> bool:
         """Whether an arm link hits anything on the joint-space segment from ``q`` to ``q_new`` (end included).

@@ -265,7 +265,7 @@ class FetchEnv(TaskEnv[Joints]):
         # each failure found by the search costs one of its repairs: check the 26 first moves here
         # (exactly what the repairs would find, at the cost of their conversions) and remove those
         # that fail before the first search. Further than the margin from every box nothing is checked.
-        if arm.box_clearance(state) < SWEEP_MARGIN:
+        if arm.clearance(state, boxes_only=True) < SWEEP_MARGIN:
             for move, _ in lattice.successors((0, 0, 0)):
                 if not to_env_actions((move,)):
                     lattice.block((move,), 0)
