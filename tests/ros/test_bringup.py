@@ -12,7 +12,10 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import DOMAIN_ID
@@ -231,21 +234,33 @@ def test_a_sigkilled_bringup_leaves_no_node_alive(artefacts):
     assert not node_processes(domain), "nodes outlived their SIGKILLed supervisor"
 
 
-def node_parameter_values(domain: int, node_names: list[str]) -> dict[str, list[str]]:
-    """Every parameter of the named nodes, as text, read through the standard parameter services."""
+@contextmanager
+def node_in_domain(domain: int, name: str) -> Iterator[tuple[Any, Any]]:
+    """A test node and its executor on ROS domain ``domain`` (a bringup's graph), shut down after."""
     import rclpy
-    from rcl_interfaces.srv import GetParameters, ListParameters
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from ros_helpers import call
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
-    node = Node("test_parameter_reader", context=context)
+    node = Node(name, context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    values: dict[str, list[str]] = {}
     try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def node_parameter_values(domain: int, node_names: list[str]) -> dict[str, list[str]]:
+    """Every parameter of the named nodes, as text, read through the standard parameter services."""
+    from rcl_interfaces.srv import GetParameters, ListParameters
+    from ros_helpers import call
+
+    values: dict[str, list[str]] = {}
+    with node_in_domain(domain, "test_parameter_reader") as (node, executor):
         for name in node_names:
             listed = call(
                 executor, node.create_client(ListParameters, f"/{name}/list_parameters"), ListParameters.Request()
@@ -257,10 +272,6 @@ def node_parameter_values(domain: int, node_names: list[str]) -> dict[str, list[
                 GetParameters.Request(names=names),
             )
             values[name] = [f"{n}={v}" for n, v in zip(names, got.values, strict=True)]
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
     return values
 
 
@@ -302,9 +313,60 @@ def test_no_parameter_and_no_command_line_of_the_graph_holds_key_material(artefa
     assert not Path(key_file).parent.exists(), "bringup left its key behind"
 
 
+def kill_simulator_mid_episode(domain: int, proc: subprocess.Popen, after_episode: int) -> None:
+    """SIGKILL the simulator while an episode after ``after_episode`` is in progress.
+
+    Killed as soon as the arbiter logs an episode's end, the simulator often dies between two
+    episodes: the arbiter then sends the next reset again, the respawned simulator answers it, and no episode
+    is lost (a correct outcome, but not the one under test). So this watches ``/wtp/sim/state``,
+    stops the simulator (SIGSTOP) at a state past the reset and not terminal, lets the states it had
+    already published arrive, and kills it only if the last of them is still mid-episode (else it
+    lets it go on and waits for the next such state). The arbiter's next step then goes unanswered."""
+    from rclpy.qos import QoSProfile
+
+    from wtp_msgs.msg import WorldState
+    from wtp_sim import topics
+
+    def mid_episode(state: WorldState) -> bool:
+        return state.episode > after_episode and state.step >= 1 and not (state.terminated or state.truncated)
+
+    states: list[WorldState] = []
+    with node_in_domain(domain, "test_state_watcher") as (node, executor):
+        node.create_subscription(
+            WorldState, topics.STATE.name, states.append, QoSProfile(**topics.STATE.qos.rclpy_kwargs())
+        )
+        deadline = time.monotonic() + PROCESS_TIMEOUT_S
+        while time.monotonic() < deadline and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+            if not (states and mid_episode(states[-1])):
+                continue
+            pid = module_pid(domain, NODE_MODULES["sim"])
+            os.kill(pid, signal.SIGSTOP)
+            settle = time.monotonic() + 0.5
+            while time.monotonic() < settle:
+                executor.spin_once(timeout_sec=0.05)
+            if mid_episode(states[-1]):
+                os.kill(pid, signal.SIGKILL)
+                return
+            os.kill(pid, signal.SIGCONT)
+        raise AssertionError(
+            f"the simulator was never seen mid-episode ({len(states)} states, last {states[-1] if states else None})"
+        )
+
+
 @pytest.mark.ros
 def test_a_killed_simulator_leaves_one_incomplete_episode_outside_the_mean(artefacts):
-    text = run_killing_once(artefacts("maze"), "sim", 100 - DOMAIN_ID % 50 - 8, 12, ("--timeout", "2"))
+    domain = 100 - DOMAIN_ID % 50 - 8
+    env = ros_environment()
+    proc, lines = start_bringup(artefacts("maze"), domain, 12, env, ("--timeout", "2"))
+    try:
+        kill_simulator_mid_episode(domain, proc, after_episode=1)  # subscribed from the start: runs are short
+        assert proc.wait(timeout=PROCESS_TIMEOUT_S) == 0, "".join(lines)[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    text = "".join(lines)
     table = [line for line in text.splitlines() if line.startswith("| ")]
     statuses = [row.split("|")[-2].strip() for row in table[1:-1]]  # below the header, above the mean
     assert len(statuses) == 12 and statuses.count("complete") == 11, "\n".join(table)
