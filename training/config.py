@@ -21,7 +21,7 @@ class ConfigError(ValueError):
     """An experiment setting outside its valid range."""
 
 
-WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "bootstrap")
+WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "bootstrap")
 """Settings added after the committed records (issue 24, docs/moving.md): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
@@ -57,6 +57,8 @@ class ExperimentConfig:
     """While a plan is made: blocking (the agent stands still) or async (it acts reactively); docs/moving.md."""
     planner_model: str = MetaConfig.planner_model
     """The planner's model of moving obstacles: snapshot or predictive (docs/moving.md)."""
+    interrupt: bool = MetaConfig.interrupt
+    """Interruptible plans: the meta-policy may continue or interrupt a plan at every world step (docs/moving.md)."""
     demo_steps: int | None = None
     """Planner-labelled states collected from ID tasks for behaviour cloning; none: the env's demo_steps."""
     demo_deviation: float = 0.25
@@ -155,6 +157,7 @@ class ExperimentConfig:
             control_period=self.control_period,
             planning=self.planning,
             planner_model=self.planner_model,
+            interrupt=self.interrupt,
         )
 
     def demo_tag(self) -> str:
@@ -185,6 +188,8 @@ class ExperimentConfig:
             parts.append(self.planning)
         if self.planner_model != "snapshot":
             parts.append(self.planner_model)
+        if self.interrupt:
+            parts.append("interrupt")
         if self.ent_coef != 0.0:
             parts.append(f"ent{self.ent_coef:g}")
         if self.gamma != 0.99:

@@ -141,6 +141,10 @@ class DecisionRecord(Immutable):
     round_trip_s: float = 0.0
     plan: PlanOutcome | None = None
     """The planner's answer for a plan option (None for the reactive option)."""
+    continued: bool = False
+    """Interruptible plans: this meta-step ran the next action of a running plan (``option`` is the plan's)."""
+    interrupted: bool = False
+    """Interruptible plans: this decision dropped the rest of a running plan."""
 
     @property
     def option_name(self) -> str:
@@ -168,10 +172,14 @@ class EpisodeRecord(Immutable):
     """False when the episode was cut short by a failure of the graph (a lost node)."""
     invalid_reason: str = ""
     """Why the episode is not a valid episode of its run (empty: valid)."""
+    continues: int = 0
+    """Interruptible plans: meta-steps that continued a running plan (not counted in ``option_counts``)."""
+    interruptions: int = 0
+    """Interruptible plans: decisions that dropped the rest of a running plan."""
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready, option counts by name."""
-        return {
+        """JSON-ready, option counts by name (``continues`` and ``interruptions`` only with interruptible plans)."""
+        data: dict[str, Any] = {
             "env": self.env,
             "episode": self.episode,
             "task": self.task,
@@ -186,3 +194,6 @@ class EpisodeRecord(Immutable):
             "complete": self.complete,
             "invalid_reason": self.invalid_reason,
         }
+        if self.continues or self.interruptions:
+            data.update(continues=self.continues, interruptions=self.interruptions)
+        return data

@@ -124,6 +124,11 @@ class Arbiter:
                 f"planning {self.config.planning!r} runs offline only so far (the gym bridge); the graph plans "
                 "blocking (issue 24: the planner as a ROS 2 action)"
             )
+        if self.config.interrupt:
+            raise ArbiterError(
+                "interruptible plans (interrupt true) run offline only so far (the gym bridge); the graph runs "
+                "whole plans (issue 24: the planner as a ROS 2 action)"
+            )
         self.config = self.config.resolved(self.env)
         self.builder = MetaObservationBuilder(self.config, self.uncertainty_scale, self.distance_scale)
         shape = getattr(getattr(self.policy, "observation_space", None), "shape", None)

@@ -174,8 +174,11 @@ def _is_torch_zip(path: Path) -> bool:
 def _restore(
     state_dict: Mapping[str, Any], observation_size: int, options: int, metadata: Any, net_arch: list[int] | None = None
 ) -> MetaPolicyModel:
-    if options != len(OPTIONS):
-        raise MetaPolicyFileError(f"a meta-policy chooses among {len(OPTIONS)} options, this one among {options}")
+    if options not in (len(OPTIONS), len(OPTIONS) + 1):  # + CONTINUE: interruptible plans (MetaConfig.interrupt)
+        raise MetaPolicyFileError(
+            f"a meta-policy chooses among {len(OPTIONS)} options ({len(OPTIONS) + 1} with interruptible plans), "
+            f"this one among {options}"
+        )
     if not isinstance(metadata, dict):
         raise MetaPolicyFileError("meta-policy metadata must be a JSON object")
     policy = _build_policy(observation_size, options, net_arch)

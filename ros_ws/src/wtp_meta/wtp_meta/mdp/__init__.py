@@ -5,12 +5,15 @@ from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache, plan_outc
 from wtp_meta.mdp.config import ABLATIONS, PLANNING_COST_MODES, PLANNING_MODES, MetaConfig, MetaConfigError
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, uncertainty_feature
 from wtp_meta.mdp.option import (
+    CONTINUE,
     EpisodeAccount,
     ExecuteActions,
     Execution,
     OptionError,
     PassTime,
+    PlanRunner,
     RequestPlan,
+    RunningPlan,
     check_option,
     drive,
     fallback_reason,
@@ -19,6 +22,7 @@ from wtp_meta.mdp.option import (
 
 __all__ = [
     "ABLATIONS",
+    "CONTINUE",
     "DISTANCE_CLIP",
     "PLANNING_COST_MODES",
     "PLANNING_MODES",
@@ -33,8 +37,10 @@ __all__ = [
     "OptionError",
     "PassTime",
     "PlanCache",
+    "PlanRunner",
     "ReactiveCache",
     "RequestPlan",
+    "RunningPlan",
     "check_option",
     "drive",
     "fallback_reason",

@@ -1,7 +1,9 @@
 """The meta-MDP as a gymnasium env: the gym bridge PPO trains on.
 
 Observation: the meta-observation (:mod:`wtp_meta.mdp.observation`). Action: the option index
-(``Discrete(4)``: reactive, short, medium, long). One ``step`` is one meta-step with the option
+(``Discrete(4)``: reactive, short, medium, long; with interruptible plans ``Discrete(5)``, the
+fifth :data:`~wtp_meta.mdp.option.CONTINUE`, and one meta-step per world step of a plan:
+:class:`~wtp_meta.mdp.option.PlanRunner`). One ``step`` is one meta-step with the option
 semantics of :mod:`wtp_meta.mdp.option` (the same code the ROS arbiter runs), answered locally: the
 planner through a :class:`~wtp_meta.mdp.caches.PlanCache`, the world by stepping the wrapped
 :class:`~wtp_sim.TaskEnv`. ``info["decision"]`` is the step's
@@ -34,14 +36,14 @@ from wtp_meta.mdp.option import (
     ExecuteActions,
     Execution,
     PassTime,
+    PlanRunner,
     RequestPlan,
     check_option,
     drive,
-    run_option,
 )
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.records import OPTIONS, Action, Immutable, PlanOutcome, ReactiveOutput
+from wtp_sim.records import Action, Immutable, PlanOutcome, ReactiveOutput
 
 WorldStepHook = Callable[[TaskEnv, Action, Action, dict[str, Any]], None]
 """``hook(world, action, executed_action, world_info)`` after every world step."""
@@ -104,7 +106,8 @@ class MetaEnv(gym.Env):
         self.plans = plan_cache if plan_cache is not None else (PlanCache() if exact else NoPlanCache())
         self.builder = MetaObservationBuilder(self.config, self.reactive.uncertainty_scale, world.distance_scale)
         self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)
-        self.action_space = gym.spaces.Discrete(len(OPTIONS))
+        self.action_space = gym.spaces.Discrete(self.config.num_actions)
+        self.runner = PlanRunner(self.config)
         self.on_world_step: WorldStepHook | None = None
         self.before_planned_step: PlannedStepHook | None = None
         self.episode = 0
@@ -122,7 +125,9 @@ class MetaEnv(gym.Env):
     def _observation(self) -> np.ndarray:
         self.reactive_output = self.reactive.act_in(self.world)
         self.distance = self.world.distance_to_goal()
-        return self.builder.push(self.reactive_output.uncertainty, self.distance, self._previous_option)
+        return self.builder.push(
+            self.reactive_output.uncertainty, self.distance, self._previous_option, self.runner.monitor()
+        )
 
     # -- gymnasium API ---------------------------------------------------------------------
 
@@ -133,6 +138,7 @@ class MetaEnv(gym.Env):
         self.episode = int(world_options.pop("episode", 0))
         self.world.begin(seed=seed, options=world_options or None)  # the observation only if the memo misses
         self.builder.reset()
+        self.runner.reset()
         self._seed = -1 if seed is None else int(seed)
         self._previous_option = None
         self._account = EpisodeAccount()
@@ -140,13 +146,11 @@ class MetaEnv(gym.Env):
         return obs, self._info()
 
     def step(self, option: Any):
-        option = check_option(option)
-        episode = run_option(
-            option, self.reactive_output, self.distance, self.episode, self._account.meta_steps, self.config
-        )
+        option = check_option(option, self.config.interrupt)
+        episode = self.runner.step(option, self.reactive_output, self.distance, self.episode, self._account.meta_steps)
         record, execution = drive(episode, self._perform)
         self._account.add(record)
-        self._previous_option = option
+        self._previous_option = record.option
         obs = self._observation()
         info = self._info()
         info["decision"] = record
@@ -162,6 +166,7 @@ class MetaEnv(gym.Env):
         if isinstance(request, PassTime):
             return self._act_reactively(request.ticks)
         rewards: list[float] = []
+        deviations: list[bool] = []
         terminated = truncated = False
         for action in request.actions:
             if request.planned and self.before_planned_step is not None:
@@ -170,9 +175,12 @@ class MetaEnv(gym.Env):
             if self.on_world_step is not None:
                 self.on_world_step(self.world, action, world_info["executed_action"], world_info)
             rewards.append(reward)
+            if self.config.interrupt:  # the plan monitor's deviation: noise changed the action, or a mover blocked it
+                asked = self.world.validate_action(action)
+                deviations.append(bool(world_info.get("collision")) or world_info["executed_action"] != asked)
             if terminated or truncated:
                 break
-        return Execution(tuple(rewards), terminated, truncated)
+        return Execution(tuple(rewards), terminated, truncated, deviations=tuple(deviations))
 
     def _plan(self, horizon: int) -> PlanOutcome:
         config = self.config

@@ -21,6 +21,10 @@ PLANNING_MODES = ("blocking", "async")
 paper); ``async``, it keeps acting reactively and the plan's remaining actions run after (wtp_meta.mdp.option)."""
 
 
+MONITOR_FEATURES = 4
+"""With interruptible plans: [a plan is running, its progress, its steps left / horizon, its last step deviated]."""
+
+
 class MetaConfigError(ValueError):
     """A meta-MDP setting outside its valid range."""
 
@@ -45,6 +49,9 @@ class MetaConfig:
     """While planning (ceil(planning cost) world ticks): blocking, the agent stands still; async, it acts reactively."""
     planner_model: str = "snapshot"
     """The planner's model of moving obstacles: snapshot (frozen at plan time) or predictive (their schedule)."""
+    interrupt: bool = False
+    """Interruptible plans: a plan runs one world step per meta-step, and at each the meta-policy continues it or
+    chooses again (meta-action CONTINUE; the meta-observation gains the plan monitor's features)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.alpha, (int, float)) and math.isfinite(self.alpha) and self.alpha >= 0):
@@ -74,6 +81,8 @@ class MetaConfig:
             raise MetaConfigError(
                 f"planner_model must be one of {', '.join(PLANNER_MODELS)}; got {self.planner_model!r}"
             )
+        if not isinstance(self.interrupt, bool):
+            raise MetaConfigError(f"interrupt must be true or false, got {self.interrupt!r}")
         if self.planner_model == "predictive" and self.planning_cost == "latency":
             raise MetaConfigError(
                 "planner_model predictive needs planning_cost alpha: a predictive plan must know how many ticks its "
@@ -81,13 +90,14 @@ class MetaConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON data (run manifests); ``planning`` and ``planner_model`` only when not the default.
+        """The settings as JSON data (run manifests); ``planning``, ``planner_model`` and ``interrupt`` only when
+        not the default.
 
-        Those two came after the committed runs (issue 24): left out at their defaults, the manifests
+        Those came after the committed runs (issue 24): left out at their defaults, the manifests
         saved before them stay unchanged and still match a request for the default settings.
         """
         data = dataclasses.asdict(self)
-        for name in ("planning", "planner_model"):
+        for name in ("planning", "planner_model", "interrupt"):
             if data[name] == getattr(MetaConfig, name):
                 del data[name]
         return data
@@ -121,9 +131,19 @@ class MetaConfig:
         )
 
     @property
+    def monitor_features(self) -> int:
+        """Plan-monitor entries at the end of the meta-observation (interruptible plans only)."""
+        return MONITOR_FEATURES if self.interrupt else 0
+
+    @property
     def observation_size(self) -> int:
         """Length of the meta-observation."""
-        return self.effective_history * self.features_per_step
+        return self.effective_history * self.features_per_step + self.monitor_features
+
+    @property
+    def num_actions(self) -> int:
+        """Meta-actions: the options, and CONTINUE with interruptible plans."""
+        return len(OPTIONS) + int(self.interrupt)
 
     def planning_cost_of(self, horizon: int, planning_time_s: float) -> float:
         """The (positive) cost charged for planning: ``alpha * k`` or ``planning_time / control_period``."""

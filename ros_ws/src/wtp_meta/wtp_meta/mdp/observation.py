@@ -14,12 +14,17 @@ search-free distance feature divided by the env's typical start distance and cli
 previous option is a one-hot over the four options (all zero before the first decision). The
 ablations drop one component: ``distance``, ``previous_action``, ``uncertainty``, or ``history``
 (history = 1).
+
+With interruptible plans (``MetaConfig.interrupt``) the plan monitor's four features follow the
+history once: ``[a plan is running, executed / plan length, steps left / horizon, its last
+executed step deviated]`` (:meth:`wtp_meta.mdp.option.PlanRunner.monitor`).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -69,8 +74,15 @@ class MetaObservationBuilder:
             parts.extend(one_hot)
         return np.asarray(parts, dtype=np.float32)
 
-    def push(self, uncertainty: float, distance: float, previous_option: int | None) -> np.ndarray:
-        """Add the newest entry and return the stacked meta-observation (newest first)."""
+    def push(
+        self, uncertainty: float, distance: float, previous_option: int | None, monitor: Sequence[float] = ()
+    ) -> np.ndarray:
+        """Add the newest entry and return the stacked meta-observation (newest first), then ``monitor``
+        (the plan monitor's features, interruptible plans only)."""
         self._history.appendleft(self.features(uncertainty, distance, previous_option))
         maxlen = self._history.maxlen or 1
-        return np.concatenate([*self._history, *([self._padding] * (maxlen - len(self._history)))])
+        parts = [*self._history, *([self._padding] * (maxlen - len(self._history)))]
+        if self.config.interrupt:
+            assert len(monitor) == self.config.monitor_features, f"the plan monitor gives 4 features, got {monitor!r}"
+            parts.append(np.asarray(monitor, dtype=np.float32))
+        return np.concatenate(parts)

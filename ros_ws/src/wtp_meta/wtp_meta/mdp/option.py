@@ -42,6 +42,7 @@ ticks (alpha 0) falls back as above.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -95,6 +96,8 @@ class Execution:
         truncated: the time limit was reached.
         snapshots: the world after each executed action, when the executor has them (the ROS graph).
         actions: the actions the executor chose itself (the reactive steps of :class:`PassTime`).
+        deviations: per executed action, whether the world did other than the action asked (action noise
+            changed it, or a moving obstacle blocked it), when the executor knows (the gym bridge).
     """
 
     rewards: tuple[float, ...]
@@ -102,6 +105,7 @@ class Execution:
     truncated: bool
     snapshots: tuple[WorldSnapshot, ...] = ()
     actions: tuple[Action, ...] = ()
+    deviations: tuple[bool, ...] = ()
 
     @property
     def done(self) -> bool:
@@ -116,14 +120,20 @@ class OptionError(ValueError):
     """A meta-action outside the option set."""
 
 
-def check_option(option: Any) -> int:
-    """``option`` as an option index, or OptionError naming the valid ones."""
+CONTINUE = len(OPTIONS)
+"""Meta-action of interruptible plans (``MetaConfig.interrupt``): run the running plan's next action.
+With no plan running it is the reactive option (:class:`PlanRunner`)."""
+
+
+def check_option(option: Any, interrupt: bool = False) -> int:
+    """``option`` as a meta-action index (CONTINUE too if ``interrupt``), or OptionError naming the valid ones."""
+    names = (*OPTIONS, "continue") if interrupt else OPTIONS
     try:
         index = int(option)
     except (TypeError, ValueError):
         index = -1
-    if index != option or not 0 <= index < len(OPTIONS):
-        raise OptionError(f"option must be in [0, {len(OPTIONS) - 1}] ({', '.join(OPTIONS)}), got {option!r}")
+    if index != option or not 0 <= index < len(names):
+        raise OptionError(f"option must be in [0, {len(names) - 1}] ({', '.join(names)}), got {option!r}")
     return index
 
 
@@ -154,6 +164,21 @@ def run_option(
         meta_step: index of this decision in its episode.
         config: the meta-MDP (resolved horizons).
     """
+    record, execution, _ = yield from _run_option(option, reactive, distance, episode, meta_step, config, False)
+    return record, execution
+
+
+def _run_option(
+    option: int,
+    reactive: ReactiveOutput,
+    distance: float,
+    episode: int,
+    meta_step: int,
+    config: MetaConfig,
+    first_step_only: bool,
+) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution, tuple[Action, ...]]]:
+    """:func:`run_option`; with ``first_step_only`` a plan runs its first action only, and the plan's
+    actions from the decision on (what :class:`PlanRunner` continues) come back as the third value."""
     cost = 0.0
     horizon = nodes = 0
     planning_time_s = round_trip_s = 0.0
@@ -182,10 +207,13 @@ def run_option(
             reason = fallback_reason(outcome)
             if not meanwhile.rewards:
                 actions = (reactive.action,)
+    planned = outcome is not None and bool(outcome.actions) and bool(actions)
+    pending = actions if planned else ()
     if meanwhile.done or not actions:
         execution = Execution((), meanwhile.terminated, meanwhile.truncated)
     else:
-        executed_answer = yield ExecuteActions(actions, planned=outcome is not None and bool(outcome.actions))
+        to_run = actions[:1] if first_step_only and planned else actions
+        executed_answer = yield ExecuteActions(to_run, planned=planned)
         assert isinstance(executed_answer, Execution), (
             f"ExecuteActions must be answered with an Execution, got {executed_answer!r}"
         )
@@ -219,7 +247,111 @@ def run_option(
         round_trip_s=round_trip_s,
         plan=outcome,
     )
-    return record, execution
+    return record, execution, pending
+
+
+@dataclass
+class RunningPlan:
+    """A plan being executed one world step per meta-step (interruptible plans)."""
+
+    option: int
+    horizon: int
+    actions: tuple[Action, ...]
+    """The plan's actions from its decision state on."""
+    executed: int = 0
+    deviated: bool = False
+    """The last executed action's outcome differed from the action asked (:attr:`Execution.deviations`)."""
+
+    @property
+    def left(self) -> int:
+        return len(self.actions) - self.executed
+
+
+class PlanRunner:
+    """Runs meta-steps, with plans that can be interrupted if ``config.interrupt`` (else :func:`run_option`).
+
+    Interruptible plans (Sutton, Precup and Singh 1999's interruption of options; issue 24): a plan
+    option plans and is charged as usual, but runs only its first action; while actions of it are
+    left, every meta-step is a decision again. :data:`CONTINUE` runs the next action, charged -1 per
+    world step and nothing else (the record's ``continued`` is set and its option is the plan's);
+    any option interrupts the plan (the rest is dropped) and runs from the current state as a fresh
+    decision (its record's ``interrupted`` is set). CONTINUE with no plan running is the reactive
+    option. A policy that always continues gets the paper's returns (one world step per meta-step
+    instead of one plan per meta-step). :meth:`monitor` is what the meta-observation adds.
+    """
+
+    def __init__(self, config: MetaConfig) -> None:
+        self.config = config
+        self.running: RunningPlan | None = None
+
+    def reset(self) -> None:
+        """Episode start: no plan runs."""
+        self.running = None
+
+    def monitor(self) -> tuple[float, ...]:
+        """``[running, progress, steps left / horizon, last step deviated]`` of the running plan (zeros if none).
+
+        "Deviated": the world did other than the plan's action asked (action noise changed it, a
+        moving obstacle blocked it), so the plan's later steps start from a state it did not plan for.
+        """
+        plan = self.running
+        if plan is None:
+            return (0.0, 0.0, 0.0, 0.0)
+        progress = plan.executed / len(plan.actions)
+        return (1.0, progress, plan.left / plan.horizon, float(plan.deviated))
+
+    def step(
+        self, action: int, reactive: ReactiveOutput, distance: float, episode: int, meta_step: int
+    ) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution]]:
+        """One meta-step for meta-action ``action`` (validated with ``check_option(action, interrupt)``)."""
+        config = self.config
+        if not config.interrupt:
+            return (yield from run_option(action, reactive, distance, episode, meta_step, config))
+        plan = self.running
+        if action == CONTINUE and plan is not None:
+            record, execution = yield from _continue(plan, reactive, distance, episode, meta_step)
+        else:
+            option = REACTIVE if action == CONTINUE else action
+            record, execution, pending = yield from _run_option(
+                option, reactive, distance, episode, meta_step, config, True
+            )
+            if plan is not None:
+                record = dataclasses.replace(record, interrupted=True)
+            plan = RunningPlan(option, record.horizon, pending) if pending else None
+        if plan is not None:
+            plan.executed += len(execution.rewards)
+            plan.deviated = bool(execution.deviations) and execution.deviations[-1]
+        self.running = plan if plan is not None and plan.left > 0 and not execution.done else None
+        return record, execution
+
+
+def _continue(
+    plan: RunningPlan, reactive: ReactiveOutput, distance: float, episode: int, meta_step: int
+) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution]]:
+    """The running plan's next action, as a meta-step of its own (:class:`PlanRunner`)."""
+    action = plan.actions[plan.executed]
+    answer = yield ExecuteActions((action,), planned=True)
+    assert isinstance(answer, Execution), f"ExecuteActions must be answered with an Execution, got {answer!r}"
+    cost = 0.0
+    for reward in answer.rewards:
+        cost += reward
+    record = DecisionRecord(
+        episode=episode,
+        meta_step=meta_step,
+        option=plan.option,
+        horizon=plan.horizon,
+        uncertainty=reactive.uncertainty,
+        distance=distance,
+        cost=cost,
+        planning_time_s=0.0,
+        steps_executed=len(answer.rewards),
+        nodes_expanded=0,
+        fallback=False,
+        fallback_reason="",
+        actions=(action,)[: len(answer.rewards)],
+        continued=True,
+    )
+    return record, answer
 
 
 class EpisodeAccount:
@@ -231,12 +363,18 @@ class EpisodeAccount:
         self.meta_steps = 0
         self.option_counts = [0] * len(OPTIONS)
         self.fallbacks = 0
+        self.continues = 0
+        self.interruptions = 0
 
     def add(self, record: DecisionRecord) -> None:
         self.episode_return += record.cost
         self.steps += record.steps_executed
         self.meta_steps += 1
-        self.option_counts[record.option] += 1
+        if record.continued:  # a running plan's next step: not a decision for an option
+            self.continues += 1
+        else:
+            self.option_counts[record.option] += 1
+        self.interruptions += int(record.interrupted)
         self.fallbacks += int(record.fallback)
 
     def record(
@@ -265,6 +403,8 @@ class EpisodeAccount:
             wall_time_s=wall_time_s,
             complete=complete,
             invalid_reason=invalid_reason,
+            continues=self.continues,
+            interruptions=self.interruptions,
         )
 
 
