@@ -15,19 +15,19 @@ import numpy as np
 
 from training.config import ExperimentConfig
 from wtp_meta.arbiter import MetaPolicyModel, episode_seed
-from wtp_meta.mdp import PlanCache
+from wtp_meta.mdp import CONTINUE, PlanCache
 from wtp_reactive import ReactiveEnsemble
 from wtp_sim import env_class, make_env
-from wtp_sim.records import OPTIONS
+from wtp_sim.records import OPTIONS, REACTIVE
 
 
 def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, seed: int) -> dict[str, Any]:
-    """Run ``episodes`` episodes with ``choose(obs) -> option``; per-method statistics.
+    """Run ``episodes`` episodes with ``choose(obs) -> meta-action``; per-method statistics.
 
     Episode ``i`` is reset with ``episode_seed(seed, i)`` for every method (a paired comparison);
     ``tasks`` lists each episode's ``[task, variant]``.
     """
-    returns, successes, steps, tasks = [], [], [], []
+    returns, successes, steps, tasks, interruptions = [], [], [], [], []
     counts = np.zeros(len(OPTIONS), dtype=np.int64)
     for episode in range(episodes):
         obs, info = env.reset(seed=episode_seed(seed, episode), options={"episode": episode})
@@ -40,8 +40,12 @@ def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, s
                 successes.append(summary.success)
                 steps.append(summary.steps)
                 counts += np.asarray(summary.option_counts)
+                interruptions.append(summary.interruptions)
                 break
-    return method_statistics(returns, successes, steps, counts, tasks)
+    result = method_statistics(returns, successes, steps, counts, tasks)
+    if any(interruptions):  # interruptible plans only: the paper's records have no such key
+        result["mean_interruptions"] = float(np.mean(interruptions))
+    return result
 
 
 def method_statistics(
@@ -62,6 +66,34 @@ def method_statistics(
 def fixed_option(option: int) -> Callable[[np.ndarray], int]:
     """The fixed-option baseline: always ``option``."""
     return lambda _observation: option
+
+
+def plan_then_continue(option: int, replan_on_deviation: bool = False) -> Callable[[np.ndarray], int]:
+    """A fixed option with interruptible plans (``MetaConfig.interrupt``): ``option``, then CONTINUE while its
+    plan runs (the paper's fixed option); with ``replan_on_deviation`` a plan whose last step deviated is
+    replaced by a new plan of the same horizon (the classical "replan when the plan is blocked" rule).
+
+    Reads the plan monitor at the end of the meta-observation (``PlanRunner.monitor``).
+    """
+
+    def choose(observation: np.ndarray) -> int:
+        running, deviated = observation[-4] == 1.0, observation[-1] == 1.0
+        return CONTINUE if running and not (replan_on_deviation and deviated) else option
+
+    return choose
+
+
+def baselines(cfg: ExperimentConfig) -> dict[str, Callable[[np.ndarray], int]]:
+    """The fixed-option baselines of ``cfg``, by method name: one per option; with interruptible plans the
+    plan options continue their plans, and each also has a replan-on-deviation variant (``<option>_replan``)."""
+    if not cfg.interrupt:
+        return {name: fixed_option(option) for option, name in enumerate(OPTIONS)}
+    methods = {OPTIONS[REACTIVE]: fixed_option(REACTIVE)}
+    for option in range(1, len(OPTIONS)):
+        methods[OPTIONS[option]] = plan_then_continue(option)
+    for option in range(1, len(OPTIONS)):
+        methods[f"{OPTIONS[option]}_replan"] = plan_then_continue(option, replan_on_deviation=True)
+    return methods
 
 
 def greedy(model: MetaPolicyModel) -> Callable[[np.ndarray], int]:

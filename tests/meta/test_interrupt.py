@@ -150,3 +150,19 @@ def test_a_continuous_env_continues_its_plans_exactly_and_without_deviations():
         got = run(env, seed, choose)
         assert got[1] == expected[1] and got[0] == expected[0] and got[2].continues > 0
     assert max(deviated) == 0.0  # without noise or movers, every step does what the plan asked
+
+
+def test_the_baselines_of_interruptible_plans_continue_and_replan_on_deviation():
+    from training.evaluation import baselines, evaluate
+
+    assert list(baselines(ExperimentConfig(env="maze"))) == ["reactive", "short", "medium", "long"]
+    methods = baselines(ExperimentConfig(env="maze", interrupt=True))
+    assert list(methods) == ["reactive", "short", "medium", "long", "short_replan", "medium_replan", "long_replan"]
+    paper = MetaEnv(make_env("maze", EnvConfig(noise=0.2)), Wandering(), MetaConfig())
+    env = interruptible("maze", noise=0.2)
+    for option, name in ((1, "short"), (3, "long")):
+        expected = evaluate(paper, lambda obs, option=option: option, 6, 0)
+        got = evaluate(env, methods[name], 6, 0)
+        assert got["returns"] == expected["returns"] and "mean_interruptions" not in got
+    replan = evaluate(env, methods["long_replan"], 6, 0)
+    assert replan["mean_interruptions"] > 0  # noise 0.2: plans deviate, and are replaced
