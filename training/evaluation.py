@@ -27,7 +27,7 @@ def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, s
     Episode ``i`` is reset with ``episode_seed(seed, i)`` for every method (a paired comparison);
     ``tasks`` lists each episode's ``[task, variant]``.
     """
-    returns, successes, steps, tasks, interruptions = [], [], [], [], []
+    returns, successes, steps, tasks, interruptions, collisions = [], [], [], [], [], []
     counts = np.zeros(len(OPTIONS), dtype=np.int64)
     for episode in range(episodes):
         obs, info = env.reset(seed=episode_seed(seed, episode), options={"episode": episode})
@@ -41,10 +41,14 @@ def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, s
                 steps.append(summary.steps)
                 counts += np.asarray(summary.option_counts)
                 interruptions.append(summary.interruptions)
+                collisions.append(summary.collisions)
                 break
     result = method_statistics(returns, successes, steps, counts, tasks)
-    if any(interruptions):  # interruptible plans only: the paper's records have no such key
+    # interruptible plans and moving worlds only: the paper's records have no such keys
+    if any(interruptions):
         result["mean_interruptions"] = float(np.mean(interruptions))
+    if any(collisions):
+        result["mean_collisions"] = float(np.mean(collisions))
     return result
 
 

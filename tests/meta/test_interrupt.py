@@ -166,3 +166,20 @@ def test_the_baselines_of_interruptible_plans_continue_and_replan_on_deviation()
         assert got["returns"] == expected["returns"] and "mean_interruptions" not in got
     replan = evaluate(env, methods["long_replan"], 6, 0)
     assert replan["mean_interruptions"] > 0  # noise 0.2: plans deviate, and are replaced
+
+
+def test_collisions_with_movers_are_counted_per_episode():
+    from training.evaluation import evaluate
+
+    world = EnvConfig(dynamics="moving")
+    moving = MetaEnv(make_env("maze", world), Wandering(), MetaConfig())
+    counted = {"collisions": 0}
+
+    def count(_world, _action, _executed, info):
+        counted["collisions"] += bool(info.get("collision"))
+
+    moving.on_world_step = count
+    result = evaluate(moving, lambda obs: 1, 10, 0)  # short plans from snapshots: some run into movers
+    assert counted["collisions"] > 0 and result["mean_collisions"] == counted["collisions"] / 10
+    static = evaluate(MetaEnv(make_env("maze"), Wandering(), MetaConfig()), lambda obs: 1, 3, 0)
+    assert "mean_collisions" not in static

@@ -176,9 +176,11 @@ class EpisodeRecord(Immutable):
     """Interruptible plans: meta-steps that continued a running plan (not counted in ``option_counts``)."""
     interruptions: int = 0
     """Interruptible plans: decisions that dropped the rest of a running plan."""
+    collisions: int = 0
+    """Moving worlds: world steps a moving obstacle blocked (``info["collision"]``; the gym bridge counts them)."""
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready, option counts by name (``continues`` and ``interruptions`` only with interruptible plans)."""
+        """JSON-ready, option counts by name (``continues``, ``interruptions`` and ``collisions`` only when not zero)."""
         data: dict[str, Any] = {
             "env": self.env,
             "episode": self.episode,
@@ -196,4 +198,6 @@ class EpisodeRecord(Immutable):
         }
         if self.continues or self.interruptions:
             data.update(continues=self.continues, interruptions=self.interruptions)
+        if self.collisions:
+            data["collisions"] = self.collisions
         return data

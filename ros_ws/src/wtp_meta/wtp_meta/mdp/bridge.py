@@ -118,6 +118,8 @@ class MetaEnv(gym.Env):
         """The distance feature at the current state, computed once per meta-step."""
         self._previous_option: int | None = None
         self._account = EpisodeAccount()
+        self._collisions = 0
+        """World steps of this episode that a moving obstacle blocked."""
         self._seed = -1
 
     # -- meta-observation ------------------------------------------------------------------
@@ -142,6 +144,7 @@ class MetaEnv(gym.Env):
         self._seed = -1 if seed is None else int(seed)
         self._previous_option = None
         self._account = EpisodeAccount()
+        self._collisions = 0
         obs = self._observation()
         return obs, self._info()
 
@@ -156,7 +159,12 @@ class MetaEnv(gym.Env):
         info["decision"] = record
         if execution.done:
             info["episode_summary"] = self._account.record(
-                self.world.name, self.episode, self.world.task_index, self._seed, execution.terminated
+                self.world.name,
+                self.episode,
+                self.world.task_index,
+                self._seed,
+                execution.terminated,
+                collisions=self._collisions,
             )
         return obs, float(record.cost), execution.terminated, execution.truncated, info
 
@@ -175,6 +183,7 @@ class MetaEnv(gym.Env):
             if self.on_world_step is not None:
                 self.on_world_step(self.world, action, world_info["executed_action"], world_info)
             rewards.append(reward)
+            self._collisions += world_info.get("collision", False)
             if self.config.interrupt:  # the plan monitor's deviation: noise changed the action, or a mover blocked it
                 asked = self.world.validate_action(action)
                 deviations.append(bool(world_info.get("collision")) or world_info["executed_action"] != asked)
@@ -201,6 +210,7 @@ class MetaEnv(gym.Env):
                 self.on_world_step(self.world, action, world_info["executed_action"], world_info)
             actions.append(action)
             rewards.append(reward)
+            self._collisions += world_info.get("collision", False)
             if terminated or truncated:
                 break
         return Execution(tuple(rewards), terminated, truncated, actions=tuple(actions))

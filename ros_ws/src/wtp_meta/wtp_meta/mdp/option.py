@@ -387,6 +387,7 @@ class EpisodeAccount:
         wall_time_s: float = 0.0,
         complete: bool = True,
         invalid_reason: str = "",
+        collisions: int = 0,
     ) -> EpisodeRecord:
         """The episode's :class:`~wtp_sim.records.EpisodeRecord`."""
         return EpisodeRecord(
@@ -405,6 +406,7 @@ class EpisodeAccount:
             invalid_reason=invalid_reason,
             continues=self.continues,
             interruptions=self.interruptions,
+            collisions=collisions,
         )
 
 
