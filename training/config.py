@@ -13,7 +13,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from wtp_meta.mdp import ABLATIONS, PLANNING_COST_MODES, MetaConfig
+from wtp_meta.mdp import MetaConfig
 from wtp_sim import EnvConfig, check_env_name, env_class
 
 
@@ -25,6 +25,12 @@ WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "boots
 """Settings added after the committed records (issue 24, docs/moving.md): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
+
+
+META_FIELDS = tuple(f.name for f in dataclasses.fields(MetaConfig))
+"""The meta-MDP's settings, declared in ``MetaConfig`` (defaults, validation) and repeated here as flat fields
+of the same names and defaults (the record schema of ``config.json`` and the command line; a test holds them
+equal); :meth:`ExperimentConfig.meta_config` hands them over by name."""
 
 
 @dataclass(frozen=True)
@@ -126,12 +132,6 @@ class ExperimentConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-        if self.ablation not in ABLATIONS:
-            raise ConfigError(f"ablation must be one of {', '.join(ABLATIONS)}; got {self.ablation!r}")
-        if self.planning_cost not in PLANNING_COST_MODES:
-            raise ConfigError(
-                f"planning_cost must be one of {', '.join(PLANNING_COST_MODES)}; got {self.planning_cost!r}"
-            )
         if self.dynamics == "moving" and not cls.moving_supported:
             raise ConfigError(f"{self.env} has no moving obstacles: dynamics must be static for it")
         try:  # the component configs validate their own fields with clear messages
@@ -148,17 +148,7 @@ class ExperimentConfig:
 
     def meta_config(self) -> MetaConfig:
         """The meta-MDP settings."""
-        return MetaConfig(
-            alpha=self.alpha,
-            horizons=self.horizons,
-            history=self.history,
-            ablation=self.ablation,
-            planning_cost=self.planning_cost,
-            control_period=self.control_period,
-            planning=self.planning,
-            planner_model=self.planner_model,
-            interrupt=self.interrupt,
-        )
+        return MetaConfig(**{name: getattr(self, name) for name in META_FIELDS})
 
     def demo_tag(self) -> str:
         """Names the demonstration set (what it depends on)."""
