@@ -13,9 +13,10 @@ import sys
 from pathlib import Path
 
 from training import experiments, records
+from training.artefacts import ArtefactError, run_dir
 from training.config import ConfigError, ExperimentConfig
 from training.evaluation import evaluate, fixed_option, greedy
-from training.pipeline import ArtefactError, ensure_bulk, ensure_recordings, make_meta_env, run_dir
+from training.pipeline import ensure_bulk, ensure_recordings, make_meta_env
 from training.ppo import set_single_thread
 from training.reproduce import reproduce, write_tables
 from training.runner import EXECUTORS, StoppedError

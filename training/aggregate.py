@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from training.artefacts import run_dir
 from training.config import ExperimentConfig
 from training.curves import curve_of, rebin
-from training.pipeline import run_dir
 from training.reproduce import records_machine
 from training.stats import OPTIONS, bold_set, bootstrap_ci, summarise_methods, title
 

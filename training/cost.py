@@ -10,9 +10,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from training.artefacts import ensemble_path, run_dir
 from training.config import ExperimentConfig
 from training.evaluation import memoises
-from training.pipeline import ensemble_path, run_dir
 from wtp_sim import env_names
 
 if TYPE_CHECKING:

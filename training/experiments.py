@@ -49,11 +49,11 @@ from training.aggregate import (
     table3,
     worsening_results,
 )
+from training.artefacts import finished_run, run_dir
 from training.claims import claims
 from training.config import ConfigError, ExperimentConfig
 from training.cost import estimate, spent
 from training.figures import environments_figure, joint_figure, sweep_figure, worsening_figure
-from training.pipeline import finished_run, run_dir
 from training.reproduce import collect_demonstrations, machine_description, seed_job
 from training.runner import EXECUTORS, run_jobs
 from wtp_meta.atomic import write_json, write_text

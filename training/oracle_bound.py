@@ -32,11 +32,12 @@ from typing import Any
 
 import numpy as np
 
+from training.artefacts import machine_description
 from training.config import ExperimentConfig
 from training.evaluation import has_oracle_bound, method_statistics
 from training.oracle import OracleBound, OracleSearch, PlanMemo
 from training.oracle_heuristics import SUPPORTED
-from training.pipeline import ensure_ensemble, machine_description
+from training.pipeline import ensure_ensemble
 from training.ppo import set_single_thread
 from training.runner import progress_bar
 from wtp_meta.atomic import write_json

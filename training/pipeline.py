@@ -1,28 +1,12 @@
 """The stages of one experiment, each resumable: demonstrations -> ensemble -> meta-policy -> evaluation.
 
-Folder layout under ``out`` (every file written atomically, with its config beside it)::
-
-    <env>/demos/<demo_tag>.npz                  planner demonstrations (shared by seeds)
-    <env>/ensembles/<ensemble_tag>.pt           pretrained reactive ensemble of one seed
-    <env>/ensembles/<ensemble_tag>.json         its uncertainty report and BC losses
-    <env>/runs/<run_tag>/seed_<s>/meta_policy.pt    PPO meta-policy (wtp_meta.arbiter.policy_file)
-    <env>/runs/<run_tag>/seed_<s>/config.json       config and seed of the run
-    <env>/runs/<run_tag>/seed_<s>/artefacts.json    manifest for bringup: model files and settings
-    <env>/runs/<run_tag>/seed_<s>/train.json        learning curve (episode returns)
-    <env>/runs/<run_tag>/seed_<s>/eval.json         evaluation of the meta-policy and the baselines
-    <env>/bags/<run_tag>/seed_<s>/<env>_episode_<NNNNN>/  recorded evaluation episodes (rosbag2 MCAP)
-
-Each run has a **record** and **bulk**. The record is small and committed to git: the run's
-``config.json``, ``train.json`` (learning curve, binned), ``eval.json`` and ``artefacts.json``, and
-the ensemble's ``.json`` report. The bulk (demonstrations, ``.pt`` models, bags) is git-ignored
-(``results/.gitignore``) and re-derived bit for bit by the same stages when something needs it.
-
-A run whose record is complete (:func:`finished_run`) is finished: it is read back, nothing is
-trained or evaluated, even when its bulk is absent (a fresh clone). A stage whose output exists
-(and, for runs, whose saved config equals the requested one) is skipped, so an interrupted
-reproduction continues where it stopped. A stage that re-derives bulk for a record keeps the
-record as it is and warns if the new computation disagrees with it (``training.recheck`` checks
-a re-derived model's returns episode by episode).
+Where each stage writes, and what of it is the committed record and what the bulk:
+:mod:`training.artefacts`. A run whose record is complete (:func:`~training.artefacts.finished_run`)
+is finished: it is read back, nothing is trained or evaluated, even when its bulk is absent (a
+fresh clone). A stage whose output exists (and, for runs, whose saved config equals the requested
+one) is skipped, so an interrupted reproduction continues where it stopped. A stage that
+re-derives bulk for a record keeps the record as it is and warns if the new computation disagrees
+with it (``training.recheck`` checks a re-derived model's returns episode by episode).
 """
 
 from __future__ import annotations
@@ -30,15 +14,29 @@ from __future__ import annotations
 import json
 import logging
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from training.artefacts import (
+    POLICY_FILE,
+    RUN_ENSEMBLE,
+    ArtefactError,
+    bags_dir,
+    base_config,
+    check_saved_config,
+    demos_path,
+    ensemble_path,
+    finished_run,
+    machine_description,
+    policy_path,
+    run_dir,
+    run_ensemble_path,
+    seed_record,
+)
 from training.config import ExperimentConfig
 from training.curves import learning_curve
+from training.demo_file import read_demonstrations, write_demonstrations
 from training.demonstrations import (
     Demonstrations,
     Expert,
@@ -56,7 +54,7 @@ from training.evaluation import (
 )
 from training.ppo import EpisodeLog, Progress, fast_ppo_update, ppo_policy_kwargs, set_single_thread, training_env
 from wtp_meta.arbiter import MetaPolicyModel, episode_seed, load_meta_policy, save_meta_policy
-from wtp_meta.atomic import write_json, write_with
+from wtp_meta.atomic import write_json
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
 from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, ReactivePolicy, load_ensemble, save_ensemble
@@ -69,22 +67,7 @@ HELD_OUT_STEPS = 1_000
 """Held-out ID and OOD states used to report the ensemble's uncertainty."""
 
 
-class ArtefactError(RuntimeError):
-    """A saved artefact that is unreadable or belongs to a different config."""
-
-
-def machine_description() -> str:
-    """One line naming the machine results were produced on (kept in every record)."""
-    return (
-        f"{platform.node() or 'host'}: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    )
-
-
 # -- demonstrations ---------------------------------------------------------------------------
-
-
-def demos_path(out: Path, cfg: ExperimentConfig) -> Path:
-    return out / cfg.env / "demos" / f"{cfg.demo_tag()}.npz"
 
 
 def ensure_demonstrations(out: Path, cfg: ExperimentConfig) -> dict[str, Demonstrations]:
@@ -93,7 +76,7 @@ def ensure_demonstrations(out: Path, cfg: ExperimentConfig) -> dict[str, Demonst
     env = make_env(cfg.env, cfg.env_config(noise=0.0))
     if path.exists():
         try:
-            return _read_demonstrations(path, env)
+            return read_demonstrations(path, env)
         except Exception as exc:
             raise ArtefactError(f"demonstration file {path} is corrupt ({exc}); delete it to re-collect") from exc
     id_tasks = list(env.in_distribution_tasks)
@@ -105,40 +88,11 @@ def ensure_demonstrations(out: Path, cfg: ExperimentConfig) -> dict[str, Demonst
         "held_out_id": collect_demonstrations(env, id_tasks, HELD_OUT_STEPS, 1, cfg.demo_deviation, expert),
         "held_out_ood": collect_demonstrations(env, ood_tasks, HELD_OUT_STEPS, 2, cfg.demo_deviation, expert),
     }
-    arrays = {}
-    for split, demos in splits.items():
-        arrays.update({f"{split}_obs.{part}": values for part, values in demos.observations.items()})
-        arrays.update({f"{split}_actions": demos.actions, f"{split}_tasks": demos.tasks})
-    write_with(path, lambda tmp: _savez(tmp, arrays))
+    write_demonstrations(path, splits)
     return splits
 
 
-SPLITS = ("train", "held_out_id", "held_out_ood")
-
-
-def _savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    with open(path, "wb") as handle:
-        np.savez_compressed(handle, allow_pickle=False, **arrays)
-
-
-def _read_demonstrations(path: Path, env) -> dict[str, Demonstrations]:
-    with np.load(path) as data:
-        out = {}
-        for split in SPLITS:
-            prefix = f"{split}_obs."
-            parts = {key[len(prefix) :]: data[key] for key in data.files if key.startswith(prefix)}
-            if not parts:  # files written before observations had named parts: one unnamed part
-                (name,) = env.observation_shapes()
-                parts = {name: data[f"{split}_obs"]}
-            out[split] = Demonstrations(parts, data[f"{split}_actions"], data[f"{split}_tasks"])
-        return out
-
-
 # -- reactive ensemble ------------------------------------------------------------------------
-
-
-def ensemble_path(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
-    return out / cfg.env / "ensembles" / f"{cfg.ensemble_tag(seed)}.pt"
 
 
 def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[ReactiveEnsemble, dict[str, Any]]:
@@ -177,28 +131,6 @@ def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[Reacti
 # -- meta-policy ------------------------------------------------------------------------------
 
 
-def run_dir(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
-    return out / cfg.env / "runs" / cfg.run_tag() / f"seed_{seed}"
-
-
-RUN_ENSEMBLE = "ensemble.pt"
-"""A run's own ensemble, when the meta-policy acts with one other than the pretrained (joint training, worsening)."""
-
-
-def run_ensemble_path(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
-    """The ensemble the run's meta-policy acts with."""
-    if cfg.joint_training or cfg.worsen > 0.0:
-        return run_dir(out, cfg, seed) / RUN_ENSEMBLE
-    return ensemble_path(out, cfg, seed)
-
-
-def base_config(cfg: ExperimentConfig) -> ExperimentConfig:
-    """A worsening run's converged starting point: the same settings without worsening, at the env's budget
-    (or at ``extra["base_timesteps"]``, for tests)."""
-    extra = {k: v for k, v in cfg.extra.items() if k != "base_timesteps"}
-    return cfg.replace(worsen=0.0, timesteps=cfg.extra.get("base_timesteps"), extra=extra)
-
-
 def run_ensemble(out: Path, cfg: ExperimentConfig, seed: int, pretrained: ReactiveEnsemble) -> ReactiveEnsemble:
     """The ensemble the run acts with: the pretrained one, the joint-trained one once saved, or the degraded one."""
     path = run_ensemble_path(out, cfg, seed)
@@ -226,32 +158,6 @@ def make_meta_env(cfg: ExperimentConfig, ensemble: ReactivePolicy, **kwargs: Any
     return MetaEnv(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config(), **kwargs)
 
 
-def _check_saved_config(folder: Path, cfg: ExperimentConfig, seed: int) -> bool:
-    config_path = folder / "config.json"
-    if not config_path.exists():
-        return False
-    saved = json.loads(config_path.read_text())
-    try:  # fields added after a run was saved take their defaults, so older runs stay reusable
-        same = ExperimentConfig.from_dict(saved["config"]) == cfg
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ArtefactError(f"{config_path} is not a readable run config ({exc}); remove {folder}") from exc
-    if not same or saved.get("seed") != seed:
-        raise ArtefactError(f"{config_path} belongs to a different config; remove {folder} or choose another --out")
-    return True
-
-
-POLICY_FILE = "meta_policy.pt"
-LEGACY_POLICY_FILE = "meta_policy.zip"
-"""What runs trained before the safe policy format saved (``PPO.save``); read weights-only."""
-
-
-def policy_path(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
-    """The seed's meta-policy file (a legacy zip if that is what the run holds)."""
-    folder = run_dir(out, cfg, seed)
-    legacy = folder / LEGACY_POLICY_FILE
-    return legacy if legacy.exists() and not (folder / POLICY_FILE).exists() else folder / POLICY_FILE
-
-
 def ensure_meta_policy(
     out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, progress: Progress | None = None
 ) -> MetaPolicyModel:
@@ -263,7 +169,7 @@ def ensure_meta_policy(
 
     folder = run_dir(out, cfg, seed)
     model_path = policy_path(out, cfg, seed)
-    has_record = _check_saved_config(folder, cfg, seed) and (folder / "train.json").exists()
+    has_record = check_saved_config(folder, cfg, seed) and (folder / "train.json").exists()
     if model_path.exists() and has_record:
         if progress is not None:
             progress(cfg.timesteps or 0)
@@ -401,55 +307,8 @@ def _episode_tasks(env, episodes: int, seed: int) -> list[list[int]]:
     return tasks
 
 
-def finished_run(out: Path, cfg: ExperimentConfig, seed: int) -> bool:
-    """Whether the run's record is complete (its bulk may be absent): config, learning curve, the
-    ensemble's report and an evaluation of ``cfg.episodes`` episodes with every method it owes."""
-    folder = run_dir(out, cfg, seed)
-    if not _check_saved_config(folder, cfg, seed) or not (folder / "train.json").exists():
-        return False
-    if not ensemble_path(out, cfg, seed).with_suffix(".json").exists() or not (folder / "eval.json").exists():
-        return False
-    return evaluation_complete(json.loads((folder / "eval.json").read_text()), cfg)
-
-
-def evaluation_complete(saved: dict[str, Any], cfg: ExperimentConfig) -> bool:
-    """Whether an ``eval.json`` holds everything ``cfg`` evaluates (the oracle at noise 0, worsening's baselines)."""
-    methods = saved.get("methods", {})
-    return (
-        saved.get("episodes") == cfg.episodes
-        and (not has_oracle(cfg) or "oracle" in methods)
-        and (cfg.worsen == 0.0 or "meta_before" in methods)
-    )
-
-
-def seed_record(out: Path, cfg: ExperimentConfig, seed: int) -> dict[str, Any]:
-    """A finished run's record: its evaluation, the ensemble's report and its training record."""
-    folder = run_dir(out, cfg, seed)
-    return {
-        "env": cfg.env,
-        "seed": seed,
-        "evaluation": json.loads((folder / "eval.json").read_text()),
-        "ensemble": json.loads(ensemble_path(out, cfg, seed).with_suffix(".json").read_text()),
-        "train": json.loads((folder / "train.json").read_text()),
-    }
-
-
-def run_reads(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[str, ...]:
-    """What :func:`run_seed` may read below ``out``, relative to it (what a Ray node is sent)."""
-    paths = [demos_path(out, cfg), ensemble_path(out, cfg, seed), ensemble_path(out, cfg, seed).with_suffix(".json")]
-    paths.append(run_dir(out, cfg, seed))
-    if cfg.worsen > 0.0:
-        base = base_config(cfg)
-        paths += [
-            run_dir(out, base, seed),
-            ensemble_path(out, base, seed),
-            ensemble_path(out, base, seed).with_suffix(".json"),
-        ]
-    return tuple(str(p.relative_to(out)) for p in paths)
-
-
 def run_seed(out: Path, cfg: ExperimentConfig, seed: int, progress: Progress | None = None) -> dict[str, Any]:
-    """All stages for one seed (none for a finished record); returns the seed's record (:func:`seed_record`)."""
+    """All stages for one seed (none for a finished record); returns the seed's record (:func:`~training.artefacts.seed_record`)."""
     if finished_run(out, cfg, seed):
         if progress is not None:
             progress(cfg.timesteps or 0)
@@ -494,10 +353,6 @@ def _add_worsening_baselines(
 
 
 # -- recordings -------------------------------------------------------------------------------
-
-
-def bags_dir(out: Path, cfg: ExperimentConfig, seed: int) -> Path:
-    return out / cfg.env / "bags" / cfg.run_tag() / f"seed_{seed}"
 
 
 def ensure_recordings(out: Path, cfg: ExperimentConfig, seed: int, episodes: int) -> list[Path]:

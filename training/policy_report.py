@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from training.artefacts import ensemble_path
 from training.config import ExperimentConfig
 from training.evaluation import evaluate, memo_caches
-from training.pipeline import ensemble_path, make_meta_env
+from training.pipeline import make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed, load_meta_policy
 from wtp_reactive import load_ensemble

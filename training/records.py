@@ -22,8 +22,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from training.artefacts import ensemble_path, run_dir
 from training.config import ExperimentConfig
-from training.pipeline import ensemble_path, run_dir
 from training.runner import RECORD_SUFFIXES
 from wtp_meta.atomic import dumps
 

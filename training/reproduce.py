@@ -13,17 +13,9 @@ import os
 from pathlib import Path
 from typing import Any
 
+from training.artefacts import ArtefactError, finished_run, machine_description, run_dir, run_reads, seed_record
 from training.config import ExperimentConfig
-from training.pipeline import (
-    ArtefactError,
-    ensure_demonstrations,
-    finished_run,
-    machine_description,
-    run_dir,
-    run_reads,
-    run_seed,
-    seed_record,
-)
+from training.pipeline import ensure_demonstrations, run_seed
 from training.ppo import set_single_thread
 from training.runner import Job, progress_bar, run_jobs
 from training.stats import gain_share, outlier_seeds, summarise_methods, table1, table2

@@ -18,8 +18,8 @@ import json
 import sys
 from pathlib import Path
 
+from training.demo_file import read_demonstrations
 from training.demonstrations import uncertainty_quality
-from training.pipeline import _read_demonstrations
 from training.ppo import set_single_thread
 from wtp_meta.atomic import write_json
 from wtp_reactive import load_ensemble
@@ -40,7 +40,7 @@ def rows(out: Path, envs: list[str], write: bool) -> list[dict]:
                 found.append({"env": env_name, "ensemble": tag, "missing": missing})
                 continue
             ensemble, _ = load_ensemble(model)
-            splits = _read_demonstrations(demos, env)
+            splits = read_demonstrations(demos, env)
             quality = uncertainty_quality(ensemble, splits["train"], splits["held_out_id"], splits["held_out_ood"])
             if write and record.get("quality") != quality:
                 write_json(record_path, {**record, "quality": quality})

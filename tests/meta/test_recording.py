@@ -20,10 +20,11 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from ruamel.yaml import YAML
 
+from training.artefacts import bags_dir, ensemble_path, run_dir
 from training.config import ExperimentConfig
 from training.evaluation import evaluate
-from training.pipeline import bags_dir, ensemble_path, ensure_recordings, episode_seed, make_meta_env, run_dir
-from wtp_meta.arbiter import save_meta_policy
+from training.pipeline import ensure_recordings, make_meta_env
+from wtp_meta.arbiter import episode_seed, save_meta_policy
 from wtp_meta.atomic import write_json
 from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_meta.recording import (

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from training.aggregate import table3
+from training.artefacts import ensemble_path, policy_path, run_dir
 from training.config import ConfigError, ExperimentConfig
 from training.experiments import EXPERIMENTS, Experiment, joint_outputs, report, run_experiment, sweep_outputs
 from training.joint import JointTrainer, degrade
-from training.pipeline import ensemble_path, make_meta_env, run_dir, run_seed
+from training.pipeline import make_meta_env, run_seed
 from training.recheck import recheck
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import make_env
@@ -208,7 +209,6 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
 
 def test_spent_adds_up_finished_runs_and_only_the_ensembles_the_grid_made(tmp_path):
     from training.cost import spent
-    from training.pipeline import ensemble_path
 
     def write(path: Path, data: dict) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -318,7 +318,7 @@ def test_joint_training_memoises_between_updates_and_trains_the_same_weights_as_
 
     def train(out: Path) -> tuple[dict, dict, dict]:
         run_seed(out, cfg, 0)
-        policy = load_meta_policy(pipeline.policy_path(out, cfg, 0)).policy.state_dict()
+        policy = load_meta_policy(policy_path(out, cfg, 0)).policy.state_dict()
         ensemble = load_ensemble(run_dir(out, cfg, 0) / "ensemble.pt")[0].net.state_dict()
         return policy, ensemble, json.loads((run_dir(out, cfg, 0) / "train.json").read_text())
 

@@ -8,8 +8,8 @@ import json
 import pytest
 
 import training.oracle_bound as oracle_bound
+from training.artefacts import run_dir
 from training.config import ExperimentConfig
-from training.pipeline import run_dir
 from training.stats import gain_share, share_interval, summarise_methods, table1
 from wtp_meta.atomic import write_json
 from wtp_sim.records import OPTIONS

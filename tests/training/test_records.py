@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from training import records
+from training.artefacts import ensemble_path, run_dir
 from training.config import ExperimentConfig
-from training.pipeline import ensemble_path, run_dir
 from training.recheck import recheck
 from training.reproduce import reproduce
 

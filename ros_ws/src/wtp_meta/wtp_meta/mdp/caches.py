@@ -8,7 +8,7 @@ states are floats, so the bridge memoises nothing there by default (``MetaEnv``)
 they are deterministic all the same: a state reached again by the same options (every episode of
 a task starts alike; a settled meta-policy repeats whole episodes) gets the same plan and
 reactive output, so training and evaluation turn both memos on there, bounded
-(``training.pipeline.memo_caches``): the same returns, a fraction of the searches and renders.
+(``training.evaluation.memo_caches``): the same returns, a fraction of the searches and renders.
 """
 
 from __future__ import annotations
