@@ -165,7 +165,7 @@ EXPECTED_MAZE = [(-21.0, 15, (3, 0, 0, 2), 35), (-11.0, 7, (0, 1, 0, 1), 11), (-
 
 
 def test_a_continuous_env_without_a_heuristic_is_refused():
-    from wtp_sim.base import EnvConfig
+    from wtp_sim.env_config import EnvConfig
 
     class Fake:
         integer_state, name, config = False, "pendulum", EnvConfig()

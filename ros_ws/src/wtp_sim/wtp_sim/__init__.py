@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 
-from wtp_sim.base import DYNAMICS, PLANNER_MODELS, EnvConfig, EnvConfigError, PlanningProblem, TaskEnv
+from wtp_sim.base import TaskEnv
+from wtp_sim.env_config import DYNAMICS, PLANNER_MODELS, EnvConfig, EnvConfigError
+from wtp_sim.planning_problem import PlanningProblem
 
 
 @dataclass(frozen=True)

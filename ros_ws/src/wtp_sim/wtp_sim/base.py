@@ -11,20 +11,7 @@ Shared semantics (subclasses only supply the facts and hooks listed below):
 
 * Reward: -1 per world step (one unit of time); the meta level adds planning costs.
 * Termination: the goal is reached (``is_success``). Truncation: ``max_steps`` world steps.
-* Actions (:data:`wtp_sim.records.Action`): an ``int`` for a ``Discrete`` action space, a tuple
-  of floats for a ``Box`` one. A ``Box`` action must be finite and of the right length; it is
-  clipped to the box (per axis). Anything else is refused with a ``ValueError`` naming the
-  valid set, and the world does not change.
-* Action noise ``epsilon``: ``Discrete``: with probability ``epsilon`` a uniformly random action
-  replaces the chosen one. ``Box``: Gaussian noise of variance ``epsilon`` on the action
-  *normalised to [-1, 1]* is added to each component (standard deviation ``sqrt(epsilon)`` times
-  the component's half-range), then the action is clipped again. The paper adds "Gaussian noise
-  with variance epsilon to the action" of envs whose actions are normalised (Gymnasium-Robotics'
-  Fetch takes actions in [-1, 1]); on this repository's displacement and joint-step actions the
-  same variance in raw units (0.1: standard deviation 0.32 against Navigation's largest move of
-  0.035 and Fetch's joint steps of 0.10-0.40) turned every action into a random full step, and
-  every method, planning included, failed nearly every Navigation episode.
-  ``info["executed_action"]`` says what ran.
+* Actions and action noise: :mod:`wtp_sim.actions` (:class:`~wtp_sim.actions.ActionRules`).
 * All randomness comes from ``self.np_random`` (seeded by ``reset(seed=...)``).
 * The planner plans on ``planning_problem(task, variant, state)``: an exact model of the task's
   dynamics as a search problem (grid envs: their world model; continuous envs: a lattice anchored
@@ -42,99 +29,22 @@ for replay (:meth:`TaskEnv.draw`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Hashable, Sequence
-from dataclasses import dataclass
+from collections.abc import Hashable, Sequence
 from typing import Any, ClassVar, Generic, TypeVar
 
 import gymnasium as gym
 import numpy as np
 
+from wtp_sim.actions import ActionRules
+from wtp_sim.env_config import EnvConfig, EnvConfigError
+from wtp_sim.planning_problem import PlanningProblem
 from wtp_sim.records import Action, WorldSnapshot
+from wtp_sim.task_sets import task_set
 
 S = TypeVar("S", bound=Hashable)
 
 
-class EnvConfigError(ValueError):
-    """An environment setting outside its valid range."""
-
-
-DYNAMICS = ("static", "moving")
-"""``static``: the paper's worlds. ``moving``: obstacles patrol on seeded schedules (:mod:`wtp_sim.moving`)."""
-PLANNER_MODELS = ("snapshot", "predictive")
-"""How the planner models moving obstacles: frozen at plan time, or their known schedule (:mod:`wtp_sim.moving`)."""
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Settings shared by every task environment."""
-
-    id_fraction: float = 0.5
-    """Fraction of the task set that is in-distribution for the reactive policy, in [0, 1]."""
-    noise: float = 0.0
-    """Action noise epsilon in [0, 1]: discrete envs, probability of a random action; continuous envs, variance of Gaussian noise on the action."""
-    num_tasks: int = 20
-    """Size of the task set."""
-    task_seed: int = 0
-    """Seed of the task-set generator (fixed so every machine sees the same tasks)."""
-    max_steps: int | None = None
-    """Episode time limit in world steps; None uses the environment's default_max_steps."""
-    dynamics: str = "static"
-    """static (the paper) or moving: obstacles patrol on seeded schedules (envs with moving_supported)."""
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.id_fraction, (int, float)) and 0.0 <= self.id_fraction <= 1.0):
-            raise EnvConfigError(f"id_fraction must be in [0, 1], got {self.id_fraction!r}")
-        if not (isinstance(self.noise, (int, float)) and 0.0 <= self.noise <= 1.0):
-            raise EnvConfigError(f"noise (epsilon) must be in [0, 1], got {self.noise!r}")
-        if not (isinstance(self.num_tasks, int) and self.num_tasks >= 1):
-            raise EnvConfigError(f"num_tasks must be a positive integer, got {self.num_tasks!r}")
-        if self.max_steps is not None and not (isinstance(self.max_steps, int) and self.max_steps >= 1):
-            raise EnvConfigError(f"max_steps must be a positive integer or None, got {self.max_steps!r}")
-        if self.dynamics not in DYNAMICS:
-            raise EnvConfigError(f"dynamics must be one of {', '.join(DYNAMICS)}; got {self.dynamics!r}")
-
-    @property
-    def num_in_distribution(self) -> int:
-        """Number of ID tasks: the first ``round(id_fraction * num_tasks)`` of the set."""
-        return int(round(self.id_fraction * self.num_tasks))
-
-
-@dataclass(frozen=True)
-class PlanningProblem:
-    """What the planner searches for one state: a search problem, its start node, and the action map.
-
-    ``problem`` follows ``wtp_planner.SearchProblem`` (successors, is_goal, heuristic). Its actions
-    are env actions unless ``to_env_actions`` is given: then a found action sequence is converted
-    with it (e.g. Cartesian moves to joint actions); a conversion that fails returns None. Its
-    nodes are env states unless ``state_of`` maps them (e.g. lattice indices to positions); the
-    tests use it to hold the model to the env's own step.
-
-    ``forbid`` makes the search repairable: when ``to_env_actions`` can convert only a prefix of
-    a found plan (the move after it cannot be executed from where the prefix leaves the env),
-    ``forbid(search_actions, i)`` removes the plan's ``i``-th move from the search problem (from
-    the node it starts at) and returns whether it did; the planner then searches again.
-    """
-
-    problem: Any
-    start: Hashable
-    to_env_actions: Callable[[tuple[Any, ...]], tuple[Action, ...] | None] | None = None
-    state_of: Callable[[Any], Any] | None = None
-    forbid: Callable[[tuple[Any, ...], int], bool] | None = None
-
-    def env_state(self, node: Any) -> Any:
-        """The env state a search node stands for (None when there is no such map)."""
-        if self.state_of is None:
-            return node if self.to_env_actions is None else None
-        return self.state_of(node)
-
-    def env_actions(self, search_actions: tuple[Any, ...]) -> tuple[Action, ...] | None:
-        """The env actions of a plan found on ``problem`` (None: they cannot be executed)."""
-        if self.to_env_actions is None:
-            return tuple(search_actions)
-        return self.to_env_actions(search_actions)
-
-
-class TaskEnv(gym.Env, Generic[S]):
+class TaskEnv(ActionRules, Generic[S]):
     """Base class of the suite; see the module docstring for the shared semantics.
 
     Subclasses set the class attributes and implement the hooks. ``reset`` accepts
@@ -172,8 +82,6 @@ class TaskEnv(gym.Env, Generic[S]):
     moving_supported: ClassVar[bool] = False
     """Whether the env implements ``wtp_sim.moving.MovingHooks`` (``EnvConfig.dynamics="moving"``)."""
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 4}
-
-    action_space: gym.spaces.Discrete | gym.spaces.Box
 
     def __new__(cls, config: EnvConfig | None = None, render_mode: str | None = None) -> TaskEnv:
         # A moving world is the env class with wtp_sim.moving.MovingWorld before it, however it is built.
@@ -256,76 +164,6 @@ class TaskEnv(gym.Env, Generic[S]):
             "executed_action": executed,
             "success": success,
         }
-
-    # -- actions ---------------------------------------------------------------------------
-
-    @property
-    def discrete(self) -> bool:
-        """Whether actions are indices (``Discrete``) rather than float vectors (``Box``)."""
-        return isinstance(self.action_space, gym.spaces.Discrete)
-
-    @property
-    def action_dim(self) -> int:
-        """Floats per action on the wire: 1 for a discrete action, the box's length otherwise."""
-        return 1 if isinstance(self.action_space, gym.spaces.Discrete) else int(self.action_space.shape[0])
-
-    def validate_action(self, action: Any) -> Action:
-        """``action`` as the env's action type, or ValueError naming the valid set (module docstring)."""
-        space = self.action_space
-        if isinstance(space, gym.spaces.Discrete):
-            n = int(space.n)
-            if isinstance(action, np.ndarray) and action.size == 1:
-                action = action.reshape(()).item()
-            elif isinstance(action, (list, tuple)) and len(action) == 1:
-                action = action[0]
-            if isinstance(action, (float, np.floating)) and math.isfinite(action) and float(action).is_integer():
-                action = int(action)
-            if isinstance(action, bool) or not isinstance(action, (int, np.integer)) or not 0 <= action < n:
-                raise ValueError(f"{self.name}: action must be an integer in [0, {n - 1}], got {action!r}")
-            return int(action)
-        dim = int(space.shape[0])
-        try:
-            values = np.asarray(action, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise ValueError(f"{self.name}: action must be {dim} finite numbers, got {action!r}") from None
-        if values.shape != (dim,) or not np.all(np.isfinite(values)):
-            raise ValueError(
-                f"{self.name}: action must be {dim} finite numbers (clipped to [{space.low.min():g}, "
-                f"{space.high.max():g}] per axis), got {action!r}"
-            )
-        return tuple(float(v) for v in np.clip(values, space.low, space.high))
-
-    def _perturb(self, action: Action) -> Action:
-        if isinstance(self.action_space, gym.spaces.Discrete):
-            if self.np_random.random() < self.config.noise:
-                return self.random_action()
-            return action
-        space = self.action_space
-        half_range = (space.high - space.low) / 2.0  # noise on the action normalised to [-1, 1]
-        noise = self.np_random.normal(0.0, math.sqrt(self.config.noise), size=self.action_dim) * half_range
-        return tuple(float(v) for v in np.clip(np.asarray(action) + noise, space.low, space.high))
-
-    def random_action(self) -> Action:
-        """A uniformly random action drawn from the env's own generator."""
-        space = self.action_space
-        if isinstance(space, gym.spaces.Discrete):
-            return int(self.np_random.integers(int(space.n)))
-        return tuple(float(v) for v in self.np_random.uniform(space.low, space.high))
-
-    def decode_actions(self, values: Sequence[float], action_dim: int) -> tuple[Action, ...]:
-        """Actions from a message's flat ``float64[]`` and ``action_dim``, each validated.
-
-        Raises:
-            ValueError: a wrong ``action_dim``, a length that is not a multiple of it, or an
-                invalid action (the message names it and the valid set).
-        """
-        values = list(values)
-        if values and action_dim != self.action_dim:
-            raise ValueError(f"{self.name}: actions have dimension {self.action_dim}, got action_dim {action_dim}")
-        if len(values) % self.action_dim:
-            raise ValueError(f"{self.name}: {len(values)} action values are not a multiple of {self.action_dim}")
-        dim = self.action_dim
-        return tuple(self.validate_action(values[i : i + dim]) for i in range(0, len(values), dim))
 
     @property
     def in_distribution(self) -> bool:
@@ -515,23 +353,3 @@ class TaskEnv(gym.Env, Generic[S]):
 
     def check_state(self, task: int, variant: int, state: S) -> None:
         """Raise ValueError (naming why) if ``state`` cannot occur in this task variant."""
-
-
-_TASK_SETS: dict[tuple[str, int, int], tuple[Any, ...]] = {}
-
-
-def task_set(cls: type[TaskEnv], num_tasks: int, task_seed: int) -> tuple[Any, ...]:
-    """The task set of an env class: one generator per (env, seed), independent of episode seeds (memoised)."""
-    key = (cls.name, num_tasks, task_seed)
-    if key not in _TASK_SETS:
-        seed_seq = np.random.SeedSequence([task_seed, _stable_hash(cls.name)])
-        _TASK_SETS[key] = tuple(cls.generate_tasks(np.random.default_rng(seed_seq), num_tasks))
-    return _TASK_SETS[key]
-
-
-def _stable_hash(text: str) -> int:
-    # Python's hash() is salted per process; the task set must not be.
-    value = 0
-    for ch in text.encode():
-        value = (value * 131 + ch) % (2**31 - 1)
-    return value

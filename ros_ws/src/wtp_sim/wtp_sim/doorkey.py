@@ -51,7 +51,8 @@ import numpy as np
 from minigrid.core.world_object import Door, Key
 from minigrid.envs import DoorKeyEnv as MiniGridDoorKey
 
-from wtp_sim.base import EnvConfig, TaskEnv
+from wtp_sim.base import TaskEnv
+from wtp_sim.env_config import EnvConfig
 
 SIZE = 8
 MINIGRID_MAX_STEPS = 2**30  # never reached: TaskEnv truncates at max_steps

@@ -69,8 +69,10 @@ import numpy as np
 
 from wtp_sim.arm import START_Q, TABLE_TOP_Z, Box, FetchArm, Vector
 from wtp_sim.arm_model import SWEEP_MARGIN
-from wtp_sim.base import EnvConfig, PlanningProblem, TaskEnv
+from wtp_sim.base import TaskEnv
+from wtp_sim.env_config import EnvConfig
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
+from wtp_sim.planning_problem import PlanningProblem
 
 STEP = 0.05
 """Lattice spacing and the grip site's largest move per Cartesian axis and step (m)."""

@@ -29,7 +29,8 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from wtp_sim.base import PlanningProblem, TaskEnv
+from wtp_sim.base import TaskEnv
+from wtp_sim.planning_problem import PlanningProblem
 from wtp_sim.render import cell_centres, grid_image
 
 SIZE = 11

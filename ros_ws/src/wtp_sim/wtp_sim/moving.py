@@ -44,7 +44,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from wtp_sim.base import EnvConfigError, PlanningProblem, TaskEnv, _stable_hash
+from wtp_sim.base import TaskEnv
+from wtp_sim.env_config import EnvConfigError
+from wtp_sim.planning_problem import PlanningProblem
+from wtp_sim.task_sets import _stable_hash
 
 Movers = tuple[tuple[int, int], ...]
 """Per mover ``(index on its route, heading +1 or -1)``."""

@@ -78,8 +78,10 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from wtp_sim.base import EnvConfig, PlanningProblem, TaskEnv
+from wtp_sim.base import TaskEnv
+from wtp_sim.env_config import EnvConfig
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
+from wtp_sim.planning_problem import PlanningProblem
 from wtp_sim.records import Action
 
 STEP = 0.025

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from wtp_sim.base import EnvConfig
+from wtp_sim.env_config import EnvConfig
 
 
 @dataclass(frozen=True)
