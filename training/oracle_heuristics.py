@@ -85,7 +85,7 @@ def _steps(distance: float, tolerance: float, largest_move: float) -> float:
 
 
 def _navigation(env: TaskEnv) -> Heuristic:
-    from wtp_sim.navigation import GOAL_RADIUS, MAX_DISTANCE
+    from wtp_sim.navigation_arena import GOAL_RADIUS, MAX_DISTANCE
 
     goals = [task.goal for task in env.tasks]
 

@@ -11,7 +11,8 @@ import pytest
 from wtp_planner import PlanStatus, plan, plan_from
 from wtp_sim import EnvConfig, make_env
 from wtp_sim.lattice import BoxWorld, LatticeProblem, steps_to_goal
-from wtp_sim.navigation import AGENT_RADIUS, GOAL_RADIUS, IMAGE, MAX_DISTANCE, STEP, within_reach
+from wtp_sim.navigation import IMAGE
+from wtp_sim.navigation_arena import AGENT_RADIUS, GOAL_RADIUS, MAX_DISTANCE, STEP, within_reach
 
 
 def inside_anything(world: BoxWorld, point: np.ndarray) -> bool:
