@@ -264,7 +264,7 @@ def test_an_unreachable_lattice_target_blocks_the_plan_instead_of_crashing(env):
     problem = env.planning_problem(task, 0, env.state)
     mapped = problem.to_env_actions
     assert mapped is not None
-    from wtp_sim.fetch import _joint_actions
+    from wtp_sim.arm_plans import _joint_actions
 
     actions = _joint_actions(arm, lattice, env.state, result.actions)
     assert 0 < len(actions) < len(result.actions)

@@ -44,7 +44,7 @@ Spec
   anchor keeps the share of its margin that leaves the anchor outside). The found Cartesian
   moves become joint actions by chaining the inverse kinematics (:meth:`wtp_sim.arm.FetchArm.ik`,
   bounded to one action; the smallest-motion solution when the pulled one does not fit or
-  collides, then one that pushes the links away from nearby obstacles: :data:`IK_MODES`) through
+  collides, then one that pushes the links away from nearby obstacles: :data:`wtp_sim.arm_plans.IK_MODES`) through
   the env's own step rule, so every move is checked against the whole arm. Next to an obstacle
   the 26 first moves are checked before the search.
   A move the arm cannot make (out of one action's reach, or a link would hit something) is
@@ -69,6 +69,7 @@ import numpy as np
 
 from wtp_sim.arm import START_Q, TABLE_TOP_Z, Box, FetchArm, Vector
 from wtp_sim.arm_model import SWEEP_MARGIN
+from wtp_sim.arm_plans import GENERATOR_IK_MODES, _joint_actions
 from wtp_sim.base import TaskEnv
 from wtp_sim.env_config import EnvConfig
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
@@ -88,12 +89,6 @@ GRIPPER_MARGIN_XY = 0.07
 GRIPPER_MARGIN_Z = 0.03
 """Boxes are inflated upward by this for the grip site (the fingers reach 1.85 cm below it)."""
 MIN_PATH, MAX_PATH = 8, 24
-IK_MODES = ((True, False), (False, False), (True, True))
-"""``(pull, avoid)`` of the inverse kinematics a planned step tries, in order (:meth:`FetchArm.ik`): pulled
-towards the rest posture, smallest motion, and pushed away from nearby obstacles (the last added on
-2026-12-20 for postures the reactive policy leaves next to a box). The task generator checks its
-paths with the first two only (:data:`GENERATOR_IK_MODES`), so the task set stayed what it was."""
-GENERATOR_IK_MODES = IK_MODES[:2]
 
 Joints = tuple[float, float, float, float, float, float, float]
 
@@ -325,55 +320,6 @@ def _joints(values: Sequence[float]) -> Joints:
 
 def _chebyshev(a: Vector, b: Vector) -> float:
     return max(abs(float(x) - float(y)) for x, y in zip(a, b, strict=True))
-
-
-def _joint_actions(
-    arm: FetchArm,
-    lattice: LatticeProblem,
-    state: Vector,
-    moves: tuple[Any, ...],
-    memo: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray] | None] | None = None,
-    modes: Sequence[tuple[bool, bool]] = IK_MODES,
-) -> tuple[tuple[float, ...], ...]:
-    """Cartesian lattice moves as joint actions: chained bounded IK through the env's step rule (module docstring).
-
-    Each point is tried with the IK solutions of ``modes`` in order (:data:`IK_MODES`: pulled,
-    smallest motion, pushed away from obstacles; off the rest manifold the pulled one may not fit
-    in one action, or may swing a link into something). Stops before the first lattice point none
-    reaches within one action without an arm link hitting something (the planner then forbids that move and searches again). ``memo`` keeps
-    each converted prefix (its last action and configuration), so that the searches of one
-    repaired plan convert a shared prefix once.
-    """
-    memo = {} if memo is None else memo
-    q = np.asarray(state, dtype=np.float64)
-    node = np.zeros(3, dtype=np.int64)
-    actions: list[tuple[float, ...]] = []
-    for i, move in enumerate(moves):
-        node = node + np.rint(np.asarray(move) / lattice.spacing).astype(np.int64)
-        key = tuple(moves[: i + 1])
-        if key not in memo:
-            memo[key] = _joint_step(arm, q, lattice.position(tuple(int(v) for v in node)), modes)
-        step = memo[key]
-        if step is None:
-            break
-        actions.append(tuple(float(v) for v in step[0]))
-        q = step[1]
-    return tuple(actions)
-
-
-def _joint_step(
-    arm: FetchArm, q: np.ndarray, target: Vector, modes: Sequence[tuple[bool, bool]] = IK_MODES
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`_joint_actions`)."""
-    for pull, avoid in modes:
-        q_target, _, ok = arm.ik(q, target, pull=pull, avoid=avoid)
-        if not ok:
-            continue
-        delta = np.clip(q_target - q, -arm.action_bound, arm.action_bound)
-        q_next, rejected = arm.step(q, delta)
-        if not rejected:
-            return delta, np.asarray(q_next)
-    return None
 
 
 def _executable_path_length(arm: FetchArm, lattice: LatticeProblem, start_q: np.ndarray) -> int | None:
