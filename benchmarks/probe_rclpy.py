@@ -45,7 +45,8 @@ from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_msgs.srv import Plan
 from wtp_planner.planner_node import PlannerNode
 from wtp_sim import make_env, messages
-from wtp_sim.ros_runtime import destroy_timer, parameters_from
+from wtp_sim.ros_coroutine import destroy_timer
+from wtp_sim.ros_runtime import parameters_from
 
 
 def waiting_cpu(context: Context, kind: str, wait_s: float) -> float:

@@ -37,7 +37,7 @@ from wtp_planner.planner_node import PlannerNode
 from wtp_reactive import load_ensemble
 from wtp_reactive.ensemble import ReactiveEnsemble
 from wtp_reactive.reactive_node import ReactiveNode
-from wtp_sim.ros_runtime import CoroutineDriver
+from wtp_sim.ros_coroutine import CoroutineDriver
 from wtp_sim.sim_node import SimNode
 
 TOP_LEVEL: list[tuple[Any, str]] = [

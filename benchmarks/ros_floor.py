@@ -52,7 +52,7 @@ from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import make_env, messages, topics
-from wtp_sim.ros_runtime import run_done_callbacks_inline
+from wtp_sim.ros_coroutine import run_done_callbacks_inline
 
 ROLES = ("sim", "reactive", "planner")
 

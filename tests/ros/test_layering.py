@@ -1,7 +1,8 @@
 """The project's layering, checked on the source (no ROS needed).
 
-* Only ``*_node.py`` modules import ROS (rclpy, the message packages, rosidl), and the one module
-  holding what every node process shares (``wtp_sim/ros_runtime.py``: the node ``main``, the executor).
+* Only ``*_node.py`` modules import ROS (rclpy, the message packages, rosidl), and the two modules
+  holding what every node process shares (``wtp_sim/ros_runtime.py``: the node ``main``, the executor;
+  ``wtp_sim/ros_coroutine.py``: the coroutine driver and its rclpy workarounds).
 * Dependencies point one way: ``wtp_sim`` imports no other wtp package; ``wtp_planner`` and
   ``wtp_reactive`` import nothing from ``wtp_meta``; no node module imports another package's node
   module, except the module that composes the whole graph in one process.
@@ -30,8 +31,8 @@ ROS_MODULES = (
     "lifecycle_msgs",
 )
 ROS_PREFIXES = ("rosidl",)
-RUNTIME = "wtp_sim/wtp_sim/ros_runtime.py"
-"""The one module besides the nodes that imports ROS: what every node process shares."""
+RUNTIME = ("wtp_sim/wtp_sim/ros_runtime.py", "wtp_sim/wtp_sim/ros_coroutine.py")
+"""The modules besides the nodes that import ROS: what every node process shares."""
 COMPOSER = "wtp_meta/bringup/composed_node.py"
 """The one module allowed to import other packages' node modules: composing them is its job."""
 ALLOWED = {
@@ -86,9 +87,9 @@ def test_only_node_modules_import_ros():
     offenders = {
         str(p.relative_to(ROOT)): ros_imports(p)
         for p in checked_files()
-        if not p.name.endswith("_node.py") and p != SRC / RUNTIME and ros_imports(p)
+        if not p.name.endswith("_node.py") and p not in {SRC / m for m in RUNTIME} and ros_imports(p)
     }
-    assert not offenders, f"only *_node.py modules and {RUNTIME} may import ROS packages: {offenders}"
+    assert not offenders, f"only *_node.py modules and {', '.join(RUNTIME)} may import ROS packages: {offenders}"
 
 
 @pytest.mark.parametrize("package", PACKAGES)

@@ -300,7 +300,7 @@ def test_fetch_nodes_refuse_bad_joint_actions_and_states_outside_the_limits(grap
 
 def test_destroy_timer_leaves_nothing_behind_in_the_callback_group(ros_context):
     """destroy_timer (used by the arbiter) forgets the timer; rclpy alone would keep its weakref forever."""
-    from wtp_sim.ros_runtime import destroy_timer
+    from wtp_sim.ros_coroutine import destroy_timer
 
     node = Node("timer_probe", context=ros_context)
     try:

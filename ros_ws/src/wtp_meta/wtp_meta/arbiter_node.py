@@ -60,7 +60,8 @@ from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import auth, make_env, messages, options, topics
 from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
-from wtp_sim.ros_runtime import CoroutineDriver, publish_diagnostics, run_node
+from wtp_sim.ros_coroutine import CoroutineDriver
+from wtp_sim.ros_runtime import publish_diagnostics, run_node
 
 
 class _LostError(Exception):
