@@ -12,7 +12,7 @@ import logging
 import sys
 from pathlib import Path
 
-from training import experiments, records
+from training import experiment_cli, records
 from training.artefacts import ArtefactError, run_dir
 from training.config import ConfigError, ExperimentConfig
 from training.evaluation import evaluate, fixed_option, greedy
@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     runs.add_argument("--out", type=Path, default=Path("results"), help="results folder")
     runs.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
 
-    experiments.add_parser(sub)
+    experiment_cli.add_parser(sub)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved meta-policy against the fixed baselines")
     ev.add_argument("--env", required=True, type=lambda t: _env_list(t)[0], help="env name")
@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
             print("\n".join(problems) or f"the records in {args.out} are whole and consistent")
             return 1 if problems else 0
         elif args.command == "experiment":
-            print(experiments.main(args, _env_list))
+            print(experiment_cli.main(args, _env_list))
         elif args.command == "runs":
             paths = sorted((args.out / args.env / "runs").glob("*/summary.json"))
             if not paths:

@@ -4,7 +4,7 @@ Each check reads only the JSON files the reports make (``sweeps/<parameter>.json
 ``ablations.json``, ``joint_training/<env>.json``) and says, with the numbers and the seeds they
 rest on, whether the claim holds on this machine's runs. A claim whose experiment has not run yet
 says so; nothing is forced to agree. ``results/README.md`` lists the verdicts under the index
-(:func:`training.experiments.update_index`), so they follow every ``experiment report``.
+(:func:`training.experiment_report.update_index`), so they follow every ``experiment report``.
 
 The claims (paper, section 5.4-5.6):
 

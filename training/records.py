@@ -122,7 +122,8 @@ def check_derived(out: Path) -> list[str]:
 
 def _check_reports(out: Path) -> list[str]:
     """Each experiment report of ``index.json`` is rebuilt in a copy of the records and compared (figures aside)."""
-    from training.experiments import EXPERIMENTS, report
+    from training.experiment_report import report
+    from training.experiments import EXPERIMENTS
 
     index_path = out / "index.json"
     if not index_path.exists():

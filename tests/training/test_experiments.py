@@ -12,7 +12,9 @@ import torch
 from training.aggregate import table3
 from training.artefacts import ensemble_path, policy_path, run_dir
 from training.config import ConfigError, ExperimentConfig
-from training.experiments import EXPERIMENTS, Experiment, joint_outputs, report, run_experiment, sweep_outputs
+from training.experiment_report import report
+from training.experiment_run import run_experiment
+from training.experiments import EXPERIMENTS, Experiment, joint_outputs, sweep_outputs
 from training.joint import JointTrainer, degrade
 from training.pipeline import make_meta_env, run_seed
 from training.recheck import recheck
