@@ -15,7 +15,7 @@ from pathlib import Path
 from training import experiment_cli, records
 from training.artefacts import ArtefactError, run_dir
 from training.config import ConfigError, ExperimentConfig
-from training.evaluation import evaluate, fixed_option, greedy
+from training.evaluation import baselines, evaluate, greedy
 from training.pipeline import ensure_bulk, ensure_recordings, make_meta_env
 from training.ppo import set_single_thread
 from training.reproduce import reproduce, write_tables
@@ -27,7 +27,6 @@ from wtp_meta.recording import EpisodeRecorder, RecordingError
 from wtp_planner import PlannerInputError
 from wtp_reactive import ModelFileError, load_ensemble
 from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name, env_names, options
-from wtp_sim.records import OPTIONS
 
 USER_ERRORS = (
     MetaPolicyFileError,
@@ -227,8 +226,8 @@ def main(argv: list[str] | None = None) -> int:
             if isinstance(meta_env, EpisodeRecorder):
                 meta_env.close()
                 print(f"recorded {len(meta_env.recorded)} episode(s) in {args.record}", file=sys.stderr)
-            for option, name in enumerate(OPTIONS):
-                rows[name] = evaluate(env, fixed_option(option), cfg.episodes, args.seed)
+            for name, choose in baselines(cfg).items():
+                rows[name] = evaluate(env, choose, cfg.episodes, args.seed)
             keys = ("mean_return", "success_rate", "option_pct", *(("returns",) if args.returns else ()))
             print(json.dumps({k: {m: v[m] for m in keys} for k, v in rows.items()}, indent=2))
     except USER_ERRORS as exc:

@@ -45,8 +45,8 @@ from training.demonstrations import (
     uncertainty_report,
 )
 from training.evaluation import (
+    baselines,
     evaluate,
-    fixed_option,
     greedy,
     has_oracle,
     memo_caches,
@@ -59,7 +59,6 @@ from wtp_meta.bringup.artefacts import MANIFEST, Manifest
 from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, ReactivePolicy, load_ensemble, save_ensemble
 from wtp_sim import make_env
-from wtp_sim.records import OPTIONS
 
 log = logging.getLogger(__name__)
 
@@ -283,8 +282,8 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
     t0 = time.perf_counter()
     methods: dict[str, Any] = {}
     methods["meta"] = evaluate(env, greedy(model), cfg.episodes, seed)
-    for option, name in enumerate(OPTIONS):
-        methods[name] = evaluate(env, fixed_option(option), cfg.episodes, seed)
+    for name, choose in baselines(cfg).items():
+        methods[name] = evaluate(env, choose, cfg.episodes, seed)
     if has_oracle(cfg):
         methods["oracle"] = oracle_evaluation(cfg, ensemble, methods["meta"]["tasks"])
     result = {
