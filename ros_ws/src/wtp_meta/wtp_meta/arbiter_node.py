@@ -23,7 +23,8 @@ logged once and ignored. Requests are signed and answers and ReactiveActions che
 no answer (a step or reset: the episode ends incomplete; a plan: the fallback). The run's
 ``refused`` counts come from every node's latest authenticated report.
 
-Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`.
+Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`; the run's counts and the
+``/diagnostics`` status: :class:`wtp_meta.arbiter.node_status.ArbiterStatus`.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from wtp_meta.arbiter import (
     load_meta_policy,
 )
 from wtp_meta.arbiter.node_config import ArbiterNodeConfig
+from wtp_meta.arbiter.node_status import ArbiterStatus
 from wtp_meta.atomic import write_json
 from wtp_meta.mdp import ExecuteActions, Execution, RequestPlan
 from wtp_meta.recording.recorder_node import EpisodeRecorder
@@ -87,8 +89,7 @@ class ArbiterNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("wtp_arbiter", **kwargs)
         self.config = cfg = options.declare_parameters(self, ArbiterNodeConfig, ParameterDescriptor)
-        if not cfg.meta_policy or not cfg.ensemble:
-            raise ValueError("parameters meta_policy (a meta_policy.pt) and ensemble (a .pt) are required")
+        cfg.check_models()
         torch.set_num_threads(cfg.torch_threads)
         self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env)
@@ -111,12 +112,8 @@ class ArbiterNode(Node):
         )
         self.recorder = EpisodeRecorder(self, Path(cfg.record_dir)) if cfg.record_dir else None
 
-        self.ignored_messages = 0
-        """Incoming messages that were invalid or foreign (counted; the first one is logged)."""
-        self.refused = {"sim": 0, "planner": 0, "reactive": 0, "arbiter": 0}
-        """Forged or replayed messages refused, per node (the others' as their last answer said)."""
-        self.planner_lost = False
-        """True after a plan request went unanswered, until the planner answers again."""
+        self.status = ArbiterStatus(cfg.episodes, self.get_logger())
+        """What the run counts (ignored and refused messages, fallbacks) and whether the planner is lost."""
         self._episode: int | None = None
         self._world: WorldSnapshot | None = None
         self._reactive: dict[int, ReactiveOutput] = {}  # step -> output, for the running episode only
@@ -124,26 +121,12 @@ class ArbiterNode(Node):
         self.finished = Future()
         self.driver = CoroutineDriver(self, self._run())
         self._await, self._sleep, self._call = self.driver.wait, self.driver.sleep, self.driver.call
-        self.episodes_done = 0
-        self.fallbacks = 0
-        publish_diagnostics(self, self._status)
+        publish_diagnostics(self, self.status.diagnostics)
         meta = self.arbiter.config
         self.get_logger().info(
             f"{cfg.env}: {cfg.episodes} episode(s), planning cost {meta.planning_cost}, horizons {meta.horizons}"
             + (f", recording to {cfg.record_dir}" if cfg.record_dir else "")
         )
-
-    def _status(self) -> tuple[int, str, dict]:
-        values = {
-            "episodes finished": self.episodes_done,
-            "of": self.config.episodes,
-            "fallbacks": self.fallbacks,
-            "planner lost": self.planner_lost,
-            "messages ignored as invalid or foreign": self.ignored_messages,
-            **{f"refused by {node}": count for node, count in self.refused.items()},
-        }
-        level = 1 if self.planner_lost or any(self.refused.values()) else 0
-        return level, "planner lost: falling back" if self.planner_lost else "running", values
 
     # -- the run -------------------------------------------------------------------------------
 
@@ -155,11 +138,11 @@ class ArbiterNode(Node):
             for episode in range(cfg.episodes):
                 record = await self._run_episode(episode)
                 episodes.append(record)
-                self.episodes_done += 1
-                self.fallbacks += record.fallbacks
+                self.status.episode_finished(record)
                 if not record.complete:
                     await self._wait_for_graph(cfg.startup_timeout, f"after episode {episode} was cut short")
-            run = ArbiterRun(episodes, list(self.arbiter.decisions), self.ignored_messages, dict(self.refused))
+            status = self.status
+            run = ArbiterRun(episodes, list(self.arbiter.decisions), status.ignored_messages, dict(status.refused))
             if cfg.summary_path:
                 write_json(cfg.summary_path, run.to_dict())
             self.finished.set_result(run)
@@ -250,7 +233,7 @@ class ArbiterNode(Node):
         if response is None:
             raise _LostError(f"the simulator did not answer a step within {self.config.timeout:g} s")
         self._check_answer(response, step, "simulator's step")
-        self.refused["sim"] = int(response.refused)
+        self.status.refused["sim"] = int(response.refused)
         if not response.success:
             raise _LostError(f"the simulator refused the step ({response.message})")
         snapshots = []
@@ -268,52 +251,38 @@ class ArbiterNode(Node):
         assert self._world is not None
         t0 = time.perf_counter()
         if not self._planner.service_is_ready():
-            self._planner_gone(f"no {topics.PLAN.name} server")
+            self.status.planner_gone(f"no {topics.PLAN.name} server")
             return PlanOutcome.unanswered(
                 f"planner unavailable: no {topics.PLAN.name} server", time.perf_counter() - t0
             )
         request = messages.fill(Plan.Request(), messages.plan_request(cfg.env, self._world.state, horizon))
         self.auth.sign(request)
         self._record(topics.PLAN_REQUEST, request)
-        timeout = cfg.lost_planner_timeout if self.planner_lost else cfg.plan_timeout
+        timeout = cfg.lost_planner_timeout if self.status.planner_lost else cfg.plan_timeout
         response = await self._call(self._planner, request, timeout)
         waited = time.perf_counter() - t0
         if response is None:
-            self._planner_gone(f"no answer within {timeout:g} s")
+            self.status.planner_gone(f"no answer within {timeout:g} s")
             return PlanOutcome.unanswered(f"planner timed out after {timeout:g} s", waited)
         reason = self.auth.check(response, None, answers=request.sequence)
         if reason:
-            self._refuse(reason, "plan answer")
+            self.status.refuse(reason, "plan answer", self.auth.refused_total)
             return PlanOutcome.unanswered(f"a {reason} plan answer was refused", waited)
-        self.refused["planner"] = int(response.refused)
-        if self.planner_lost:
-            self.planner_lost = False
-            self.get_logger().info("the planner answers again: plan options are planned again")
+        self.status.refused["planner"] = int(response.refused)
+        self.status.planner_back()
         self._record(topics.PLAN_RESPONSE, response)
         try:
             return messages.plan_outcome(response, self.env.decode_actions, waited)
         except ValueError as exc:
-            self._ignore(f"a plan response with invalid actions: {exc}")
+            self.status.ignore(f"a plan response with invalid actions: {exc}")
             return PlanOutcome((), waited, searched=False, message=f"invalid plan actions: {exc}", round_trip_s=waited)
 
     def _check_answer(self, response: Any, request: Any, what: str) -> None:
         """Raise _LostError for an answer that is not the authentic one to ``request`` (it counts as none)."""
         reason = self.auth.check(response, None, answers=request.sequence)
         if reason:
-            self._refuse(reason, what)
+            self.status.refuse(reason, what, self.auth.refused_total)
             raise _LostError(f"a {reason} answer stood in for the {what} (refused)")
-
-    def _refuse(self, reason: str, what: str) -> None:
-        self.refused["arbiter"] = self.auth.refused_total
-        if self.auth.refused_total == 1:
-            self.get_logger().warning(f"refusing a {reason} {what} (further refusals are only counted)")
-
-    def _planner_gone(self, why: str) -> None:
-        if not self.planner_lost:
-            self.planner_lost = True
-            self.get_logger().warning(
-                f"planner lost ({why}): plan decisions fall back to the reactive action until it is back"
-            )
 
     def _publish(self, record: DecisionRecord | EpisodeRecord) -> None:
         stamp = self.get_clock().now().nanoseconds
@@ -369,19 +338,14 @@ class ArbiterNode(Node):
         while not self._planner.service_is_ready() and time.monotonic() < planner_deadline:
             await self._sleep(0.05)
         if not self._planner.service_is_ready():
-            self._planner_gone(f"no {topics.PLAN.name} server {when}")
+            self.status.planner_gone(f"no {topics.PLAN.name} server {when}")
 
     # -- subscriptions -----------------------------------------------------------------------------
-
-    def _ignore(self, what: str) -> None:
-        self.ignored_messages += 1
-        if self.ignored_messages == 1:
-            self.get_logger().warning(f"ignoring {what} (further ignored messages are only counted)")
 
     def _on_reactive(self, msg: ReactiveAction) -> None:
         reason = self.auth.check(msg, "reactive")
         if reason:
-            self._refuse(reason, f"{topics.REACTIVE_ACTION.name} message")
+            self.status.refuse(reason, f"{topics.REACTIVE_ACTION.name} message", self.auth.refused_total)
             return
         try:
             episode, step = int(msg.episode), int(msg.step)
@@ -389,13 +353,13 @@ class ArbiterNode(Node):
                 raise ValueError(f"episode {episode} is not the running episode {self._episode}")
             output = messages.reactive_output(msg, self.env.decode_actions, self.env.action_dim)
         except ValueError as exc:
-            self._ignore(f"a {topics.REACTIVE_ACTION.name} message: {exc}")
+            self.status.ignore(f"a {topics.REACTIVE_ACTION.name} message: {exc}")
             return
         if step in self._reactive:
-            self._ignore(f"a second {topics.REACTIVE_ACTION.name} for episode {episode} step {step}")
+            self.status.ignore(f"a second {topics.REACTIVE_ACTION.name} for episode {episode} step {step}")
             return
         self._reactive[step] = output
-        self.refused["reactive"] = int(msg.refused)
+        self.status.refused["reactive"] = int(msg.refused)
         if self.recorder is not None:
             self.recorder.write(topics.REACTIVE_ACTION.name, serialize_message(msg))
         waiter = self._waiters.get(step)

@@ -66,6 +66,11 @@ class ArbiterNodeConfig:
         if self.planner_wait < 0:
             raise ValueError(f"planner_wait must be >= 0 seconds, got {self.planner_wait}")
 
+    def check_models(self) -> None:
+        """ValueError unless both model files are given: the node cannot run without them."""
+        if not self.meta_policy or not self.ensemble:
+            raise ValueError("parameters meta_policy (a meta_policy.pt) and ensemble (a .pt) are required")
+
     def meta_config(self) -> MetaConfig:
         """The meta-MDP of the policy (resolved horizons)."""
         return MetaConfig.for_env(
