@@ -6,7 +6,7 @@ Usage (the ROS environment is needed)::
 
 1. CPU used while something waits: a future completed by a timer after ``--wait`` seconds, awaited
    by an executor task (``await future``) or continued from its done callback (what
-   ``ArbiterNode._resume`` does), spun with ``spin_once`` slices as every node's ``main()`` spins.
+   ``CoroutineDriver._resume`` does), spun with ``spin_once`` slices as every node's ``main()`` spins.
 2. Plan-call overhead (round trip minus the planner's own time, p50 over ``--calls`` maze plans in
    one process on the EventsExecutor): with no timer, with a timeout timer created and destroyed per
    call (the arbiter before), and with one periodic watchdog (the arbiter now); then the watchdog

@@ -7,7 +7,7 @@ is one step request), waiting for the ``/wtp/reactive/action`` of a decision sta
 calls, and publishing ``/wtp/meta/decision`` (MetaDecision) per meta-step and ``/wtp/episode``
 (EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.messages`.
 
-The episodes run as one coroutine on the node's executor (``wtp_sim.ros_runtime.CoroutineDriver``):
+The episodes run as one coroutine on the node's executor (``wtp_sim.ros_coroutine.CoroutineDriver``):
 every service call is ``call_async`` awaited with a deadline, so no callback ever blocks and the
 subscriptions keep being served while a plan is computed.
 

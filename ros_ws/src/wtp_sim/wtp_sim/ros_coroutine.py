@@ -20,7 +20,7 @@ from rclpy.task import Future
 class Suspend:
     """``await Suspend(future)``: suspend the arbiter's coroutine until ``future`` is finished or cancelled.
 
-    It yields the future itself to :meth:`ArbiterNode._resume`, which continues the coroutine from
+    It yields the future itself to :meth:`CoroutineDriver._resume`, which continues the coroutine from
     the future's done callback (rclpy's own ``await future`` would poll instead).
     """
 

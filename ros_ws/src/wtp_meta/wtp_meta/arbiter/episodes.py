@@ -89,7 +89,7 @@ Answer = WorldSnapshot | ReactiveOutput | OptionAnswer | None
 def episode_seed(base_seed: int, episode: int) -> int:
     """The env seed of episode ``episode`` of a run with seed ``base_seed``.
 
-    The offline evaluation (``training.pipeline.evaluate``) uses the same seeds, so episode ``i``
+    The offline evaluation (``training.evaluation.evaluate``) uses the same seeds, so episode ``i``
     of a bringup with ``--seed s`` is episode ``i`` of the offline evaluation of seed ``s``, and
     every method of one seed sees the same episodes (a paired comparison).
     """

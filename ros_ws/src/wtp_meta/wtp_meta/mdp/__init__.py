@@ -3,6 +3,7 @@
 from wtp_meta.mdp.bridge import MetaEnv
 from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache, plan_outcome
 from wtp_meta.mdp.config import ABLATIONS, PLANNING_COST_MODES, PLANNING_MODES, MetaConfig, MetaConfigError
+from wtp_meta.mdp.interrupt import PlanRunner, RunningPlan
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, uncertainty_feature
 from wtp_meta.mdp.option import (
     CONTINUE,
@@ -11,9 +12,7 @@ from wtp_meta.mdp.option import (
     Execution,
     OptionError,
     PassTime,
-    PlanRunner,
     RequestPlan,
-    RunningPlan,
     check_option,
     drive,
     fallback_reason,

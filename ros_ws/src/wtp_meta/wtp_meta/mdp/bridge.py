@@ -3,7 +3,7 @@
 Observation: the meta-observation (:mod:`wtp_meta.mdp.observation`). Action: the option index
 (``Discrete(4)``: reactive, short, medium, long; with interruptible plans ``Discrete(5)``, the
 fifth :data:`~wtp_meta.mdp.option.CONTINUE`, and one meta-step per world step of a plan:
-:class:`~wtp_meta.mdp.option.PlanRunner`). One ``step`` is one meta-step with the option
+:class:`~wtp_meta.mdp.interrupt.PlanRunner`). One ``step`` is one meta-step with the option
 semantics of :mod:`wtp_meta.mdp.option` (the same code the ROS arbiter runs), answered locally: the
 planner through a :class:`~wtp_meta.mdp.caches.PlanCache`, the world by stepping the wrapped
 :class:`~wtp_sim.TaskEnv`. ``info["decision"]`` is the step's
@@ -30,13 +30,13 @@ import numpy as np
 
 from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache
 from wtp_meta.mdp.config import MetaConfig
+from wtp_meta.mdp.interrupt import PlanRunner
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder
 from wtp_meta.mdp.option import (
     EpisodeAccount,
     ExecuteActions,
     Execution,
     PassTime,
-    PlanRunner,
     RequestPlan,
     check_option,
     drive,
@@ -82,7 +82,7 @@ class MetaEnv(gym.Env):
             with ``reactive.clear()`` whenever the policy changes, as joint training does; None:
             on for an env with integer states, off for a continuous one). A continuous env without
             noise repeats states whenever the same options are taken, so training and evaluation
-            turn both memos on there (``training.pipeline.memo_caches``).
+            turn both memos on there (``training.evaluation.memo_caches``).
 
     ``on_world_step``, if set, is called after every world step (recording, visualisation);
     ``before_planned_step`` before each step of a plan (joint training collects the planner's

@@ -17,7 +17,7 @@ ablations drop one component: ``distance``, ``previous_action``, ``uncertainty``
 
 With interruptible plans (``MetaConfig.interrupt``) the plan monitor's four features follow the
 history once: ``[a plan is running, executed / plan length, steps left / horizon, its last
-executed step deviated]`` (:meth:`wtp_meta.mdp.option.PlanRunner.monitor`).
+executed step deviated]`` (:meth:`wtp_meta.mdp.interrupt.PlanRunner.monitor`).
 """
 
 from __future__ import annotations

@@ -42,7 +42,6 @@ ticks (alpha 0) falls back as above.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -122,7 +121,7 @@ class OptionError(ValueError):
 
 CONTINUE = len(OPTIONS)
 """Meta-action of interruptible plans (``MetaConfig.interrupt``): run the running plan's next action.
-With no plan running it is the reactive option (:class:`PlanRunner`)."""
+With no plan running it is the reactive option (:class:`wtp_meta.mdp.interrupt.PlanRunner`)."""
 
 
 def check_option(option: Any, interrupt: bool = False) -> int:
@@ -164,11 +163,13 @@ def run_option(
         meta_step: index of this decision in its episode.
         config: the meta-MDP (resolved horizons).
     """
-    record, execution, _ = yield from _run_option(option, reactive, distance, episode, meta_step, config, False)
+    record, execution, _ = yield from run_option_with_rest(
+        option, reactive, distance, episode, meta_step, config, False
+    )
     return record, execution
 
 
-def _run_option(
+def run_option_with_rest(
     option: int,
     reactive: ReactiveOutput,
     distance: float,
@@ -178,7 +179,7 @@ def _run_option(
     first_step_only: bool,
 ) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution, tuple[Action, ...]]]:
     """:func:`run_option`; with ``first_step_only`` a plan runs its first action only, and the plan's
-    actions from the decision on (what :class:`PlanRunner` continues) come back as the third value."""
+    actions from the decision on (what :class:`wtp_meta.mdp.interrupt.PlanRunner` continues) come back as the third value."""
     cost = 0.0
     horizon = nodes = 0
     planning_time_s = round_trip_s = 0.0
@@ -248,110 +249,6 @@ def _run_option(
         plan=outcome,
     )
     return record, execution, pending
-
-
-@dataclass
-class RunningPlan:
-    """A plan being executed one world step per meta-step (interruptible plans)."""
-
-    option: int
-    horizon: int
-    actions: tuple[Action, ...]
-    """The plan's actions from its decision state on."""
-    executed: int = 0
-    deviated: bool = False
-    """The last executed action's outcome differed from the action asked (:attr:`Execution.deviations`)."""
-
-    @property
-    def left(self) -> int:
-        return len(self.actions) - self.executed
-
-
-class PlanRunner:
-    """Runs meta-steps, with plans that can be interrupted if ``config.interrupt`` (else :func:`run_option`).
-
-    Interruptible plans (Sutton, Precup and Singh 1999's interruption of options; issue 24): a plan
-    option plans and is charged as usual, but runs only its first action; while actions of it are
-    left, every meta-step is a decision again. :data:`CONTINUE` runs the next action, charged -1 per
-    world step and nothing else (the record's ``continued`` is set and its option is the plan's);
-    any option interrupts the plan (the rest is dropped) and runs from the current state as a fresh
-    decision (its record's ``interrupted`` is set). CONTINUE with no plan running is the reactive
-    option. A policy that always continues gets the paper's returns (one world step per meta-step
-    instead of one plan per meta-step). :meth:`monitor` is what the meta-observation adds.
-    """
-
-    def __init__(self, config: MetaConfig) -> None:
-        self.config = config
-        self.running: RunningPlan | None = None
-
-    def reset(self) -> None:
-        """Episode start: no plan runs."""
-        self.running = None
-
-    def monitor(self) -> tuple[float, ...]:
-        """``[running, progress, steps left / horizon, last step deviated]`` of the running plan (zeros if none).
-
-        "Deviated": the world did other than the plan's action asked (action noise changed it, a
-        moving obstacle blocked it), so the plan's later steps start from a state it did not plan for.
-        """
-        plan = self.running
-        if plan is None:
-            return (0.0, 0.0, 0.0, 0.0)
-        progress = plan.executed / len(plan.actions)
-        return (1.0, progress, plan.left / plan.horizon, float(plan.deviated))
-
-    def step(
-        self, action: int, reactive: ReactiveOutput, distance: float, episode: int, meta_step: int
-    ) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution]]:
-        """One meta-step for meta-action ``action`` (validated with ``check_option(action, interrupt)``)."""
-        config = self.config
-        if not config.interrupt:
-            return (yield from run_option(action, reactive, distance, episode, meta_step, config))
-        plan = self.running
-        if action == CONTINUE and plan is not None:
-            record, execution = yield from _continue(plan, reactive, distance, episode, meta_step)
-        else:
-            option = REACTIVE if action == CONTINUE else action
-            record, execution, pending = yield from _run_option(
-                option, reactive, distance, episode, meta_step, config, True
-            )
-            if plan is not None:
-                record = dataclasses.replace(record, interrupted=True)
-            plan = RunningPlan(option, record.horizon, pending) if pending else None
-        if plan is not None:
-            plan.executed += len(execution.rewards)
-            plan.deviated = bool(execution.deviations) and execution.deviations[-1]
-        self.running = plan if plan is not None and plan.left > 0 and not execution.done else None
-        return record, execution
-
-
-def _continue(
-    plan: RunningPlan, reactive: ReactiveOutput, distance: float, episode: int, meta_step: int
-) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution]]:
-    """The running plan's next action, as a meta-step of its own (:class:`PlanRunner`)."""
-    action = plan.actions[plan.executed]
-    answer = yield ExecuteActions((action,), planned=True)
-    assert isinstance(answer, Execution), f"ExecuteActions must be answered with an Execution, got {answer!r}"
-    cost = 0.0
-    for reward in answer.rewards:
-        cost += reward
-    record = DecisionRecord(
-        episode=episode,
-        meta_step=meta_step,
-        option=plan.option,
-        horizon=plan.horizon,
-        uncertainty=reactive.uncertainty,
-        distance=distance,
-        cost=cost,
-        planning_time_s=0.0,
-        steps_executed=len(answer.rewards),
-        nodes_expanded=0,
-        fallback=False,
-        fallback_reason="",
-        actions=(action,)[: len(answer.rewards)],
-        continued=True,
-    )
-    return record, answer
 
 
 class EpisodeAccount:
