@@ -19,6 +19,9 @@ Outputs (under ``--out``, default ``results``; each says how many seeds every nu
   mean uncertainty against PPO steps, 95% CI bands across seeds), ``figures/joint_training.png``;
 * ``worsening``: ``worsening/<env>.json`` and ``figures/worsening.png`` (a converged meta-policy
   meets a degraded ensemble: option shares before and after fine-tuning on it);
+* ``moving``: ``moving/<planning>.json``, ``.md`` and ``figures/moving_<planning>.png`` (moving worlds:
+  whole plans against interruptible ones, the fixed options with and without replanning;
+  :mod:`training.moving_report`; ``--planning async`` for the asynchronous mode);
 * ``environments``: ``figures/environments.png`` (one rendered image per env);
 * ``README.md``: an index of everything made, with its command, seeds, episodes and machine.
 
@@ -43,6 +46,7 @@ from training.aggregate import (
 )
 from training.config import ExperimentConfig
 from training.figures import joint_figure, sweep_figure, worsening_figure
+from training.moving_report import moving_outputs
 from wtp_meta.atomic import write_json, write_text
 from wtp_sim import TaskEnv, env_class, env_names
 
@@ -146,6 +150,11 @@ def _count(by_env: dict[str, dict[str, Any]]) -> str:
     return "; ".join(parts) or "no finished run"
 
 
+def moving(env: type[TaskEnv]) -> bool:
+    """Envs with moving obstacles (``TaskEnv.moving_supported``)."""
+    return env.moving_supported
+
+
 def discrete(env: type[TaskEnv]) -> bool:
     """Envs with integer states (Box Push, DoorKey, Maze): every plan and reactive output is memoised,
     which keeps joint training (a BC pass per rollout) and worsening (a converged base run per
@@ -195,5 +204,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         worsening_outputs,
         envs=discrete,
         fixed={"timesteps": 20_000},
+    ),
+    "moving": Experiment(
+        "moving",
+        "Beyond the paper: moving obstacles; the meta-policy with whole plans against one that can interrupt them",
+        "interrupt",
+        (False, True),
+        moving_outputs,
+        envs=moving,
+        fixed={"dynamics": "moving"},
     ),
 }

@@ -55,6 +55,9 @@ def summarise_methods(evaluations: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "option_pct": {o: float(np.mean(v)) for o, v in pct.items()},
             "option_pct_ci95": {o: list(bootstrap_ci(v)) for o, v in pct.items()},
         }
+        for key in ("mean_interruptions", "mean_collisions"):  # interruptible plans, moving worlds
+            if any(key in m for m in per_seed):
+                methods[method][key] = float(np.mean([m.get(key, 0.0) for m in per_seed]))
         if "mean_lower" in per_seed[0]:  # a certified interval (training.oracle_bound), not an exact value
             methods[method]["interval"] = [
                 float(np.mean([m["mean_lower"] for m in per_seed])),

@@ -1,0 +1,47 @@
+"""The moving experiment's report, from hand-made records: the rows, their statistics and the files."""
+
+from __future__ import annotations
+
+import json
+
+from training.aggregate import Report
+from training.artefacts import run_dir
+from training.experiments import EXPERIMENTS
+from training.moving_report import moving_outputs, moving_table
+
+
+def method(mean: float, reactive: float = 50.0, **extra) -> dict:
+    share = {"reactive": reactive, "short": 100.0 - reactive, "medium": 0.0, "long": 0.0}
+    return {"mean_return": mean, "success_rate": 1.0, "mean_steps": 10.0, "option_pct": share, **extra}
+
+
+def write_eval(out, cfg, seed, methods):
+    folder = run_dir(out, cfg, seed)
+    folder.mkdir(parents=True)
+    (folder / "eval.json").write_text(json.dumps({"seed": seed, "episodes": cfg.episodes, "methods": methods}))
+
+
+def test_the_report_puts_whole_and_interruptible_plans_side_by_side(tmp_path):
+    experiment = EXPERIMENTS["moving"]
+    assert experiment.env_list() == ["maze", "navigation"]
+    for seed in range(2):
+        paper = {"meta": method(-20.0 - seed), **{o: method(-30.0) for o in ("reactive", "short", "medium", "long")}}
+        interrupting = {
+            "meta": method(-18.0 - seed, mean_interruptions=2.0 + seed, mean_collisions=0.5),
+            **{o: method(-30.0) for o in ("reactive", "short", "medium", "long")},
+            **{f"{o}_replan": method(-25.0, mean_interruptions=4.0) for o in ("short", "medium", "long")},
+        }
+        write_eval(tmp_path, experiment.config("maze", False), seed, paper)
+        write_eval(tmp_path, experiment.config("maze", True), seed, interrupting)
+    report = Report(experiment, tmp_path, ["maze", "navigation"], 5, {}, lambda counts: f"footer: {counts}")
+    made = moving_outputs(report)
+    assert [p.name for p in made] == ["blocking.json", "blocking.md", "moving_blocking.png"]
+    data = json.loads((tmp_path / "moving" / "blocking.json").read_text())
+    rows = data["envs"]["maze"]
+    assert rows["meta-policy, whole plans (the paper's)"]["mean"] == -20.5
+    assert rows["meta-policy, interruptible plans"]["interruptions_per_episode"] == 2.5
+    assert rows["meta-policy, interruptible plans"]["collisions_per_episode"] == 0.5
+    assert rows["long, replanning on deviation"]["seeds"] == [0, 1] and data["envs"]["navigation"] == {}
+    text = (tmp_path / "moving" / "blocking.md").read_text()
+    assert "| meta-policy, interruptible plans | -18.5 [" in text and "footer: maze: 2 seeds" in text
+    assert moving_table({"planning": "async", "envs": {"maze": {}}}) == "No finished run yet."
