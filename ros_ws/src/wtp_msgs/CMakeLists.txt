@@ -6,6 +6,8 @@ find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(action_msgs REQUIRED)
+find_package(unique_identifier_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/WorldState.msg"
@@ -16,7 +18,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/Plan.srv"
   "srv/ResetSim.srv"
   "srv/StepSim.srv"
-  DEPENDENCIES builtin_interfaces std_msgs
+  "action/Plan.action"
+  DEPENDENCIES builtin_interfaces std_msgs action_msgs unique_identifier_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)
