@@ -88,3 +88,28 @@ def test_deterministic_tie_breaking():
 def test_bad_horizon_is_refused(horizon):
     with pytest.raises(PlannerInputError, match="plan horizon must be a positive integer"):
         plan(Line(3), 0, horizon=horizon)
+
+
+@pytest.mark.parametrize("name", ["maze", "boxpush", "navigation"])
+def test_a_sliced_search_yields_its_progress_and_returns_the_same_plan(name):
+    """plan_from_in_slices (the action server's search) is plan_from, with the nodes expanded so far
+    yielded every slice_expansions expansions, summed over the repairs."""
+    from wtp_planner import plan_from, plan_from_in_slices
+    from wtp_sim import make_env
+
+    env = make_env(name)
+    env.reset(seed=1)
+    task, variant, state = env.task_index, env.variant_index, env.state
+    whole = plan_from(env, task, variant, state, 12)
+    search = plan_from_in_slices(env, task, variant, state, 12, slice_expansions=4)
+    progress = []
+    while True:
+        try:
+            progress.append(next(search))
+        except StopIteration as stop:
+            sliced = stop.value
+            break
+    assert sliced.actions == whole.actions and sliced.status == whole.status
+    assert sliced.nodes_expanded == whole.nodes_expanded
+    assert progress == sorted(progress) and len(progress) >= whole.nodes_expanded // 4 - 1
+    assert all(n <= whole.nodes_expanded for n in progress)

@@ -7,6 +7,7 @@
   <maintainer email="wtp-dev@example.com">wtp developers</maintainer>
   <license>MIT</license>
   <exec_depend>wtp_sim</exec_depend>
+  <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>wtp_msgs</exec_depend>
 

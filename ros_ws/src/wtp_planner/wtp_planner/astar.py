@@ -35,7 +35,7 @@ import enum
 import heapq
 import math
 import time
-from collections.abc import Hashable, Iterable
+from collections.abc import Generator, Hashable, Iterable
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
@@ -123,6 +123,31 @@ def plan(
     Returns:
         A :class:`Plan`. Inspect ``status``/``success``: an unreachable goal is not an exception.
     """
+    return finish(plan_in_slices(problem, start, horizon, max_expansions))
+
+
+R = TypeVar("R")
+
+
+def finish(search: Generator[int, None, R]) -> R:
+    """Run a sliced search (:func:`plan_in_slices`) to its end and return its result."""
+    while True:
+        try:
+            next(search)
+        except StopIteration as stop:
+            return stop.value
+
+
+def plan_in_slices(
+    problem: SearchProblem[S, A],
+    start: S,
+    horizon: int,
+    max_expansions: int = 1_000_000,
+    slice_expansions: int = 0,
+) -> Generator[int, None, Plan[A]]:
+    """:func:`plan` as a generator that yields the nodes expanded so far after every ``slice_expansions``
+    expansions (0: never), and returns the same :class:`Plan`: a caller can stop between slices (a
+    preempted or cancelled search) or do other work there (a ROS action server's executor)."""
     if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
         raise PlannerInputError(f"plan horizon must be a positive integer, got {horizon!r}")
     if max_expansions <= 0:
@@ -167,6 +192,8 @@ def plan(
             status = PlanStatus.BUDGET
             break
         expanded += 1
+        if slice_expansions and expanded % slice_expansions == 0:
+            yield expanded
         child_g = g + 1
         for action, child in problem.successors(state):
             if child_g >= best_g.get(child, child_g + 1):

@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Hashable
+from collections.abc import Generator, Hashable
 from dataclasses import dataclass
 
-from wtp_planner.astar import Plan, PlanStatus, plan
+from wtp_planner.astar import Plan, PlanStatus, finish, plan_in_slices
 from wtp_sim import PLANNER_MODELS, TaskEnv
 
 
@@ -64,6 +64,22 @@ def plan_from(
     ``model``: how moving obstacles are modelled, ``snapshot`` or ``predictive`` (module docstring).
     ``planning_time_s`` covers the search and the action mapping.
     """
+    return finish(plan_from_in_slices(env, task, variant, state, horizon, config, model))
+
+
+def plan_from_in_slices(
+    env: TaskEnv,
+    task: int,
+    variant: int,
+    state: Hashable,
+    horizon: int,
+    config: PlannerConfig | None = None,
+    model: str = "snapshot",
+    slice_expansions: int = 0,
+) -> Generator[int, None, Plan]:
+    """:func:`plan_from` as a generator yielding the nodes expanded so far (over its repairs) after every
+    ``slice_expansions`` expansions (:func:`wtp_planner.astar.plan_in_slices`); ``planning_time_s`` is
+    then the wall time from the first slice to the result, whatever ran between the slices."""
     if model not in PLANNER_MODELS:
         raise ValueError(f"planner model must be one of {', '.join(PLANNER_MODELS)}; got {model!r}")
     config = config or PlannerConfig()
@@ -72,7 +88,14 @@ def plan_from(
     best: tuple[tuple[float, int], Plan, tuple] | None = None
     expanded = generated = 0
     for _ in range(config.repairs + 1):
-        result = plan(problem.problem, problem.start, horizon, config.max_expansions)
+        search = plan_in_slices(problem.problem, problem.start, horizon, config.max_expansions, slice_expansions)
+        while True:
+            try:
+                done = next(search)
+            except StopIteration as stop:
+                result = stop.value
+                break
+            yield expanded + done
         expanded, generated = expanded + result.nodes_expanded, generated + result.nodes_generated
         actions = problem.env_actions(result.actions)
         converted = () if actions is None else actions

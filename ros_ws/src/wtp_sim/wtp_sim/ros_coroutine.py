@@ -155,3 +155,21 @@ class CoroutineDriver:
     def close(self) -> None:
         """Unwind the coroutine (its ``finally`` blocks run), e.g. on Ctrl-C mid-episode."""
         self._coroutine.close()
+
+
+class YieldToExecutor:
+    """``await YieldToExecutor(executor)``: give the executor one turn from a coroutine callback.
+
+    rclpy 7.1.6 resumes a coroutine that only yields when something else wakes the executor, so a
+    long async callback that yields in slices (the planner's action goals) would wait for outside
+    events between them; waking the executor first makes the next turn come at once
+    (docs/ros_action.md, trap 3).
+    """
+
+    def __init__(self, executor: Any) -> None:
+        self.executor = executor
+
+    def __await__(self) -> Any:
+        if self.executor is not None:
+            self.executor.wake()
+        yield

@@ -146,6 +146,8 @@ class ManagedNode(LifecycleNode):
                 self.destroy_subscription(entity)
             elif isinstance(entity, Publisher):
                 self.destroy_publisher(entity)
+            else:  # an action server
+                entity.destroy()
         self._interface = []
 
 

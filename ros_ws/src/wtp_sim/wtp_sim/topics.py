@@ -90,6 +90,8 @@ PLAN_RESPONSE = Topic("/wtp/plan/response", "wtp_msgs/srv/Plan_Response", Qos(de
 RESET = Service("/wtp/sim/reset", "wtp_msgs/srv/ResetSim")
 STEP = Service("/wtp/sim/step", "wtp_msgs/srv/StepSim")
 PLAN = Service("/wtp/plan", "wtp_msgs/srv/Plan")
+PLAN_ACTION = Service("/wtp/plan_action", "wtp_msgs/action/Plan")
+"""The planner as a preemptible action (docs/ros_action.md): served beside PLAN; the arbiter uses PLAN so far."""
 
 
 def camera(name: str) -> Topic:
