@@ -106,9 +106,15 @@ def greedy(model: MetaPolicyModel) -> Callable[[np.ndarray], int]:
 
 
 def has_oracle(cfg: ExperimentConfig) -> bool:
-    """Whether the optimal meta-policy is computable: a deterministic world and planning cost, and a
-    finite state graph. A continuous env has none: every reactive action leads to a new state."""
-    return cfg.noise == 0.0 and cfg.planning_cost == "alpha" and env_class(cfg.env).integer_state
+    """Whether the optimal meta-policy is computable: a deterministic, static world and planning cost,
+    and a finite state graph. A continuous env has none: every reactive action leads to a new state;
+    a moving world has none per task start: its movers' phases come from the episode seed."""
+    return (
+        cfg.noise == 0.0
+        and cfg.dynamics == "static"
+        and cfg.planning_cost == "alpha"
+        and env_class(cfg.env).integer_state
+    )
 
 
 def has_oracle_bound(cfg: ExperimentConfig) -> bool:

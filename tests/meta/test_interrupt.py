@@ -183,3 +183,10 @@ def test_collisions_with_movers_are_counted_per_episode():
     assert counted["collisions"] > 0 and result["mean_collisions"] == counted["collisions"] / 10
     static = evaluate(MetaEnv(make_env("maze"), Wandering(), MetaConfig()), lambda obs: 1, 3, 0)
     assert "mean_collisions" not in static
+
+
+def test_a_moving_world_has_no_exact_oracle():
+    from training.evaluation import has_oracle
+
+    assert has_oracle(ExperimentConfig(env="maze")) and has_oracle(ExperimentConfig(env="maze", interrupt=True))
+    assert not has_oracle(ExperimentConfig(env="maze", dynamics="moving"))
