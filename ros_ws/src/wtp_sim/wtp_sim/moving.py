@@ -47,7 +47,7 @@ import numpy as np
 from wtp_sim.base import TaskEnv
 from wtp_sim.env_config import EnvConfigError
 from wtp_sim.planning_problem import PlanningProblem
-from wtp_sim.task_sets import _stable_hash
+from wtp_sim.task_sets import stable_hash
 
 Movers = tuple[tuple[int, int], ...]
 """Per mover ``(index on its route, heading +1 or -1)``."""
@@ -160,7 +160,7 @@ class MovingWorld:
         cache = self.__dict__.setdefault("_route_cache", {})
         key = (task, variant)
         if key not in cache:
-            seed = np.random.SeedSequence([self.config.task_seed, _stable_hash(self.name), task, variant, _ROUTE_SALT])
+            seed = np.random.SeedSequence([self.config.task_seed, stable_hash(self.name), task, variant, _ROUTE_SALT])
             routes = tuple(tuple(route) for route in self.mover_routes(task, variant, np.random.default_rng(seed)))
             assert all(len(route) >= 2 for route in routes), f"{self.name}: a route needs at least 2 positions"
             cache[key] = routes
