@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 from wtp_planner import plan_from  # noqa: E402
 from wtp_sim.arm_model import ARM_BODIES, FIXED_QPOS, START_Q, build_spec  # noqa: E402
-from wtp_sim.fetch import ACTION_BOUND, GOAL_RADIUS, IMAGE, MAX_BOXES, STEP, FetchEnv, _world  # noqa: E402
+from wtp_sim.fetch import ACTION_BOUND, GOAL_RADIUS, IMAGE, MAX_BOXES, STEP, FetchEnv, lattice_world  # noqa: E402
 from wtp_sim.lattice import LatticeProblem, shortest_path  # noqa: E402
 
 PREFIXES = (10, 30, 100)
@@ -95,7 +95,7 @@ def distance(env: FetchEnv, task: int, state: tuple[float, ...]) -> float:
 def lattice_steps(env: FetchEnv, task: int, state: tuple[float, ...]) -> int | None:
     """The grip site's shortest lattice path to the goal from ``state`` (breadth-first, the planner's own world)."""
     anchor = env._use(task).grip(state)
-    world = _world(env.tasks[task].boxes, anchor)
+    world = lattice_world(env.tasks[task].boxes, anchor)
     moves = shortest_path(LatticeProblem(world, anchor, STEP, env.tasks[task].goal, GOAL_RADIUS, True), 60)
     return None if moves is None else len(moves)
 

@@ -218,8 +218,8 @@ def uncertainty_quality(
     agrees, ood_u = _judged(ensemble, ood)
     unseen_u = id_u[~seen]
     return {
-        "auroc_unseen_id_vs_ood": _auroc(unseen_u, ood_u),
-        "auroc_id_vs_ood": _auroc(id_u, ood_u),
+        "auroc_unseen_id_vs_ood": auroc(unseen_u, ood_u),
+        "auroc_id_vs_ood": auroc(id_u, ood_u),
         "confidently_wrong_ood": float(np.mean(~agrees & (ood_u < np.median(id_u)))) if len(ood_u) else None,
     }
 
@@ -240,7 +240,7 @@ def _judged(ensemble: ReactiveEnsemble, demos: Demonstrations) -> tuple[np.ndarr
     return np.all(np.abs(actions - demos.actions) <= 0.1 * bound, axis=1), uncertainty
 
 
-def _auroc(negatives: np.ndarray, positives: np.ndarray) -> float | None:
+def auroc(negatives: np.ndarray, positives: np.ndarray) -> float | None:
     """P(positive > negative) + P(equal) / 2 over all pairs (exact, by sorting)."""
     if len(negatives) == 0 or len(positives) == 0:
         return None

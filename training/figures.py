@@ -27,7 +27,7 @@ def _caption(fig: Any, text: str) -> None:
     fig.text(0.01, 0.0, textwrap.fill(text, width), fontsize=7, va="top", ha="left")
 
 
-def _finish(fig: Any, out: Path, name: str, footer: str | None = None) -> Path:
+def finish_figure(fig: Any, out: Path, name: str, footer: str | None = None) -> Path:
     """Lay the figure out, caption it with its provenance, write ``figures/<name>.png`` and close it."""
     import matplotlib.pyplot as plt
 
@@ -89,7 +89,7 @@ def sweep_figure(data: dict[str, Any], out: Path, footer: str) -> Path:
         if column == 1:
             ax.set_ylabel("episode return")
             ax.legend(fontsize=7)
-    return _finish(fig, out, f"sweep_{data['parameter']}", footer)
+    return finish_figure(fig, out, f"sweep_{data['parameter']}", footer)
 
 
 def joint_figure(curves: list[dict[str, Any]], out: Path, footer: str) -> Path:
@@ -120,7 +120,7 @@ def joint_figure(curves: list[dict[str, Any]], out: Path, footer: str) -> Path:
                 ax.set_ylabel(label)
             if row == len(keys) - 1:
                 ax.set_xlabel("PPO meta-steps")
-    return _finish(fig, out, "joint_training", footer)
+    return finish_figure(fig, out, "joint_training", footer)
 
 
 def worsening_figure(results: list[dict[str, Any]], out: Path, footer: str) -> Path:
@@ -145,7 +145,7 @@ def worsening_figure(results: list[dict[str, Any]], out: Path, footer: str) -> P
         ax.set_title(title(data["env"]), fontsize=10)
         if column == 0:
             ax.legend(fontsize=7)
-    return _finish(fig, out, "worsening", footer)
+    return finish_figure(fig, out, "worsening", footer)
 
 
 def environments_figure(out: Path, envs: Sequence[str] | None = None) -> Path:
@@ -166,4 +166,4 @@ def environments_figure(out: Path, envs: Sequence[str] | None = None) -> Path:
         ax.set_title(title(name), fontsize=11)
         ax.axis("off")
         env.close()
-    return _finish(fig, out, "environments")
+    return finish_figure(fig, out, "environments")

@@ -92,7 +92,7 @@ def moving_figure(data: dict[str, Any], out: Path, footer: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from training.figures import _finish
+    from training.figures import finish_figure
 
     envs = [env for env, rows in data["envs"].items() if rows]
     fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(5.0 * max(len(envs), 1), 3.8), squeeze=False)
@@ -110,7 +110,7 @@ def moving_figure(data: dict[str, Any], out: Path, footer: str) -> Path:
         ax.invert_yaxis()
         ax.set_xlabel("mean episode return")
         ax.set_title(f"{title(env)}, {data['planning']} planning", fontsize=10)
-    return _finish(fig, out, f"moving_{data['planning']}", footer)
+    return finish_figure(fig, out, f"moving_{data['planning']}", footer)
 
 
 def moving_outputs(report: Report) -> list[Path]:

@@ -20,7 +20,7 @@ from mujoco import minimize
 from wtp_planner import PlanStatus, plan, plan_from
 from wtp_sim import make_env
 from wtp_sim.arm_model import ARM_BODIES, START_Q, Box
-from wtp_sim.fetch import GOAL_RADIUS, GRIPPER_MARGIN_XY, GRIPPER_MARGIN_Z, STEP, WORKSPACE, FetchEnv, _world
+from wtp_sim.fetch import GOAL_RADIUS, GRIPPER_MARGIN_XY, GRIPPER_MARGIN_Z, STEP, WORKSPACE, FetchEnv, lattice_world
 from wtp_sim.lattice import BoxWorld, LatticeProblem
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
@@ -264,9 +264,9 @@ def test_an_unreachable_lattice_target_blocks_the_plan_instead_of_crashing(env):
     problem = env.planning_problem(task, 0, env.state)
     mapped = problem.to_env_actions
     assert mapped is not None
-    from wtp_sim.arm_plans import _joint_actions
+    from wtp_sim.arm_plans import joint_actions
 
-    actions = _joint_actions(arm, lattice, env.state, result.actions)
+    actions = joint_actions(arm, lattice, env.state, result.actions)
     assert 0 < len(actions) < len(result.actions)
 
 
@@ -315,20 +315,20 @@ def test_the_workspace_world_widens_for_an_anchor_outside_and_drops_a_box_only_w
     env_tasks = FetchEnv.generate_tasks(np.random.default_rng(9), 1)
     box = env_tasks[0].boxes[0]
     inside = (box.x, box.y, box.top)
-    world = _world(env_tasks[0].boxes, inside)
+    world = lattice_world(env_tasks[0].boxes, inside)
     assert world.is_free(inside)
     outside = (1.6, 0.75, 0.5)
-    assert _world(env_tasks[0].boxes, outside).is_free(outside)
+    assert lattice_world(env_tasks[0].boxes, outside).is_free(outside)
 
 
 def test_an_anchor_in_a_margin_shrinks_that_margin_and_keeps_the_box():
     box = Box(1.30, 0.75, (0.05, 0.02, 0.08))
     anchor = (1.30, 0.75 + 0.02 + 0.03, 0.50)  # 3 cm beside the box's face, inside the 7 cm margin
-    world = _world([box], anchor)
+    world = lattice_world([box], anchor)
     assert world.is_free(anchor)
     assert not world.is_free((1.30, 0.75, 0.50))  # the box itself still blocks
     assert world.fraction(anchor, (0.0, -0.05, 0.0)) < 1.0  # a move into it stops at its (shrunk) surface
-    far = _world([box], (1.30, 0.95, 0.50))
+    far = lattice_world([box], (1.30, 0.95, 0.50))
     assert not far.is_free((1.30, 0.75 + 0.02 + 0.06, 0.50))  # the full margin where the anchor is outside it
 
 

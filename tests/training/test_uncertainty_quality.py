@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from training.demonstrations import Demonstrations, _auroc, uncertainty_quality
+from training.demonstrations import Demonstrations, auroc, uncertainty_quality
 from training.uncertainty_quality import main
 
 
@@ -15,9 +15,9 @@ def test_auroc_equals_the_share_of_ordered_pairs_ties_counting_half():
     rng = np.random.default_rng(0)
     negatives, positives = rng.integers(0, 6, 40).astype(float), rng.integers(2, 9, 30).astype(float)
     pairs = [(1.0 if p > n else 0.5 if p == n else 0.0) for n in negatives for p in positives]
-    assert _auroc(negatives, positives) == pytest.approx(np.mean(pairs))
-    assert _auroc(np.array([0.0, 1.0]), np.array([2.0, 3.0])) == 1.0
-    assert _auroc(np.array([]), np.array([1.0])) is None
+    assert auroc(negatives, positives) == pytest.approx(np.mean(pairs))
+    assert auroc(np.array([0.0, 1.0]), np.array([2.0, 3.0])) == 1.0
+    assert auroc(np.array([]), np.array([1.0])) is None
 
 
 class Scripted:
@@ -42,10 +42,10 @@ def test_confidently_wrong_counts_wrong_ood_actions_below_the_median_id_uncertai
     quality = uncertainty_quality(Scripted(), train, held_out_id, ood)
     assert quality["confidently_wrong_ood"] == pytest.approx(1 / 4)  # only row 2 is both
     assert quality["auroc_id_vs_ood"] == pytest.approx(
-        _auroc(np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.05, 0.9, 0.1, 0.2]))
+        auroc(np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.05, 0.9, 0.1, 0.2]))
     )
     assert quality["auroc_unseen_id_vs_ood"] == pytest.approx(
-        _auroc(np.array([0.2, 0.3, 0.4]), np.array([0.05, 0.9, 0.1, 0.2]))
+        auroc(np.array([0.2, 0.3, 0.4]), np.array([0.05, 0.9, 0.1, 0.2]))
     )
 
 

@@ -22,7 +22,7 @@ reactive policy leaves next to a box). The task generator checks its paths with 
 GENERATOR_IK_MODES = IK_MODES[:2]
 
 
-def _joint_actions(
+def joint_actions(
     arm: FetchArm,
     lattice: LatticeProblem,
     state: Vector,
@@ -59,7 +59,7 @@ def _joint_actions(
 def _joint_step(
     arm: FetchArm, q: np.ndarray, target: Vector, modes: Sequence[tuple[bool, bool]] = IK_MODES
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`_joint_actions`)."""
+    """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`joint_actions`)."""
     for pull, avoid in modes:
         q_target, _, ok = arm.ik(q, target, pull=pull, avoid=avoid)
         if not ok:

@@ -69,7 +69,7 @@ import numpy as np
 
 from wtp_sim.arm import START_Q, TABLE_TOP_Z, Box, FetchArm, Vector
 from wtp_sim.arm_model import SWEEP_MARGIN
-from wtp_sim.arm_plans import GENERATOR_IK_MODES, _joint_actions
+from wtp_sim.arm_plans import GENERATOR_IK_MODES, joint_actions
 from wtp_sim.base import TaskEnv
 from wtp_sim.env_config import EnvConfig
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
@@ -102,7 +102,7 @@ class FetchTask:
     path_length: int
 
 
-def _world(boxes: Sequence[Box], anchor: Vector | None = None) -> BoxWorld:
+def lattice_world(boxes: Sequence[Box], anchor: Vector | None = None) -> BoxWorld:
     """The lattice's world: inflated boxes in the workspace; an anchor outside it widens it, inside a margin shrinks it.
 
     An arm moved by the reactive policy can end beyond the workspace or within a box's margin
@@ -170,7 +170,7 @@ class FetchEnv(TaskEnv[Joints]):
         self.action_space = gym.spaces.Box(-bound, bound, dtype=np.float64)
         image = gym.spaces.Box(0.0, 1.0, shape=(3, IMAGE, IMAGE), dtype=np.float32)
         self.observation_space = gym.spaces.Dict({name: image for name in self.camera_names})
-        self._worlds = [_world(task.boxes) for task in self.tasks]
+        self._worlds = [lattice_world(task.boxes) for task in self.tasks]
         self._q: Joints = _joints(START_Q)
         self._loaded_task = -1
         self._last_observation: tuple[tuple[int, Joints], dict[str, np.ndarray]] | None = None
@@ -203,7 +203,7 @@ class FetchEnv(TaskEnv[Joints]):
             if not boxes:
                 continue
             arm.set_task(boxes, tuple(goal))
-            world = _world(boxes)
+            world = lattice_world(boxes)
             if not (world.is_free(start) and world.is_free(goal)) or arm.collides(start_q):
                 continue
             lattice = LatticeProblem(world, start, STEP, goal, GOAL_RADIUS, euclidean_goal=True)
@@ -251,12 +251,12 @@ class FetchEnv(TaskEnv[Joints]):
         arm = self._use(task)
         anchor = arm.grip(state)
         goal = self.tasks[task].goal
-        lattice = LatticeProblem(_world(self.tasks[task].boxes, anchor), anchor, STEP, goal, GOAL_RADIUS, True)
+        lattice = LatticeProblem(lattice_world(self.tasks[task].boxes, anchor), anchor, STEP, goal, GOAL_RADIUS, True)
 
         memo: dict[tuple[Any, ...], Any] = {}
 
         def to_env_actions(moves: tuple[Any, ...]) -> tuple[tuple[float, ...], ...]:
-            return _joint_actions(self._use(task), lattice, state, moves, memo)
+            return joint_actions(self._use(task), lattice, state, moves, memo)
 
         # Next to a box, many first moves fail their conversion (a link would hit the box), and
         # each failure found by the search costs one of its repairs: check the 26 first moves here
@@ -327,7 +327,7 @@ def _executable_path_length(arm: FetchArm, lattice: LatticeProblem, start_q: np.
     moves = shortest_path(lattice, MAX_PATH)
     if moves is None:
         return None
-    actions = _joint_actions(arm, lattice, start_q, tuple(moves), modes=GENERATOR_IK_MODES)
+    actions = joint_actions(arm, lattice, start_q, tuple(moves), modes=GENERATOR_IK_MODES)
     return len(actions) if len(actions) == len(moves) else None
 
 

@@ -86,14 +86,14 @@ from wtp_sim.navigation_arena import (
     STEP,
     NavigationTask,
     Position,
-    _box_coverage,
-    _disc_block,
-    _disc_coverage,
-    _quantised,
-    _rgb,
-    _static_coverage,
-    _too_close,
-    _world,
+    box_coverage,
+    disc_block,
+    disc_coverage,
+    lattice_world,
+    quantised,
+    rgb_image,
+    static_coverage,
+    too_close,
     within_reach,
 )
 from wtp_sim.planning_problem import PlanningProblem
@@ -135,8 +135,8 @@ class NavigationEnv(TaskEnv[Position]):
         super().__init__(config, render_mode)
         self.action_space = gym.spaces.Box(-MAX_DISTANCE, MAX_DISTANCE, shape=(2,), dtype=np.float64)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(3, IMAGE, IMAGE), dtype=np.float32)
-        self._worlds = [_world(task.boxes) for task in self.tasks]
-        self._static = [_quantised(_static_coverage(task, IMAGE)) for task in self.tasks]
+        self._worlds = [lattice_world(task.boxes) for task in self.tasks]
+        self._static = [quantised(static_coverage(task, IMAGE)) for task in self.tasks]
         self._position: Position = (0.0, 0.0)
 
     # -- tasks -----------------------------------------------------------------------------
@@ -150,9 +150,9 @@ class NavigationEnv(TaskEnv[Position]):
                 w, h = rng.uniform(0.08, 0.3, size=2)
                 cx, cy = rng.uniform(0.15, 0.85, size=2)
                 boxes.append((float(cx - w / 2), float(cy - h / 2), float(cx + w / 2), float(cy + h / 2)))
-            if _too_close(boxes, BOX_CLEARANCE):
+            if too_close(boxes, BOX_CLEARANCE):
                 continue  # boxes touching each other form concave traps
-            world = _world(boxes)
+            world = lattice_world(boxes)
             sx, sy, gx, gy = (float(v) for v in rng.uniform(0.05, 0.95, size=4))
             start, goal = (sx, sy), (gx, gy)
             if not (world.is_free(start) and world.is_free(goal)):
@@ -236,8 +236,8 @@ class NavigationEnv(TaskEnv[Position]):
 
     def observation_for(self, task: int, variant: int, state: Position) -> np.ndarray:
         image = self._static[task].copy()
-        row, column, block = _disc_block(state, AGENT_RADIUS, IMAGE)
-        image[1, row : row + block.shape[0], column : column + block.shape[1]] = _quantised(block)
+        row, column, block = disc_block(state, AGENT_RADIUS, IMAGE)
+        image[1, row : row + block.shape[0], column : column + block.shape[1]] = quantised(block)
         return image
 
     # -- state vectors ---------------------------------------------------------------------------
@@ -275,9 +275,9 @@ class NavigationEnv(TaskEnv[Position]):
 
     def _frame(self, task: int, state: Position) -> np.ndarray:
         size = IMAGE * RENDER_SCALE
-        channels = _static_coverage(self.tasks[task], size)
-        channels[1] = _disc_coverage(state, AGENT_RADIUS, size)
-        return _rgb(channels)
+        channels = static_coverage(self.tasks[task], size)
+        channels[1] = disc_coverage(state, AGENT_RADIUS, size)
+        return rgb_image(channels)
 
     # -- moving world hooks (wtp_sim.moving.MovingHooks) -----------------------------------------
 
@@ -298,7 +298,7 @@ class NavigationEnv(TaskEnv[Position]):
             route = tuple((float(p[0]), float(p[1])) for p in points)
             lo, hi = np.min(points, axis=0) - MOVER_HALF, np.max(points, axis=0) + MOVER_HALF
             span = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-            if lo.min() < 0.0 or hi.max() > 1.0 or any(_too_close([box, span], 0.0) for box in [*spec.boxes, *spans]):
+            if lo.min() < 0.0 or hi.max() > 1.0 or any(too_close([box, span], 0.0) for box in [*spec.boxes, *spans]):
                 continue  # outside the arena, or overlapping a box or another route
             if any(
                 self.mover_overlaps(end, p, GOAL_RADIUS + AGENT_RADIUS)
@@ -321,12 +321,12 @@ class NavigationEnv(TaskEnv[Position]):
         )
 
     def observation_among(self, task: int, variant: int, agent: Position, obstacles) -> np.ndarray:
-        channels = _static_coverage(self.tasks[task], IMAGE)
+        channels = static_coverage(self.tasks[task], IMAGE)
         for px, py in obstacles:
-            channels[0] += _box_coverage((px - MOVER_HALF, py - MOVER_HALF), (px + MOVER_HALF, py + MOVER_HALF), IMAGE)
-        image = _quantised(channels)
-        row, column, block = _disc_block(agent, AGENT_RADIUS, IMAGE)
-        image[1, row : row + block.shape[0], column : column + block.shape[1]] = _quantised(block)
+            channels[0] += box_coverage((px - MOVER_HALF, py - MOVER_HALF), (px + MOVER_HALF, py + MOVER_HALF), IMAGE)
+        image = quantised(channels)
+        row, column, block = disc_block(agent, AGENT_RADIUS, IMAGE)
+        image[1, row : row + block.shape[0], column : column + block.shape[1]] = quantised(block)
         return image
 
     def problem_among(self, task: int, variant: int, agent: Position, obstacles) -> PlanningProblem:
@@ -354,7 +354,7 @@ class NavigationEnv(TaskEnv[Position]):
             if len(cache) >= 20_000:
                 cache.clear()
             movers = [(px - MOVER_HALF, py - MOVER_HALF, px + MOVER_HALF, py + MOVER_HALF) for px, py in obstacles]
-            world = cache[key] = _world([*self.tasks[task].boxes, *movers])
+            world = cache[key] = lattice_world([*self.tasks[task].boxes, *movers])
         return world
 
 

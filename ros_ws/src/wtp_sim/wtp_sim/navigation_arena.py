@@ -36,7 +36,7 @@ class NavigationTask:
     """Shortest lattice path from the start to the goal (steps)."""
 
 
-def _world(boxes: Sequence[tuple[float, float, float, float]]) -> BoxWorld:
+def lattice_world(boxes: Sequence[tuple[float, float, float, float]]) -> BoxWorld:
     lower = np.array([[b[0], b[1]] for b in boxes]) - AGENT_RADIUS
     upper = np.array([[b[2], b[3]] for b in boxes]) + AGENT_RADIUS
     return BoxWorld((AGENT_RADIUS, AGENT_RADIUS), (1 - AGENT_RADIUS, 1 - AGENT_RADIUS), lower, upper)
@@ -67,31 +67,31 @@ def _interval_coverage(lo: float, hi: float, size: int) -> np.ndarray:
     return np.clip(np.minimum(hi, edges[1:]) - np.maximum(lo, edges[:-1]), 0.0, None) * size
 
 
-def _box_coverage(lower: Position, upper: Position, size: int) -> np.ndarray:
+def box_coverage(lower: Position, upper: Position, size: int) -> np.ndarray:
     """``(size, size)``: the fraction of each pixel (row = y, column = x) inside the box."""
     return np.outer(_interval_coverage(lower[1], upper[1], size), _interval_coverage(lower[0], upper[0], size))
 
 
-def _static_coverage(task: NavigationTask, size: int) -> np.ndarray:
+def static_coverage(task: NavigationTask, size: int) -> np.ndarray:
     """``(3, size, size)`` coverages of the obstacles (channel 0) and the goal square (2); channel 1 empty."""
     channels = np.zeros((3, size, size))
     for x0, y0, x1, y1 in task.boxes:
-        channels[0] += _box_coverage((x0, y0), (x1, y1), size)
+        channels[0] += box_coverage((x0, y0), (x1, y1), size)
     np.minimum(channels[0], 1.0, out=channels[0])  # boxes are BOX_CLEARANCE apart: none share a pixel anyway
     gx, gy = task.goal
-    channels[2] = _box_coverage((gx - GOAL_RADIUS, gy - GOAL_RADIUS), (gx + GOAL_RADIUS, gy + GOAL_RADIUS), size)
+    channels[2] = box_coverage((gx - GOAL_RADIUS, gy - GOAL_RADIUS), (gx + GOAL_RADIUS, gy + GOAL_RADIUS), size)
     return channels
 
 
-def _disc_coverage(centre: Position, radius: float, size: int) -> np.ndarray:
+def disc_coverage(centre: Position, radius: float, size: int) -> np.ndarray:
     """``(size, size)``: the exact fraction of each pixel (row = y, column = x) inside the disc."""
     coverage = np.zeros((size, size))
-    row, column, block = _disc_block(centre, radius, size)
+    row, column, block = disc_block(centre, radius, size)
     coverage[row : row + block.shape[0], column : column + block.shape[1]] = block
     return coverage
 
 
-def _disc_block(centre: Position, radius: float, size: int) -> tuple[int, int, np.ndarray]:
+def disc_block(centre: Position, radius: float, size: int) -> tuple[int, int, np.ndarray]:
     """The pixels the disc's bounding square meets: ``(first row, first column, coverages)``.
 
     In pixel units around the centre, the area of the disc inside a pixel ``[x0, x1] x [y0, y1]`` is
@@ -129,7 +129,7 @@ def _h_integral(t: float, r: float) -> float:
     return 0.5 * (t * math.sqrt(max(r * r - t * t, 0.0)) + r * r * math.asin(min(max(t / r, -1.0), 1.0)))
 
 
-def _quantised(coverage: np.ndarray) -> np.ndarray:
+def quantised(coverage: np.ndarray) -> np.ndarray:
     """Coverages in [0, 1] as ``float32`` multiples of 1/255 (what an 8-bit image message carries exactly)."""
     return _LEVELS[np.rint(np.clip(coverage, 0.0, 1.0) * 255.0).astype(np.intp)]
 
@@ -138,7 +138,7 @@ _LEVELS = np.arange(256, dtype=np.float32) / np.float32(255.0)
 """The 256 values of an 8-bit channel as the image messages decode them."""
 
 
-def _rgb(channels: np.ndarray) -> np.ndarray:
+def rgb_image(channels: np.ndarray) -> np.ndarray:
     """Colour image of (obstacles, agent, goal) coverages, each colour laid over the background in proportion."""
     rgb = np.full((*channels.shape[1:], 3), 245.0)
     for index, colour in ((2, (40, 170, 60)), (0, (90, 90, 90)), (1, (40, 90, 220))):
@@ -147,7 +147,7 @@ def _rgb(channels: np.ndarray) -> np.ndarray:
     return np.rint(rgb).astype(np.uint8)
 
 
-def _too_close(boxes: Sequence[tuple[float, float, float, float]], gap: float) -> bool:
+def too_close(boxes: Sequence[tuple[float, float, float, float]], gap: float) -> bool:
     """Whether any two boxes are closer than ``gap`` (or overlap)."""
     for i, a in enumerate(boxes):
         for b in boxes[i + 1 :]:
