@@ -157,9 +157,9 @@ def memo_caches(cfg: ExperimentConfig) -> dict[str, Any]:
     An env with integer states memoises by default. A continuous env without noise is
     deterministic too (world, planner, ensemble), so a state reached again by the same options
     gets the same plan and reactive output: every episode of a task starts alike, and once the
-    meta-policy settles, whole episodes repeat (a deterministic evaluation repeats all of them).
-    Measured on a trained Fetch policy, sampled as PPO samples it: 78% of plans memoised. Both
-    memos are turned on, bounded; with noise the states never repeat and nothing is memoised.
+    meta-policy settles, whole episodes repeat (a deterministic evaluation repeats all of them;
+    docs/design.md, "Continuous envs: caches, tolerances", has the hit rate and the time saved).
+    Both memos are turned on, bounded; with noise the states never repeat and nothing is memoised.
     Exact either way: a hit returns what the call would compute (``wtp_meta.mdp.caches``).
     """
     if env_class(cfg.env).integer_state or not memoises(cfg):

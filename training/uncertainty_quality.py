@@ -5,9 +5,9 @@ every ensemble record ``results/<env>/ensembles/<tag>.json``, loads the ensemble
 beside it) and its demonstrations (``results/<env>/demos/``), and prints per ensemble
 (:func:`training.demonstrations.uncertainty_quality`): the AUROC of the uncertainty for OOD states
 against held-out ID states never seen in training and against all held-out ID states, and the share
-of OOD states where the ensemble is wrong yet less uncertain than the median ID state. Ensembles
-behaviour-cloned since 2026-12-20 record these under ``quality``; ``--write`` adds them to older
-records (atomically; nothing else in a record changes). Bulk that is missing is named, not
+of OOD states where the ensemble is wrong yet less uncertain than the median ID state. Behaviour
+cloning records these under ``quality``; ``--write`` adds them to records that lack them
+(atomically; nothing else in a record changes). Bulk that is missing is named, not
 re-derived: ``python -m training experiment run ...`` or ``reproduce`` with ``--bulk`` makes it.
 """
 

@@ -3,8 +3,8 @@
 The model and its constants are :mod:`wtp_sim.arm_model`'s (FetchReach's, edited in code). The arm
 is driven *kinematically*: ``qpos`` written, ``mj_kinematics`` run, ``mj_step`` never called.
 
-Pitfalls (measured while building this)
----------------------------------------
+Pitfalls
+--------
 * ``mj_kinematics`` does not place cameras and lights: :meth:`FetchArm.render` calls
   ``mj_comPos`` and ``mj_camlight`` first.
 * EGL teardown in ``Renderer.__del__`` at interpreter exit raises; :meth:`FetchArm.close` frees it.

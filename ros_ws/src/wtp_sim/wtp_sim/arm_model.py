@@ -15,7 +15,7 @@ Model edits (:func:`build_spec`)
   ``target0`` site is removed. No actuator is added: the arm is driven *kinematically* (``qpos``
   written, ``mj_kinematics`` run, ``mj_step`` never called). The planner's world model is then
   exact (no servo tracking error, nothing settling, no dependence on solver warm starts) and a
-  step costs microseconds instead of the 0.5-0.7 ms of 20 physics substeps. What this gives up
+  step is far cheaper than FetchReach's 20 physics substeps (docs/fetch.md). What this gives up
   is contact dynamics, which the task does not need: obstacles are to be avoided, not pushed, and
   the env rejects any step that would put an arm link into something (:meth:`wtp_sim.arm.FetchArm.step`).
 * Collision bitmasks: arm geoms (shoulder_pan ... wrist_roll links, gripper, fingers) have
@@ -37,8 +37,8 @@ Model edits (:func:`build_spec`)
   (``offsamples = 0``: about half the cost; the images are still good enough for the network,
   docs/fetch.md), buffer size = the image size.
 
-Pitfalls (measured while building this)
----------------------------------------
+Pitfalls
+--------
 * ``model.qpos0`` is the kinematic reference of hinge and slide joints: the start posture goes
   into ``data.qpos``, never into ``qpos0``.
 * ``MUJOCO_GL`` must be set before ``mujoco`` is imported; this module defaults it to ``egl``

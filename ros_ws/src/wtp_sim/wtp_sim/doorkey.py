@@ -304,7 +304,8 @@ class _BlindMiniGridDoorKey(MiniGridDoorKey):
     """MiniGrid's DoorKey with its egocentric 7 x 7 view switched off; the dynamics are inherited.
 
     ``step`` and ``reset`` return None as MiniGrid's observation. That view is never read here
-    (the env builds its own full-grid observation) and costs about 0.6 ms of a 0.65 ms step.
+    (the env builds its own full-grid observation) and was most of a step's cost
+    (docs/benchmarks.md, "Offline core").
     """
 
     def gen_obs(self) -> None:

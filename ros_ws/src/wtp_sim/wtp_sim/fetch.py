@@ -16,8 +16,8 @@ Spec
 * Action space: a joint displacement in ``Box(-b, b, (7,))`` with ``b`` = :data:`ACTION_BOUND`
   (shoulder_pan 0.15, shoulder_lift 0.25, upperarm_roll 0.15, elbow_flex 0.25, forearm_roll 0.15,
   wrist_flex 0.40, wrist_roll 0.10 rad): the inverse kinematics of every lattice move of the
-  planner (up to 5 cm per Cartesian axis, diagonals included) fits in one action (measured
-  over the workspace: at most 0.11, 0.19, 0.11, 0.20, 0.13, 0.36, 0 rad). The step rule
+  planner (up to 5 cm per Cartesian axis, diagonals included) fits in one action (docs/fetch.md,
+  "Actions, the grip cap and the noise", has the largest joint changes over the workspace). The step rule
   (:meth:`wtp_sim.arm.FetchArm.step`): clip to the box and to the joint limits; if the grip site
   would move more than ``STEP`` = 5 cm along any Cartesian axis (FetchReach's own per-step
   limit), scale the displacement down along its direction; if an arm link (gripper and fingers

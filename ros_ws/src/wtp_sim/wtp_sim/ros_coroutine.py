@@ -45,8 +45,8 @@ def run_done_callbacks_inline(future: Future) -> None:
     before completing it, and a future with an executor schedules each done callback as a new
     task: two more executor turns per call (rclpy's ``remove_pending_request`` and the arbiter's
     ``_resume``). Shadowing the method on this one future keeps it executor-less, so both run at
-    once (the gain is measured in docs/ros.md, "Third pass"). Should a later rclpy stop calling it, or slot the
-    attribute away, the callbacks are scheduled again as before: slower, not wrong.
+    once (docs/ros.md, "Third pass", has what it saves). Should a later rclpy stop calling it, or
+    slot the attribute away, the callbacks are scheduled again as before: slower, not wrong.
     """
     try:
         future._set_executor = _no_executor  # type: ignore[method-assign]
@@ -58,9 +58,9 @@ def destroy_timer(node: Node, timer: Any) -> None:
     """``node.destroy_timer(timer)``, and forget it in its callback group too.
 
     rclpy 7.1.6's ``destroy_timer`` leaves the timer's weakref in its callback group's entity set,
-    which then grows by one entry per timer ever made: with a timer per call, about 4 KB per maze
-    episode (a soak of 1,000 episodes grew the arbiter by 5.4 MB). The entry is removed while the
-    timer is still alive (a weakref compares equal to another of the same live object).
+    which then grows by one entry per timer ever made, for the life of the node (docs/ros.md,
+    "Faults and hostile input", has the soak that found it). The entry is removed while the timer
+    is still alive (a weakref compares equal to another of the same live object).
     """
     node.destroy_timer(timer)
     timer.callback_group.entities.discard(weakref.ref(timer))
@@ -74,15 +74,14 @@ class CoroutineDriver:
     """Runs one coroutine on a node's executor, resumed from the done callbacks of what it awaits.
 
     The coroutine awaits :meth:`wait`, :meth:`sleep` and :meth:`call`; each has a deadline, and one
-    periodic watchdog timer (:data:`WATCHDOG_PERIOD_S`, made once: creating and destroying a timer
-    per call cost about 0.1 ms a call, docs/ros.md "Executor") cancels what is past it, so no
-    callback ever blocks. The coroutine starts at the executor's first turn.
+    periodic watchdog timer (:data:`WATCHDOG_PERIOD_S`, made once, because a timer created and
+    destroyed per call adds its cost to every call) cancels what is past it, so no callback ever
+    blocks. The coroutine starts at the executor's first turn.
 
     It is not an executor task: rclpy 7.1.6's ``Future.__await__`` yields until the future is done
-    and its EventsExecutor resumes such a task at once, so a task waiting for an answer kept a core
-    busy (100% of a core, measured; in processes mode the other nodes then shared the second core).
-    Driven by done callbacks, a waiting coroutine costs no CPU, and no callback runs for the
-    length of the run (none holds a callback group).
+    and its EventsExecutor resumes such a task at once, so a task waiting for an answer keeps a core
+    busy. Driven by done callbacks, a waiting coroutine costs no CPU, and no callback runs for the
+    length of the run (none holds a callback group). docs/ros.md, "Executor", has the figures of both.
     """
 
     def __init__(self, node: Node, coroutine: Any) -> None:
