@@ -249,7 +249,7 @@ def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Pat
         ensemble=os.path.relpath(run_ensemble_path(out, cfg, seed), folder),
         meta_policy=os.path.relpath(model_path, folder),
         meta_config=cfg.meta_config().to_dict(),
-        env_config={"noise": cfg.noise, "id_fraction": cfg.id_fraction},
+        env_config={"noise": cfg.noise, "id_fraction": cfg.id_fraction, "dynamics": cfg.dynamics},
         training={"timesteps": cfg.timesteps, "ent_coef": cfg.ent_coef, "run_tag": cfg.run_tag()},
         default=cfg.is_default(),
     )

@@ -77,6 +77,10 @@ def test_corrupt_or_mismatched_models_stop_bringup(files, no_graph, capsys, tmp_
     assert "unknown env 'mars'" in capsys.readouterr().err
     assert bringup.main(["--env", "maze", "--alpha", "-1", "--artefacts", str(tmp_path)]) == 2
     assert "alpha must be a finite number" in capsys.readouterr().err
+    assert bringup.main(["--env", "maze", "--dynamics", "flying"]) == 2
+    assert "dynamics must be one of static, moving; got 'flying'" in capsys.readouterr().err
+    assert bringup.main(["--env", "boxpush", "--dynamics", "moving"]) == 2
+    assert "boxpush has no moving obstacles (envs with them: maze, navigation)" in capsys.readouterr().err
 
 
 def test_the_command_exits_2_with_one_line(tmp_path):
@@ -182,7 +186,8 @@ def test_node_parameters_come_from_the_node_configs():
     found = Artefacts(Path("e.pt"), Path("m.pt"), MetaConfig.for_env("maze"), EnvConfig(noise=0.1), "test")
     bring = bringup.BringupConfig(env="maze", episodes=3, seed=2)
     params = bringup.node_parameters(bring, found, found.meta_config, {"plan_timeout": 0.5})
-    assert params["sim"] == {"env": "maze", "id_fraction": 0.5, "noise": 0.1, "seed": 2}
+    assert params["sim"] == {"env": "maze", "id_fraction": 0.5, "noise": 0.1, "dynamics": "static", "seed": 2}
+    assert params["planner"]["dynamics"] == "static"
     assert params["arbiter"]["horizons"] == [2, 4, 6] and params["arbiter"]["plan_timeout"] == 0.5
     assert params["reactive"]["ensemble"] == "e.pt"
     assert not any("key" in name or "token" in name for node in params.values() for name in node)  # none to leak

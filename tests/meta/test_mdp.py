@@ -80,7 +80,8 @@ def test_a_reactive_option_executes_the_reactive_action_once_for_minus_one():
 def test_a_plan_option_charges_alpha_k_then_one_per_executed_step():
     outcome = PlanOutcome((1, 1, 2, 0), 0.001, nodes_expanded=9, status="horizon")
     record, seen = scripted(2, outcome, rewards=(-1.0, -1.0, -1.0, -1.0))
-    assert seen == [RequestPlan(4), ExecuteActions((1, 1, 2, 0), planned=True)]
+    # blocking planning: the plan's ceil(alpha * k) = 2 ticks pass (the agent standing still) before it runs
+    assert seen == [RequestPlan(4), ExecuteActions((1, 1, 2, 0), planned=True, idle_ticks=2)]
     assert record.cost == -0.5 * 4 - 4 and record.steps_executed == 4 and record.plan is outcome
     assert (record.nodes_expanded, record.plan_status, record.planning_time_s) == (9, "horizon", 0.001)
 
@@ -100,7 +101,9 @@ def test_an_episode_that_ends_inside_a_plan_still_pays_the_whole_planning_cost()
 )
 def test_a_plan_without_actions_falls_back_to_the_reactive_action_and_says_why(outcome, reason):
     record, seen = scripted(1, outcome)
-    assert seen[-1] == ExecuteActions((3,)) and record.fallback and record.fallback_reason.startswith(reason)
+    assert (
+        seen[-1] == ExecuteActions((3,), idle_ticks=1) and record.fallback and record.fallback_reason.startswith(reason)
+    )
     assert record.cost == -0.5 * 2 - 1 and record.steps_executed == 1
 
 

@@ -10,19 +10,19 @@ from collections.abc import Callable
 
 from wtp_meta.arbiter import episode_seed
 from wtp_meta.mdp import MetaConfig, MetaEnv
-from wtp_sim import make_env
+from wtp_sim import EnvConfig, make_env
 from wtp_sim.records import Action, EpisodeRecord
 
 
 def offline_episode(
-    env_name: str, ensemble, policy, task: int | None, seed: int, config: MetaConfig
+    env_name: str, ensemble, policy, task: int | None, seed: int, config: MetaConfig, dynamics: str = "static"
 ) -> tuple[list[Action], EpisodeRecord, list[int]]:
     """Episode 0 of a run with seed ``seed`` through the gym bridge (deterministic options).
 
     Returns the world actions, the episode record and the options. The env seed is
     ``episode_seed(seed, 0)``, the one the arbiter uses for its first episode.
     """
-    meta = MetaEnv(make_env(env_name), ensemble, config)
+    meta = MetaEnv(make_env(env_name, EnvConfig(dynamics=dynamics)), ensemble, config)
     options = {"episode": 0} if task is None else {"episode": 0, "task": task}
     obs, _ = meta.reset(seed=episode_seed(seed, 0), options=options)
     actions: list[Action] = []

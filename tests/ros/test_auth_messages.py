@@ -44,6 +44,7 @@ def world_state(step: int) -> WorldState:
         terminated=False,
         truncated=True,
         in_distribution=True,
+        collision=True,
     )
 
 

@@ -56,9 +56,11 @@ def seconds(duration) -> float:
     return duration.sec + duration.nanosec * 1e-9
 
 
-def graph_parameters(env: str, files, task: int, seed: int, planner: bool = True, **arbiter) -> dict:
+def graph_parameters(
+    env: str, files, task: int, seed: int, planner: bool = True, dynamics: str = "static", **arbiter
+) -> dict:
     params = {
-        "sim": {"env": env},
+        "sim": {"env": env, "dynamics": dynamics},
         "reactive": {"env": env, "ensemble": str(files.ensemble)},
         "arbiter": {
             "env": env,
@@ -67,11 +69,12 @@ def graph_parameters(env: str, files, task: int, seed: int, planner: bool = True
             "task": task,
             "seed": seed,
             "keep_decisions": True,
+            "dynamics": dynamics,
             **arbiter,
         },
     }
     if planner:
-        params["planner"] = {"env": env}
+        params["planner"] = {"env": env, "dynamics": dynamics}
     return params
 
 
@@ -107,16 +110,17 @@ def check_messages_add_up(listener: Listener) -> None:
                 assert seconds(d.planning_time) == 0 and not d.fallback
 
 
-def pick_episode(env: str, files):
-    """A (task, seed) whose offline episode uses more than one option, with that episode."""
+def pick_episode(env: str, files, dynamics: str = "static"):
+    """A (task, seed) whose offline episode uses more than one option (and, in a moving world, has a
+    step a mover blocked), with that episode."""
     ensemble, _ = load_ensemble(files.ensemble)
     policy = load_meta_policy(files.meta_policy)
     config = MetaConfig.for_env(env)
     first = None
     for task, seed in CANDIDATES:
-        actions, summary, options = offline_episode(env, ensemble, policy, task, seed, config)
+        actions, summary, options = offline_episode(env, ensemble, policy, task, seed, config, dynamics)
         first = first or (task, seed, actions, summary, options)
-        if len(set(options)) > 1:
+        if len(set(options)) > 1 and (dynamics == "static" or summary.collisions):
             return task, seed, actions, summary, options
     return first
 
@@ -146,6 +150,37 @@ def test_graph_episode_equals_the_gym_bridge(env, executor, artefacts, ros_conte
     assert summary.episode_return == offline.episode_return and summary.task == task
     check_messages_add_up(listener)
     check_bag(tmp_path / "bags", env, episode, run.decisions)
+
+
+def test_a_moving_world_graph_episode_equals_the_gym_bridge(artefacts, ros_context, tmp_path):
+    """Maze with movers, blocking planning: the plans' idle ticks pass in the simulator (StepSim.idle_ticks),
+    the planner plans among the movers where the state vector says they are, and the blocked steps are
+    counted in the summary, the messages and the bag, all as the gym bridge does."""
+    from wtp_meta.recording import episode_bag_path
+    from wtp_meta.replay.check import check as check_recorded
+    from wtp_meta.replay.check import read_episode, recompute
+
+    files = artefacts("maze")
+    task, seed, actions, offline, options = pick_episode("maze", files, dynamics="moving")
+    assert offline.collisions > 0 and len(set(options)) > 1, "no candidate episode plans and meets a mover"
+    extra = {"record_dir": str(tmp_path / "bags")}
+    run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
+    (episode,) = run.episodes
+    assert [a for d in run.decisions for a in d.actions] == actions
+    assert [d.option for d in run.decisions] == options
+    assert (episode.episode_return, episode.steps, episode.collisions) == (
+        offline.episode_return,
+        offline.steps,
+        offline.collisions,
+    )
+    (summary,) = listener.summaries
+    assert summary.collisions == offline.collisions
+    check_messages_add_up(listener)
+    check_bag(tmp_path / "bags", "maze", episode, run.decisions)
+    recorded = read_episode(episode_bag_path(tmp_path / "bags", "maze", episode.episode))
+    assert recorded.custom_data["wtp.dynamics"] == "moving"
+    stats = recompute(recorded)
+    assert stats["collisions"] == offline.collisions and check_recorded(recorded, stats) == []
 
 
 def check_bag(folder, env, episode, decisions) -> None:

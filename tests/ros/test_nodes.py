@@ -78,6 +78,9 @@ def test_sim_refuses_bad_steps_and_leaves_the_state_unchanged(graph, ros_context
     assert not empty.success and "no action" in empty.message
     wrong_dim = call(executor, step, StepSim.Request(actions=[1.0, 2.0], action_dim=2))
     assert not wrong_dim.success and "action_dim 2" in wrong_dim.message
+    forever = call(executor, step, StepSim.Request(actions=[1.0], action_dim=1, idle_ticks=2**32 - 1))
+    assert not forever.success and "idle_ticks must be in [0, 100] (the time limit), got 4294967295" in forever.message
+    assert forever.executed == 0 and forever.state.step == 0
     good = call(executor, step, step_request(1))
     assert good.success and good.state.step == 1 and good.state.reward == -1.0 and good.executed == 1
 

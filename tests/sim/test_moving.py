@@ -160,8 +160,28 @@ def test_a_bad_planner_model_is_refused():
         plan_from(env, env.task_index, env.variant_index, env.state, 4, model="psychic")
 
 
-def test_moving_states_stay_out_of_ros_messages():
+@pytest.mark.parametrize("name", MOVING)
+def test_a_moving_state_travels_as_a_vector_and_comes_back_equal(name):
+    env = moving(name)
+    for seed in range(30):
+        env.reset(seed=seed)
+        for _ in range(seed % 7):
+            env.step(env.action_space.sample())
+        vector = env.state_vector()
+        assert len(vector) == 2 + env.state_size + 2 * len(env.routes(env.task_index, env.variant_index))
+        assert env.decode_state_vector(vector) == (env.task_index, env.variant_index, env.state)
+
+
+def test_a_moving_state_vector_with_bad_movers_is_refused_naming_what_is_wrong():
     env = moving("maze")
-    env.reset(seed=0)
-    with pytest.raises(EnvConfigError, match="ROS messages"):
-        env.state_vector()
+    env.reset(seed=3)
+    vector = env.state_vector()
+    length = len(env.routes(env.task_index, env.variant_index)[0])
+    with pytest.raises(ValueError, match="must have 8 entries .*2 movers.*got 6"):
+        env.decode_state_vector(vector[:-2])
+    with pytest.raises(ValueError, match=rf"mover 0's index must be an integer in \[0, {length - 1}\], got {length}"):
+        env.decode_state_vector([*vector[:4], float(length), *vector[5:]])
+    with pytest.raises(ValueError, match="mover 1's heading must be \\+1 or -1, got 0.0"):
+        env.decode_state_vector([*vector[:7], 0.0])
+    with pytest.raises(ValueError, match="state vector entry 2"):  # the static env's own checks on the agent
+        env.decode_state_vector([vector[0], vector[1], 0.5, *vector[3:]])

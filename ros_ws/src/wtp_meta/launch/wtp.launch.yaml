@@ -20,6 +20,7 @@ launch:
   - arg: {name: seed, default: "0"}
   - arg: {name: noise, default: "0.0"}
   - arg: {name: id_fraction, default: "0.5"}
+  - arg: {name: dynamics, default: static}
   - arg: {name: record_dir, default: ""}
   - arg: {name: key_file, default: ""}
   - set_env: {name: WTP_GRAPH_KEY_FILE, value: $(var key_file)}
@@ -35,6 +36,7 @@ launch:
         - {name: seed, value: $(var seed)}
         - {name: noise, value: $(var noise)}
         - {name: id_fraction, value: $(var id_fraction)}
+        - {name: dynamics, value: $(var dynamics)}
   - node:
       pkg: wtp_planner
       exec: planner_node
@@ -43,6 +45,7 @@ launch:
       respawn_delay: 1.0
       param:
         - {name: env, value: $(var env)}
+        - {name: dynamics, value: $(var dynamics)}
   - node:
       pkg: wtp_reactive
       exec: reactive_node
@@ -61,6 +64,7 @@ launch:
         - {name: env, value: $(var env)}
         - {name: ensemble, value: $(var ensemble)}
         - {name: meta_policy, value: $(var meta_policy)}
+        - {name: dynamics, value: $(var dynamics)}
         - {name: episodes, value: $(var episodes)}
         - {name: seed, value: $(var seed)}
         - {name: record_dir, value: $(var record_dir)}

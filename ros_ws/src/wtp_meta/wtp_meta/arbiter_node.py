@@ -228,7 +228,12 @@ class ArbiterNode(Node):
 
     async def _execute(self, request: ExecuteActions) -> Execution:
         dim = self.env.action_dim
-        step = StepSim.Request(actions=messages.flatten_actions(request.actions, dim), action_dim=dim, observe=True)
+        step = StepSim.Request(
+            actions=messages.flatten_actions(request.actions, dim),
+            action_dim=dim,
+            observe=True,
+            idle_ticks=request.idle_ticks,  # blocking planning's time passes in the world first
+        )
         response = await self._call(self._step, self.auth.sign(step), self.config.timeout)
         if response is None:
             raise _LostError(f"the simulator did not answer a step within {self.config.timeout:g} s")

@@ -13,6 +13,8 @@ bool success
 # Number of times each option was chosen: reactive, short, medium, long.
 uint32[4] option_counts
 uint32 fallbacks
+# World steps a moving obstacle blocked (dynamics "moving"; 0 in a static world).
+uint32 collisions
 
 # False when the episode was cut short because a node of the graph was lost.
 bool complete

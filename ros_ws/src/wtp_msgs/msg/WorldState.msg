@@ -17,3 +17,7 @@ bool truncated
 
 # True when the current task belongs to the training distribution.
 bool in_distribution
+
+# A moving obstacle blocked (or shortened) the step that led here (dynamics "moving"; always false
+# in a static world and after a reset).
+bool collision

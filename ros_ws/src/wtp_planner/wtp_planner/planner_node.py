@@ -6,8 +6,9 @@ with ``TaskEnv.decode_state_vector`` (a vector that is not a valid state of the 
 inside a wall, is refused); the plan comes from :func:`wtp_planner.plan_from` on the env's planning
 problem and travels as env actions, flattened with the env's ``action_dim``.
 
-Parameters: :class:`wtp_planner.node_config.PlannerNodeConfig` (``env``, ``max_horizon``,
-``max_expansions``).
+Parameters: :class:`wtp_planner.node_config.PlannerNodeConfig` (``env``, ``dynamics``,
+``max_horizon``, ``max_expansions``). In a moving world the state vector carries the movers, and the
+planner plans among them frozen where they are (the ``snapshot`` model of :mod:`wtp_sim.moving`).
 
 Every request is answered and the node keeps serving. ``success=false`` with a message for a
 state of the wrong length, a NaN or out-of-range entry, an invalid state, another env, a horizon
@@ -39,7 +40,7 @@ from wtp_msgs.srv import Plan as PlanSrv
 from wtp_planner import PlannerConfig, PlannerInputError, finish, plan_from_in_slices
 from wtp_planner.astar import Plan as SearchResult
 from wtp_planner.node_config import PlannerNodeConfig
-from wtp_sim import auth, make_env, messages, options, topics
+from wtp_sim import EnvConfig, auth, make_env, messages, options, topics
 from wtp_sim.base import TaskEnv
 from wtp_sim.records import PlanOutcome
 from wtp_sim.ros_coroutine import YieldToExecutor
@@ -78,7 +79,7 @@ class PlannerNode(ManagedNode):
 
     def configure(self) -> None:
         self.auth = auth.node_authenticator(self.get_logger())
-        self.env = make_env(self.config.env)
+        self.env = make_env(self.config.env, EnvConfig(dynamics=self.config.dynamics))
         self.max_horizon = self.config.max_horizon or self.env.max_steps
 
     def release(self) -> None:

@@ -246,8 +246,11 @@ class TaskEnv(ActionRules, Generic[S]):
         self.check_state(task, variant, state)
         return task, variant, state
 
-    def snapshot(self, episode: int, reward: float, terminated: bool, truncated: bool) -> WorldSnapshot:
-        """The current world as a :class:`~wtp_sim.records.WorldSnapshot` (a ``WorldState`` message)."""
+    def snapshot(
+        self, episode: int, reward: float, terminated: bool, truncated: bool, collision: bool = False
+    ) -> WorldSnapshot:
+        """The current world as a :class:`~wtp_sim.records.WorldSnapshot` (a ``WorldState`` message);
+        ``collision``: the step that led here was blocked by a moving obstacle (its ``info``)."""
         return WorldSnapshot(
             env=self.name,
             episode=episode,
@@ -259,6 +262,7 @@ class TaskEnv(ActionRules, Generic[S]):
             terminated=bool(terminated),
             truncated=bool(truncated),
             in_distribution=self.in_distribution,
+            collision=bool(collision),
         )
 
     # -- observations ----------------------------------------------------------------------

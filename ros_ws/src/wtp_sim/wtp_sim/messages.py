@@ -177,6 +177,7 @@ def world_state(snapshot: WorldSnapshot, stamp: int) -> Fields:
         "terminated": bool(snapshot.terminated),
         "truncated": bool(snapshot.truncated),
         "in_distribution": bool(snapshot.in_distribution),
+        "collision": bool(snapshot.collision),
     }
 
 
@@ -193,6 +194,7 @@ def snapshot(message: Any) -> WorldSnapshot:
         terminated=bool(message.terminated),
         truncated=bool(message.truncated),
         in_distribution=bool(message.in_distribution),
+        collision=bool(message.collision),
     )
 
 
@@ -286,6 +288,7 @@ def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
         "success": bool(record.success),
         "option_counts": [int(c) for c in record.option_counts],
         "fallbacks": record.fallbacks,
+        "collisions": int(record.collisions),
         "complete": bool(record.complete),
         "invalid_reason": record.invalid_reason,
     }

@@ -34,7 +34,8 @@ execution); ``predictive`` searches over ``(agent node, movers)`` with the sched
 movers advancing one tick per planned step (:class:`MovingProblem`): without noise its plans
 never collide.
 
-Not yet: the moving state in ROS messages (:meth:`MovingWorld.state_vector` refuses it).
+In ROS messages (``WorldState.state``, plan requests, bags) the movers follow the agent's state in
+the flat vector, as ``(index, heading)`` pairs (:meth:`MovingWorld.state_vector`).
 """
 
 from __future__ import annotations
@@ -255,13 +256,55 @@ class MovingWorld:
         problem = MovingProblem(problem_at, advance, movers)
         return PlanningProblem(problem, (first.start, movers), to_env_actions=first.to_env_actions, state_of=state_of)
 
-    # -- not yet in ROS messages -------------------------------------------------------------------
+    def draw(self: Any, task: int, variant: int, states: Sequence[tuple[Any, Movers]]) -> Any:
+        """The static env's frame and the agent's positions (the movers are not drawn)."""
+        return super().draw(task, variant, [agent for agent, _ in states])  # type: ignore[misc]
+
+    # -- flat state vectors (ROS messages, recordings) -------------------------------------------
 
     def state_vector(self: Any) -> list[float]:
-        raise EnvConfigError(f"{self.name}: a moving world's state does not travel in ROS messages yet (issue 24)")
+        """``[task, variant, *encode_state(agent), *(index, heading) per mover]``."""
+        flat = [float(value) for mover in self._movers for value in mover]
+        return [
+            float(self.task_index),
+            float(self.variant_index),
+            *map(float, self.encode_state(self.agent_state)),
+            *flat,
+        ]
 
-    def decode_state_vector(self: Any, vector: Any) -> Any:
-        raise EnvConfigError(f"{self.name}: a moving world's state does not travel in ROS messages yet (issue 24)")
+    def decode_state_vector(self: Any, vector: Any) -> tuple[int, int, tuple[Any, Movers]]:
+        """Inverse of :meth:`state_vector`: the static env's checks on its part, then the movers'.
+
+        Raises:
+            ValueError: what the static env refuses, or movers that do not fit the task variant's routes
+                (their count, an index off a route, a heading other than +1 or -1).
+        """
+        try:
+            values = [float(v) for v in vector]
+        except (TypeError, ValueError):
+            raise ValueError(f"{self.name}: state vector must be a list of numbers, got {vector!r}") from None
+        agent_size = 2 + self.state_size
+        task, variant, agent = super().decode_state_vector(values[:agent_size])  # type: ignore[misc]
+        routes = self.routes(task, variant)
+        rest = values[agent_size:]
+        if len(rest) != 2 * len(routes):
+            raise ValueError(
+                f"{self.name} (moving): state vector must have {agent_size + 2 * len(routes)} entries "
+                f"[task, variant, agent ({self.state_size}), index and heading of each of {len(routes)} movers], "
+                f"got {len(values)}"
+            )
+        movers = []
+        for number, (route, (index, heading)) in enumerate(
+            zip(routes, zip(rest[::2], rest[1::2], strict=True), strict=True)
+        ):
+            if not (float(index).is_integer() and 0 <= index < len(route)):
+                raise ValueError(
+                    f"{self.name}: mover {number}'s index must be an integer in [0, {len(route) - 1}], got {index}"
+                )
+            if heading not in (1.0, -1.0):
+                raise ValueError(f"{self.name}: mover {number}'s heading must be +1 or -1, got {heading}")
+            movers.append((int(index), int(heading)))
+        return task, variant, (agent, tuple(movers))
 
 
 _CLASSES: dict[type, type] = {}

@@ -17,5 +17,7 @@ class SimNodeConfig:
     """Fraction of in-distribution tasks, in [0, 1]."""
     noise: float = EnvConfig.noise
     """Action noise epsilon in [0, 1]."""
+    dynamics: str = EnvConfig.dynamics
+    """static, or moving (obstacles on seeded schedules: wtp_sim.moving; the env must support it)."""
     seed: int = 0
     """Seeds the node's generator once at start-up; a reset with a negative seed continues it."""

@@ -64,6 +64,8 @@ class WorldSnapshot(Immutable):
     terminated: bool
     truncated: bool
     in_distribution: bool
+    collision: bool = False
+    """A moving obstacle blocked (or shortened) the step that led here (``info["collision"]``)."""
 
     @property
     def done(self) -> bool:

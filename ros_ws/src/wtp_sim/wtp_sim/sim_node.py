@@ -4,16 +4,18 @@ There is no free-running clock: the world moves only when ``/wtp/sim/step`` is c
 episode is a deterministic function of its task, seed and actions.
 
 Parameters: :class:`wtp_sim.node_config.SimNodeConfig` (``env``, ``id_fraction``, ``noise``,
-``seed``); the run's key from the file named by ``WTP_GRAPH_KEY_FILE`` (:mod:`wtp_sim.auth`).
+``dynamics``, ``seed``); the run's key from the file named by ``WTP_GRAPH_KEY_FILE`` (:mod:`wtp_sim.auth`).
 
 Services:
     ``/wtp/sim/reset`` (wtp_msgs/srv/ResetSim): new episode (task or a random task, seed); the
     observation of the start state is published.
     ``/wtp/sim/step`` (wtp_msgs/srv/StepSim): execute a sequence of actions (one for a reactive
     step, a whole plan for a plan option), stopping when the episode ends; with ``observe`` the
-    observation of the state reached is published (a decision state). A refused request (forged
+    observation of the state reached is published (a decision state). ``idle_ticks`` world ticks
+    pass first with the agent standing still (blocking planning's time: moving obstacles move; a
+    static world does not change); each state says whether a mover blocked its step. A refused request (forged
     or replayed, no episode yet, the episode is over, an action that is NaN, infinite, of the
-    wrong dimension or outside the action space) answers ``success=false`` with a message naming
+    wrong dimension or outside the action space, idle ticks above the time limit) answers ``success=false`` with a message naming
     the valid range and executes nothing: every action is checked before the first one runs.
     Requests and answers are authenticated (:mod:`wtp_sim.auth`); the step answer carries the
     count of refused requests.
@@ -71,7 +73,7 @@ class SimNode(ManagedNode):
     def configure(self) -> None:
         cfg = self.config
         self.auth = auth.node_authenticator(self.get_logger())
-        self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise))
+        self.env = make_env(cfg.env, EnvConfig(id_fraction=cfg.id_fraction, noise=cfg.noise, dynamics=cfg.dynamics))
         self.env.begin(seed=cfg.seed)  # seeds the generator that negative-seed resets continue
         self.episode, self.last_state, self.done = None, None, False
 
@@ -101,7 +103,7 @@ class SimNode(ManagedNode):
             self.create_service(StepSim, topics.STEP.name, self._step),
         ]
         self.get_logger().info(
-            f"serving {cfg.env} (noise {cfg.noise}, cameras {list(self.camera_pubs) or 'none'}"
+            f"serving {cfg.env} ({cfg.dynamics}, noise {cfg.noise}, cameras {list(self.camera_pubs) or 'none'}"
             f"{', authenticated' if self.auth.enabled else ''})"
         )
         return [*services, self.state_pub, self.observation_pub, *self.camera_pubs.values()]
@@ -166,13 +168,18 @@ class SimNode(ManagedNode):
             actions = self.env.decode_actions(request.actions, int(request.action_dim))
             if not actions:
                 raise ValueError("no action to execute")
+            if request.idle_ticks > self.env.max_steps:
+                raise ValueError(
+                    f"idle_ticks must be in [0, {self.env.max_steps}] (the time limit), got {request.idle_ticks}"
+                )
         except ValueError as exc:  # names the valid range; nothing ran
             response.message = str(exc)
             return response
+        self.env.pass_time(int(request.idle_ticks))
         states = []
         for action in actions:
-            reward, terminated, truncated, _ = self.env.advance(action)
-            states.append(self._publish_state(reward, terminated, truncated))
+            reward, terminated, truncated, info = self.env.advance(action)
+            states.append(self._publish_state(reward, terminated, truncated, bool(info.get("collision"))))
             if terminated or truncated:
                 self.done = True
                 break
@@ -181,9 +188,9 @@ class SimNode(ManagedNode):
         response.success, response.executed, response.states, response.state = True, len(states), states, states[-1]
         return response
 
-    def _publish_state(self, reward: float, terminated: bool, truncated: bool) -> WorldState:
+    def _publish_state(self, reward: float, terminated: bool, truncated: bool, collision: bool = False) -> WorldState:
         assert self.episode is not None
-        snapshot = self.env.snapshot(self.episode, reward, terminated, truncated)
+        snapshot = self.env.snapshot(self.episode, reward, terminated, truncated, collision)
         msg = messages.fill(WorldState(), messages.world_state(snapshot, self.get_clock().now().nanoseconds))
         self._unsent.append(msg)
         if self.state_pub.get_subscription_count() > 0:  # else it waits: publishing costs (docs/ros.md "Third pass")

@@ -154,6 +154,7 @@ class Arbiter:
         account = EpisodeAccount()
         previous: int | None = None
         invalid = lost = ""
+        collisions = 0
         world: WorldSnapshot | None = None
         try:
             answer = yield ResetWorld(episode, task, seed)
@@ -178,6 +179,7 @@ class Arbiter:
                 for offset, snapshot in enumerate(execution.snapshots, start=1):
                     invalid = invalid or _foreign(snapshot, episode, step_before + offset)
                 world = execution.snapshots[-1]
+                collisions += sum(snapshot.collision for snapshot in execution.snapshots)
                 account.add(record)
                 if self.keep_decisions:
                     self.decisions.append(record)
@@ -194,6 +196,7 @@ class Arbiter:
             time.perf_counter() - started,
             complete=not lost,
             invalid_reason=invalid or lost,
+            collisions=collisions,
         )
         yield Publish(summary)
         return summary

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from wtp_meta.mdp import MetaConfig
+from wtp_sim.env_config import EnvConfig
 
 
 @dataclass(frozen=True)
@@ -17,6 +18,8 @@ class ArbiterNodeConfig:
     """Path of the meta-policy file (meta_policy.pt); required."""
     ensemble: str = ""
     """Path of the reactive ensemble file (its uncertainty scale normalises the meta-observation); required."""
+    dynamics: str = EnvConfig.dynamics
+    """static or moving: the simulator's world (recorded with the bags; the arbiter itself does the same either way)."""
     alpha: float = MetaConfig.alpha
     """Planning cost per unit of plan horizon (planning_cost alpha)."""
     horizons: tuple[int, ...] = ()
@@ -56,6 +59,7 @@ class ArbiterNodeConfig:
     single-threaded, and idle intra-op threads spin on the cores the other nodes need."""
 
     def __post_init__(self) -> None:
+        EnvConfig(dynamics=self.dynamics)  # names the valid dynamics
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes}")
         for name in ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout"):

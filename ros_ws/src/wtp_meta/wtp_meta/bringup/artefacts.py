@@ -41,7 +41,8 @@ class Manifest:
     meta_config: dict[str, Any]
     """``MetaConfig`` fields the policy was trained with."""
     env_config: dict[str, Any]
-    """``noise`` and ``id_fraction`` of the world the policy was trained in."""
+    """``noise``, ``id_fraction`` and ``dynamics`` of the world the policy was trained in (a manifest
+    without ``dynamics`` is of a static world)."""
     training: dict[str, Any] = field(default_factory=dict)
     """``timesteps``, ``ent_coef``, ``run_tag``."""
     default: bool = False
@@ -105,7 +106,7 @@ def _preference(folder: Path, path: Path, manifest: Manifest) -> tuple[bool, boo
 def _settings(meta: MetaConfig, world: EnvConfig) -> dict[str, Any]:
     values = meta.to_dict()
     values["horizons"] = list(meta.horizons or ())
-    values.update(noise=world.noise, id_fraction=world.id_fraction)
+    values.update(noise=world.noise, id_fraction=world.id_fraction, dynamics=world.dynamics)
     return values
 
 
@@ -158,7 +159,7 @@ def choose_run(
     def differences(manifest: Manifest) -> list[str]:
         saved = dict(manifest.meta_config)
         saved["horizons"] = list(saved.get("horizons") or ())
-        saved.update(manifest.env_config)
+        saved.update({"dynamics": EnvConfig.dynamics, **manifest.env_config})
         diff = [f"{k} {saved.get(k)!r} (requested {v!r})" for k, v in requested.items() if saved.get(k) != v]
         if manifest.training.get("timesteps") != budget:
             diff.append(f"timesteps {manifest.training.get('timesteps')} (requested {budget})")
@@ -196,7 +197,7 @@ def resolve_artefacts(bring: Any, wanted: MetaConfig) -> Artefacts:
 
     ``bring`` is a :class:`wtp_meta.bringup.command.BringupConfig`.
     """
-    world = EnvConfig(noise=bring.noise, id_fraction=bring.id_fraction)
+    world = EnvConfig(noise=bring.noise, id_fraction=bring.id_fraction, dynamics=bring.dynamics)
     if bring.ensemble is not None and bring.meta_policy is not None:
         manifest_path = Path(bring.meta_policy).parent / MANIFEST
         if manifest_path.is_file():

@@ -50,7 +50,7 @@ from wtp_meta.bringup.processes import GraphError, run_processes
 from wtp_meta.mdp import MetaConfig, MetaConfigError
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_reactive.node_config import ReactiveNodeConfig
-from wtp_sim import EnvConfig, auth, check_env_name, env_names, options
+from wtp_sim import EnvConfig, auth, check_env_name, env_class, env_names, options
 from wtp_sim.node_config import SimNodeConfig
 from wtp_sim.records import OPTIONS
 
@@ -77,6 +77,8 @@ class BringupConfig:
     """Action noise of the run to use (and of the simulator)."""
     id_fraction: float = EnvConfig.id_fraction
     """ID fraction of the run to use (and of the simulator)."""
+    dynamics: str = EnvConfig.dynamics
+    """static or moving: the world of the run to use (and of the simulator and planner; wtp_sim.moving)."""
     timesteps: int | None = None
     """PPO budget of the run to use; none: the env's default_timesteps."""
     seed: int = 0
@@ -108,6 +110,10 @@ class BringupConfig:
             raise ValueError(f"--domain-id must be in [0, 101], got {self.domain_id}")
         if (self.ensemble is None) != (self.meta_policy is None):
             raise ValueError("give both --ensemble and --meta-policy, or --artefacts")
+        EnvConfig(dynamics=self.dynamics)  # names the valid dynamics
+        if self.dynamics == "moving" and not env_class(self.env).moving_supported:
+            moving = ", ".join(name for name in env_names() if env_class(name).moving_supported)
+            raise ValueError(f"--dynamics moving: {self.env} has no moving obstacles (envs with them: {moving})")
         if self.respawn_burst < 0:
             raise ValueError(f"--respawn-burst must be >= 0, got {self.respawn_burst}")
         if not self.respawn_window > 0 or self.respawn_window == float("inf"):
@@ -123,13 +129,16 @@ def node_parameters(
 ) -> dict[str, dict[str, Any]]:
     """Role -> parameters of every node of the graph (from the node config dataclasses; no key material)."""
     world = artefacts.env_config
-    sim = SimNodeConfig(env=bring.env, noise=world.noise, id_fraction=world.id_fraction, seed=bring.seed)
-    planner = PlannerNodeConfig(env=bring.env)
+    sim = SimNodeConfig(
+        env=bring.env, noise=world.noise, id_fraction=world.id_fraction, dynamics=world.dynamics, seed=bring.seed
+    )
+    planner = PlannerNodeConfig(env=bring.env, dynamics=world.dynamics)
     reactive = ReactiveNodeConfig(env=bring.env, ensemble=str(artefacts.ensemble))
     arbiter_cfg = ArbiterNodeConfig(
         env=bring.env,
         meta_policy=str(artefacts.meta_policy),
         ensemble=str(artefacts.ensemble),
+        dynamics=world.dynamics,
         alpha=meta.alpha,
         horizons=tuple(meta.horizons or ()),
         history=meta.history,
@@ -188,7 +197,9 @@ def episode_status(episode: dict[str, Any]) -> str:
 def summary_table(episodes: list[dict[str, Any]]) -> str:
     """A Markdown table: one row per episode with its status, and the mean over the complete, valid
     episodes (the others are counted beside it, never averaged in)."""
-    header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", "status"]
+    moving = any(e.get("collisions", 0) for e in episodes)  # a column only where a moving obstacle blocked a step
+    extra = ["collisions"] if moving else []
+    header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", *extra, "status"]
     rows = []
     for e in episodes:
         counts = e["option_counts"]
@@ -201,6 +212,7 @@ def summary_table(episodes: list[dict[str, Any]]) -> str:
                 "yes" if e["success"] else "no",
                 *(str(counts[o]) for o in OPTIONS),
                 str(e["fallbacks"]),
+                *(str(e.get(key, 0)) for key in extra),
                 episode_status(e),
             ]
         )
@@ -220,11 +232,14 @@ def summary_table(episodes: list[dict[str, Any]]) -> str:
                 f"{100 * mean('success'):.0f}%",
                 *(f"{sum(e['option_counts'][o] for e in valid) / n:.1f}" for o in OPTIONS),
                 f"{mean('fallbacks'):.1f}",
+                *(f"{sum(e.get(key, 0) for e in valid) / n:.1f}" for key in extra),
                 _status_counts(episodes),
             ]
         )
     elif episodes:
-        rows.append(["mean", "", "n/a", "", "", *("" for _ in OPTIONS), "", _status_counts(episodes)])
+        rows.append(
+            ["mean", "", "n/a", "", "", *("" for _ in OPTIONS), "", *("" for _ in extra), _status_counts(episodes)]
+        )
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)

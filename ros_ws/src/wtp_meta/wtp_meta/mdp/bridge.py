@@ -11,9 +11,9 @@ planner through a :class:`~wtp_meta.mdp.caches.PlanCache`, the world by stepping
 last step of an episode carries ``info["episode_summary"]``, its
 :class:`~wtp_sim.records.EpisodeRecord`.
 
-Time while planning (``MetaConfig.planning``): answering a :class:`RequestPlan` in blocking mode
-also lets the plan's ``ceil(planning cost)`` ticks pass in the world, the agent standing still
-(``TaskEnv.pass_time``: nothing happens in a static world); a :class:`PassTime` (async mode) is
+Time while planning (``MetaConfig.planning``): an :class:`ExecuteActions` first lets its
+``idle_ticks`` pass in the world, the agent standing still (blocking planning's ``ceil(planning
+cost)`` ticks; ``TaskEnv.pass_time``: nothing happens in a static world); a :class:`PassTime` (async mode) is
 answered with one reactive step per tick. Plans use the config's ``planner_model``; with the
 predictive model and blocking planning they are made for the state after those ticks
 (:meth:`MetaConfig.planning_delay`).
@@ -173,6 +173,7 @@ class MetaEnv(gym.Env):
             return self._plan(request.horizon)
         if isinstance(request, PassTime):
             return self._act_reactively(request.ticks)
+        self.world.pass_time(request.idle_ticks)
         rewards: list[float] = []
         deviations: list[bool] = []
         terminated = truncated = False
@@ -193,10 +194,7 @@ class MetaEnv(gym.Env):
 
     def _plan(self, horizon: int) -> PlanOutcome:
         config = self.config
-        outcome = self.plans.plan(self.world, horizon, config.planner_model, config.planning_delay(horizon))
-        if config.planning == "blocking":
-            self.world.pass_time(config.planning_ticks(horizon, outcome.planning_time_s))
-        return outcome
+        return self.plans.plan(self.world, horizon, config.planner_model, config.planning_delay(horizon))
 
     def _act_reactively(self, ticks: int) -> Execution:
         """Asynchronous planning: one reactive step per tick while the plan is made."""

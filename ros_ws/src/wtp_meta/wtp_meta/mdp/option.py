@@ -6,8 +6,8 @@ records, the recorders. It is written *sans-IO*: :func:`run_option` is a generat
 what it needs done and receives each answer through ``send``:
 
 * :class:`RequestPlan` (plan options only) -> a :class:`~wtp_sim.records.PlanOutcome`;
-* :class:`ExecuteActions` -> an :class:`Execution` (the world ran the actions in order and
-  stopped early only when its episode ended);
+* :class:`ExecuteActions` -> an :class:`Execution` (the world let its ``idle_ticks`` pass, ran the
+  actions in order and stopped early only when its episode ended);
 * :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
   the agent took while the plan was being made.
 
@@ -25,9 +25,9 @@ Semantics, with ``u``, ``d`` the reactive uncertainty and distance at the decisi
 
 Time passing while planning (issue 24; ``MetaConfig.planning``): a plan takes
 ``ceil(planning cost)`` world ticks (:meth:`MetaConfig.planning_ticks`). ``blocking`` (the
-paper's model): the agent stands still meanwhile; whoever answers :class:`RequestPlan` lets those
-ticks pass in the world (in a static world nothing changes, so every result is the paper
-setting's), and the option is charged as above. ``async``: the agent keeps acting, one reactive
+paper's model): the agent stands still meanwhile: the option's :class:`ExecuteActions` carries those
+ticks (``idle_ticks``), and whoever answers it lets them pass before the actions run (in a static
+world nothing changes, so every result is the paper setting's); the option is charged as above. ``async``: the agent keeps acting, one reactive
 step per tick (:class:`PassTime`), and the plan, computed from the decision state, is a
 timetable: its first actions were meant for the ticks already spent, so the rest of it (from
 action ``ticks`` on) runs from wherever the agent is. The option is charged -1 per world step,
@@ -73,6 +73,8 @@ class ExecuteActions:
     actions: tuple[Action, ...]
     planned: bool = False
     """The actions are a plan's (not the reactive action, nor a fallback to it)."""
+    idle_ticks: int = 0
+    """World ticks to pass first, the agent standing still: the planning time of blocking planning."""
 
 
 @dataclass(frozen=True)
@@ -187,6 +189,7 @@ def run_option_with_rest(
     outcome: PlanOutcome | None = None
     actions: tuple[Action, ...] = (reactive.action,)
     meanwhile = Execution((), False, False)  # the reactive steps taken while planning (async)
+    idle_ticks = 0  # the world ticks of planning, the agent standing still (blocking)
     if option != REACTIVE:
         horizon = config.horizon(option)
         answer = yield RequestPlan(horizon)
@@ -203,6 +206,7 @@ def run_option_with_rest(
             actions = outcome.actions[ticks:]
         else:
             cost = -config.planning_cost_of(horizon, planning_time_s)
+            idle_ticks = config.planning_ticks(horizon, planning_time_s)
             actions = outcome.actions
         if not outcome.actions:
             reason = fallback_reason(outcome)
@@ -214,7 +218,7 @@ def run_option_with_rest(
         execution = Execution((), meanwhile.terminated, meanwhile.truncated)
     else:
         to_run = actions[:1] if first_step_only and planned else actions
-        executed_answer = yield ExecuteActions(to_run, planned=planned)
+        executed_answer = yield ExecuteActions(to_run, planned=planned, idle_ticks=idle_ticks)
         assert isinstance(executed_answer, Execution), (
             f"ExecuteActions must be answered with an Execution, got {executed_answer!r}"
         )

@@ -25,8 +25,8 @@ microsecond intervals in the order state, decision (of the option that ended the
 observation, cameras, reactive action, plan request, plan response. The world stands still while
 the planner searches, as in the gym bridge, so plan responses are not delayed by their
 ``planning_time``; that field holds the measured search time. Header stamps equal the bag
-timestamps. ``metadata.yaml``'s ``custom_data`` says ``wtp.clock: synthetic`` and names the env
-and the episode's reset seed.
+timestamps. ``metadata.yaml``'s ``custom_data`` says ``wtp.clock: synthetic`` and names the env,
+the episode's reset seed and the world's dynamics.
 """
 
 from __future__ import annotations
@@ -103,6 +103,7 @@ class EpisodeRecorder(gym.Wrapper):
                     "wtp.clock": f"synthetic: world step * {self.meta.config.control_period} s",
                     "wtp.env": self.meta.world.name,
                     "wtp.reset_seed": str(seed),
+                    "wtp.dynamics": self.meta.world.config.dynamics,
                 }
                 self._bag = EpisodeBag(path, custom_data=custom)
                 self._write_state(0.0, False, False)
@@ -155,7 +156,7 @@ class EpisodeRecorder(gym.Wrapper):
             terminated = bool(world_info["success"])
             # Same rule as TaskEnv.step, which the hook sees only through world_info.
             truncated = not terminated and world.steps >= world.max_steps
-            snapshot = world.snapshot(self._episode, -1.0, terminated, truncated)
+            snapshot = world.snapshot(self._episode, -1.0, terminated, truncated, bool(world_info.get("collision")))
             stamp = self._stamp(_STATE)
             self._pending.append((topics.STATE.name, messages.world_state(snapshot, stamp), stamp))
         if self._chained_hook is not None:

@@ -61,7 +61,11 @@ class EpisodeRecorder:
     def open(self, episode: int) -> None:
         self.bag = self._bag_type(
             self._path_of(self.folder, self.node.config.env, episode),
-            custom_data={"recorder": "wtp_meta.arbiter_node", "clock": "system time of the arbiter"},
+            custom_data={
+                "recorder": "wtp_meta.arbiter_node",
+                "clock": "system time of the arbiter",
+                "wtp.dynamics": self.node.config.dynamics,
+            },
         )
         self.observations = 0
 

@@ -4,7 +4,8 @@ For every finished bag (one directory, or every bag below a folder; unfinished o
 ``.partial`` folders are skipped):
 
 (a) the episode is recomputed from its ``MetaDecision`` messages (return = sum of ``cost``,
-    world steps, meta-steps, options used, fallbacks, planning-time mean / p50 / max) and
+    world steps, meta-steps, options used, fallbacks, planning-time mean / p50 / max; in a moving
+    world the steps its ``WorldState`` messages flag as blocked by a mover) and
     checked against the recorded ``EpisodeSummary``. A disagreement, a missing summary or a
     non-fallback planning decision without a positive ``planning_time`` ends with exit status 1.
 (b) ``--render out.png`` draws the trajectory over the env's start frame (:mod:`wtp_meta.replay.render`:
@@ -191,6 +192,7 @@ def recompute(episode: RecordedEpisode) -> dict[str, Any]:
         "meta_steps": len(decisions),
         "option_counts": counts,
         "fallbacks": int(sum(bool(d.fallback) for d in decisions)),
+        "collisions": _collisions(episode.world_states),
         "planning_time_ms": {
             "plans": len(plans),
             "mean": float(times_ms.mean()) if len(plans) else None,
@@ -236,6 +238,11 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
         problems.append(
             f"MetaDecision.actions hold {recorded_actions} values, steps_executed * action_dim say {expected_actions}"
         )
+    if stats["collisions"] != int(getattr(summary, "collisions", 0)):
+        problems.append(
+            f"collisions: the WorldState messages flag {stats['collisions']} steps blocked by a moving obstacle, "
+            f"EpisodeSummary says {int(getattr(summary, 'collisions', 0))}"
+        )
     if not getattr(summary, "complete", True):
         problems.append(f"the episode is incomplete: {summary.invalid_reason or 'a node of the graph was lost'}")
     if episode.world_states and int(episode.world_states[-1].step) != int(summary.steps):
@@ -243,6 +250,12 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
             f"the last WorldState is step {int(episode.world_states[-1].step)}, EpisodeSummary says {int(summary.steps)}"
         )
     return problems
+
+
+def _collisions(world_states: list[Any]) -> int:
+    """Steps whose WorldState says a moving obstacle blocked them (one state per step: the last one wins)."""
+    flags = {int(ws.step): bool(getattr(ws, "collision", False)) for ws in world_states}
+    return sum(flags.values())
 
 
 # -- command line -------------------------------------------------------------------------------
@@ -269,7 +282,8 @@ def _format(episode: RecordedEpisode, stats: dict[str, Any], problems: list[str]
         f"{head}\n"
         f"  topics: {topics}\n"
         f"  recomputed: return {stats['episode_return']:.4f}, {stats['steps']} world steps, "
-        f"{stats['meta_steps']} meta-steps, {stats['fallbacks']} fallbacks\n"
+        f"{stats['meta_steps']} meta-steps, {stats['fallbacks']} fallbacks"
+        f"{', ' + str(stats['collisions']) + ' collisions' if stats['collisions'] else ''}\n"
         f"  options: {options}\n"
         f"  {planning}\n"
         f"  {verdict}"
@@ -313,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
                 if not episode.world_states:
                     raise BagError(f"{bag} holds no WorldState messages: nothing to render")
                 target = args.render if len(bags) == 1 else args.render / f"{bag.name}.png"
-                write_png(target, render_png(episode.world_states, episode.decisions, bag.name))
+                dynamics = episode.custom_data.get("wtp.dynamics", "static")  # bags before moving worlds: static
+                write_png(target, render_png(episode.world_states, episode.decisions, bag.name, dynamics))
                 result["render"] = str(target)
             results.append(result)
             if not args.json:

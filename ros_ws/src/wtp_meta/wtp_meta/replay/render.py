@@ -20,12 +20,15 @@ OPTION_COLOURS = ("#eb8214", "#78aae6", "#2864d2", "#14288c")
 """Path colour per option: reactive, short, medium, long."""
 
 
-def trajectory(world_states: list[Any], decisions: list[Any]) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """``(frame, points, step_options)`` of a recorded episode (messages of ``rosbags``)."""
-    from wtp_sim import make_env
+def trajectory(
+    world_states: list[Any], decisions: list[Any], dynamics: str = "static"
+) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """``(frame, points, step_options)`` of a recorded episode (messages of ``rosbags``; ``dynamics``: the
+    bag's world, whose state vectors carry the movers when it is ``moving``)."""
+    from wtp_sim import EnvConfig, make_env
 
     states = {int(ws.step): ws for ws in world_states}  # one per step (the last one wins)
-    env = make_env(world_states[0].env)
+    env = make_env(world_states[0].env, EnvConfig(dynamics=dynamics))
     decoded = [env.decode_state_vector(states[step].state) for step in sorted(states)]
     task, variant, _ = decoded[0]
     frame, points = env.draw(task, variant, [state for _, _, state in decoded])
@@ -33,14 +36,14 @@ def trajectory(world_states: list[Any], decisions: list[Any]) -> tuple[np.ndarra
     return frame, points, step_options
 
 
-def render_png(world_states: list[Any], decisions: list[Any], title: str = "") -> bytes:
-    """The episode's trajectory over its start frame, as PNG bytes."""
+def render_png(world_states: list[Any], decisions: list[Any], title: str = "", dynamics: str = "static") -> bytes:
+    """The episode's trajectory over its start frame, as PNG bytes (the agent's path; movers are not drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    frame, points, step_options = trajectory(world_states, decisions)
+    frame, points, step_options = trajectory(world_states, decisions, dynamics)
     height, width = frame.shape[:2]
     figure = plt.figure(figsize=(width / 50, height / 50), dpi=100)
     axes = figure.add_axes((0, 0, 1, 1))
