@@ -47,7 +47,7 @@ from sensor_msgs.msg import Image
 from wtp_meta.arbiter import load_meta_policy
 from wtp_meta.bringup import command as bringup
 from wtp_meta.bringup.artefacts import untrained_artefacts
-from wtp_meta.bringup.processes import _die_with_parent
+from wtp_meta.bringup.processes import die_with_parent
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
@@ -296,7 +296,7 @@ def null_run(env_name: str, episodes: list[list[MetaStep]], processes: bool, sma
                             *(["--smallest"] if smallest else []),
                         ],
                         env=os.environ,
-                        preexec_fn=_die_with_parent,  # no null node outlives a killed benchmark
+                        preexec_fn=die_with_parent,  # no null node outlives a killed benchmark
                     )
                 )
         else:

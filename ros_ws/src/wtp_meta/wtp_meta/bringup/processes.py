@@ -57,7 +57,7 @@ class GraphError(RuntimeError):
     """The graph failed (a node could not be kept running, the arbiter failed, a timeout)."""
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+def die_with_parent() -> None:  # runs in the child between fork and exec
     # SIGKILL, not SIGTERM: a supervisor that died without stopping its children has nobody left
     # to report to, and a node blocked in rcl when the signal arrives (its Python handler cannot
     # run) once outlived a SIGTERM here. Bags are written atomically: a killed node loses only the
@@ -120,7 +120,7 @@ class Supervisor:
         parameters = {**self.parameters[role], **(extra or {}), **({"autostart": False} if managed else {})}
         command = [sys.executable, "-m", NODE_MODULES[role], *ros_args(parameters), "--log-level", self.log_level]
         self.children[role] = subprocess.Popen(
-            command, env=dict(os.environ), start_new_session=True, preexec_fn=_die_with_parent, pass_fds=tuple(pass_fds)
+            command, env=dict(os.environ), start_new_session=True, preexec_fn=die_with_parent, pass_fds=tuple(pass_fds)
         )
         if managed:
             self.manager.manage(MANAGED_NODES[role])
