@@ -16,9 +16,11 @@ from training import experiment_cli, records
 from training.artefacts import ArtefactError, run_dir
 from training.config import ConfigError, ExperimentConfig
 from training.evaluation import baselines, evaluate, greedy
+from training.experiment_run import reproduce
+from training.experiments import EXPERIMENTS
 from training.pipeline import ensure_bulk, ensure_recordings, make_meta_env
 from training.ppo import set_single_thread
-from training.reproduce import reproduce, write_tables
+from training.reproduce import write_tables
 from training.runner import EXECUTORS, StoppedError
 from training.stats import runs_table, table1, table2
 from wtp_meta.arbiter import MetaPolicyFileError, load_meta_policy
@@ -168,11 +170,14 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--seeds must be at least 1, got {args.seeds}")
             if args.record_episodes < 0:
                 raise ConfigError(f"--record-episodes must be >= 0, got {args.record_episodes}")
-            configs = [_config(args, env) for env in args.envs]
+            tables = EXPERIMENTS["table1"]
+            overrides = experiment_cli.command_line_overrides(args, tables)
+            configs = [cfg for cfg, _ in tables.grid(args.envs, 1, overrides)]
             summaries = reproduce(
-                configs,
-                list(range(args.seeds)),
+                args.envs,
+                args.seeds,
                 args.out,
+                overrides,
                 args.workers,
                 not args.no_progress,
                 args.executor,

@@ -16,13 +16,13 @@ import os
 from pathlib import Path
 from typing import Any
 
+from training.artefacts import machine_description
 from training.config import ConfigError, ExperimentConfig
 from training.cost import estimate, spent
 from training.experiment_report import report, update_index
 from training.experiment_run import run_experiment
 from training.experiments import EXPERIMENTS, Experiment
 from training.figures import environments_figure
-from training.reproduce import machine_description
 from training.runner import EXECUTORS
 from wtp_sim import options
 
@@ -52,17 +52,15 @@ def command_line_overrides(args: argparse.Namespace, experiment: Experiment) -> 
     """The config options given on the command line (those that differ from the defaults), minus the swept one."""
     defaults = {f.name: f.default for f in dataclasses.fields(ExperimentConfig) if f.name not in ("env", "extra")}
     overrides = {name: getattr(args, name) for name, default in defaults.items() if getattr(args, name) != default}
-    overrides.pop(experiment.parameter, None)
+    if experiment.parameter is not None:
+        overrides.pop(experiment.parameter, None)
     return overrides
 
 
 def main(args: argparse.Namespace, env_list: Any) -> str:
     """Carry out ``python -m training experiment ...``; returns what to print."""
     if args.action == "list":
-        return "\n".join(
-            f"{e.name}: {e.description} ({e.parameter} in {list(e.values)}; envs {', '.join(e.env_list())})"
-            for e in EXPERIMENTS.values()
-        )
+        return "\n".join(f"{e.name}: {e.description} ({e.grid_text()})" for e in EXPERIMENTS.values())
     envs = env_list(args.envs) if args.envs else None
     if args.action == "environments":
         path = environments_figure(args.out, envs)

@@ -50,8 +50,9 @@ def report(
 
     context = Report(experiment, out, names, seeds, overrides, footer)
     made = experiment.outputs(context)
-    arguments = {"envs": names, "seeds": seeds, "overrides": overrides}
-    update_index(out, experiment.name, made, seeds, context.episodes, command, context.machine, arguments)
+    if experiment.indexed:
+        arguments = {"envs": names, "seeds": seeds, "overrides": overrides}
+        update_index(out, experiment.name, made, seeds, context.episodes, command, context.machine, arguments)
     return f"{experiment.name}: wrote {', '.join(str(p) for p in made) or 'nothing (no finished run yet)'}"
 
 

@@ -1,8 +1,9 @@
 """The paper's experiments as declarative grids: :data:`EXPERIMENTS`, each with the outputs of its report.
 
-An experiment is envs x seeds x values of one :class:`~training.config.ExperimentConfig` field;
-every run is ``training.pipeline.run_seed`` of one ``(config, seed)``, so it reuses the stages of
-``reproduce``: the demonstrations depend only on the ID fraction (they are collected without
+An experiment is envs x seeds x values of one :class:`~training.config.ExperimentConfig` field
+(Table 1 and Table 2, the ``table1`` entry that ``reproduce`` runs, sweep none: one config per
+env); every run is ``training.pipeline.run_seed`` of one ``(config, seed)``, so all share the
+stages: the demonstrations depend only on the ID fraction (they are collected without
 noise), an ensemble on its demonstrations and seed, so runs that differ in alpha, noise,
 ablation or planning cost share them and only the meta-policy and evaluation are recomputed;
 a finished run is read back, not redone. Each run folder is ``<env>/runs/<run_tag>/seed_<s>``
@@ -10,6 +11,8 @@ of the same results folder, so the default value of a sweep is the Table 1 run i
 
 Outputs (under ``--out``, default ``results``; each says how many seeds every number rests on):
 
+* ``table1``: ``summary.json`` per env (and per run folder), ``table1.md`` and ``table2.md``
+  (:func:`table_outputs`, :mod:`training.reproduce`); not entered in the index below, whose page points to them;
 * sweeps ``id_fraction``, ``alpha``, ``noise``, ``planning_cost``: ``sweeps/<parameter>.json``
   (layout of issue 10), ``figures/sweep_<parameter>.png`` (option shares with 95% CIs, averaged
   over envs and per env, return and, at noise 0, the optimal meta-policy's return);
@@ -31,6 +34,7 @@ the ``experiment`` command :mod:`training.experiment_cli`.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,9 +48,11 @@ from training.aggregate import (
     table3,
     worsening_results,
 )
+from training.artefacts import run_dir
 from training.config import ExperimentConfig
 from training.figures import joint_figure, sweep_figure, worsening_figure
 from training.moving_report import moving_outputs
+from training.reproduce import write_summary, write_tables
 from wtp_meta.atomic import write_json, write_text
 from wtp_sim import TaskEnv, env_class, env_names
 
@@ -59,17 +65,23 @@ class Experiment:
     """A grid: ``parameter`` takes each of ``values`` for every env and seed; ``fixed`` holds the other changes.
 
     ``outputs`` makes the report from the finished runs, so ``report`` knows no experiment by name;
-    ``envs`` chooses the envs by a property of their class (None: every registered env).
+    ``envs`` chooses the envs by a property of their class (None: every registered env);
+    ``cumulative``, whether the report after a ``run`` also covers what earlier runs made
+    (:meth:`report_scope`); ``indexed``, whether the report enters the results index
+    (``index.json``, ``README.md``, ``experiments.json``). An entry with no ``parameter`` sweeps
+    nothing: one config per env (its ``values`` are ``(None,)``).
     """
 
     name: str
     description: str
-    parameter: str
+    parameter: str | None
     values: tuple[Any, ...]
     outputs: Outputs
     envs: Callable[[type[TaskEnv]], bool] | None = None
     fixed: dict[str, Any] = field(default_factory=dict)
     seeds: int = 5
+    cumulative: bool = True
+    indexed: bool = True
 
     def env_list(self, requested: Sequence[str] | None = None) -> list[str]:
         """The requested envs, or every registered env the experiment applies to, in registry order."""
@@ -79,8 +91,41 @@ class Experiment:
 
     def config(self, env: str, value: Any, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
         """The run config of ``value`` in ``env``: the experiment's fixed settings, then ``overrides`` (the command line)."""
-        settings = {**self.fixed, **(overrides or {}), self.parameter: value}
+        settings = {**self.fixed, **(overrides or {})}
+        if self.parameter is not None:
+            settings[self.parameter] = value
         return ExperimentConfig(env=env, **settings)
+
+    def report_scope(
+        self, out: Path, envs: Sequence[str] | None, seeds: int | None, overrides: dict[str, Any] | None
+    ) -> tuple[list[str], int]:
+        """The envs and seeds the report after a ``run`` covers.
+
+        Not cumulative (Table 1: a summary rests on exactly the seeds run): the requested ones.
+        Cumulative: the requested envs and every env run before, at the experiment's seeds or more,
+        so that a sweep run in parts (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3``
+        tomorrow) keeps all of it. An env counts as run when a value other than the default
+        finished there (every env has Table 1's default run, which alone is not a sweep).
+        """
+        requested = self.env_list(envs)
+        if not self.cumulative:
+            return requested, seeds or self.seeds
+        seeds = max(seeds or self.seeds, self.seeds)
+        defaults = {f.name: f.default for f in dataclasses.fields(ExperimentConfig)}
+
+        def ran(env: str) -> bool:
+            return self.parameter is not None and any(
+                getattr(cfg, self.parameter) != defaults[self.parameter]
+                and (run_dir(out, cfg, seed) / "eval.json").exists()
+                for cfg, seed in self.grid([env], seeds, overrides)
+            )
+
+        return [env for env in dict.fromkeys([*self.env_list(), *requested]) if env in requested or ran(env)], seeds
+
+    def grid_text(self) -> str:
+        """What the grid sweeps, in words (``experiment list``)."""
+        swept = "no swept setting" if self.parameter is None else f"{self.parameter} in {list(self.values)}"
+        return f"{swept}; envs {', '.join(self.env_list())}"
 
     def grid(
         self, envs: Sequence[str] | None, seeds: int, overrides: dict[str, Any] | None = None
@@ -92,6 +137,17 @@ class Experiment:
             for value in self.values
             for seed in range(seeds)
         ]
+
+
+def table_outputs(report: Report) -> list[Path]:
+    """Table 1's ``summary.json`` of every config of the grid over the report's seeds, then ``table1.md`` and ``table2.md``
+    (:func:`training.reproduce.write_summary`: a config other than the env's default gets its tables in its run folder)."""
+    configs = [cfg for cfg, _ in report.experiment.grid(report.envs, 1, report.overrides)]
+    made = [path for cfg in configs for path in write_summary(report.out, cfg, list(range(report.seeds)))]
+    if any(cfg.is_default() for cfg in configs):
+        write_tables(report.out)
+        made += [report.out / "table1.md", report.out / "table2.md"]
+    return made
 
 
 def ablation_outputs(report: Report) -> list[Path]:
@@ -163,6 +219,15 @@ def discrete(env: type[TaskEnv]) -> bool:
 
 
 EXPERIMENTS: dict[str, Experiment] = {
+    "table1": Experiment(
+        "table1",
+        "Table 1 and Table 2: every env's default configuration (or the command line's settings)",
+        None,
+        (None,),
+        table_outputs,
+        cumulative=False,
+        indexed=False,
+    ),
     "ablations": Experiment(
         "ablations",
         "Table 3: the meta-observation without distance, history, previous action or uncertainty",

@@ -12,7 +12,7 @@ import pytest
 
 from training.__main__ import main
 from training.config import ConfigError, ExperimentConfig
-from training.reproduce import reproduce
+from training.experiment_run import reproduce
 from training.stats import bold_set, bootstrap_ci, table1, table2
 from wtp_sim import env_names
 
@@ -24,7 +24,7 @@ TINY = {"timesteps": 300, "episodes": 4, "demo_steps": 300, "bc_epochs": 2}
 def tiny_results(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     cfg = ExperimentConfig(env="maze", **TINY)
-    summaries = reproduce([cfg], [0, 1], out, workers=1, progress=False)
+    summaries = reproduce(["maze"], 2, out, TINY, workers=1, progress=False)
     return out, cfg, summaries[0]
 
 
@@ -74,9 +74,28 @@ def test_rerun_reuses_finished_work(tiny_results):
     out, cfg, summary = tiny_results
     files = [p for p in out.rglob("*") if p.suffix in {".pt", ".npz"} or p.name in ("eval.json", "artefacts.json")]
     before = {p: p.stat().st_mtime_ns for p in files}
-    again = reproduce([cfg], [0, 1], out, workers=1, progress=False)[0]
+    again = reproduce(["maze"], 2, out, TINY, workers=1, progress=False)[0]
     assert {p: p.stat().st_mtime_ns for p in files} == before
     assert again["methods"]["meta"]["per_seed_mean"] == summary["methods"]["meta"]["per_seed_mean"]
+
+
+def test_experiment_run_table1_is_reproduce_on_the_same_runner(tiny_results, tmp_path):
+    """``reproduce`` is the registry's ``table1`` entry: run through ``experiment run`` on finished
+    runs it reads them back and writes the same summaries and tables byte for byte, and, like
+    ``reproduce``, enters nothing in the results index."""
+    import shutil
+
+    from training.experiment_run import run_experiment
+    from training.experiments import EXPERIMENTS
+
+    out, cfg, _ = tiny_results
+    results = tmp_path / "results"
+    shutil.copytree(out, results)
+    before = {p: p.read_bytes() for p in results.rglob("*") if p.is_file()}
+    line = run_experiment(EXPERIMENTS["table1"], results, ["maze"], 2, TINY, workers=1, progress=False)
+    assert {p: p.read_bytes() for p in results.rglob("*") if p.is_file()} == before
+    assert str(results / "maze" / "runs" / cfg.run_tag() / "summary.json") in line
+    assert EXPERIMENTS["table1"].grid(["maze"], 2, TINY) == [(cfg, 0), (cfg, 1)]
 
 
 def test_fixed_baselines_are_paired_across_methods(tiny_results):

@@ -12,8 +12,8 @@ import pytest
 from training import records
 from training.artefacts import ensemble_path, run_dir
 from training.config import ExperimentConfig
+from training.experiment_run import reproduce
 from training.recheck import recheck
-from training.reproduce import reproduce
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {"timesteps": 300, "episodes": 4, "demo_steps": 300, "bc_epochs": 2}
@@ -38,7 +38,7 @@ def _bulk(out: Path) -> list[Path]:
 def tiny(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     cfg = ExperimentConfig(env="maze", **TINY)
-    reproduce([cfg], [0, 1], out, workers=1, progress=False)
+    reproduce(["maze"], 2, out, TINY, workers=1, progress=False)
     return out, cfg
 
 
@@ -57,7 +57,7 @@ def test_a_fresh_clone_reads_records_back_and_rederives_bulk_that_reproduces_the
     clone = _clone(tmp_path, out)
     assert _bulk(out) and not _bulk(clone)
     before = {p: p.read_bytes() for p in records.record_files(clone)}
-    summary = reproduce([cfg], [0, 1], clone, workers=1, progress=False)[0]
+    summary = reproduce(["maze"], 2, clone, TINY, workers=1, progress=False)[0]
     assert not _bulk(clone)  # nothing trained, evaluated or collected
     assert {p: p.read_bytes() for p in records.record_files(clone)} == before
     assert summary == json.loads((run_dir(clone, cfg, 0).parent / "summary.json").read_text())

@@ -172,13 +172,12 @@ def test_the_ray_executor_runs_a_grid_on_two_nodes_without_a_shared_file_system(
     import ray
     from ray.cluster_utils import Cluster
 
-    from training.config import ExperimentConfig
+    from training.experiment_run import reproduce
     from training.records import record_files
-    from training.reproduce import reproduce
 
-    cfg = ExperimentConfig(env="maze", timesteps=1024, n_steps=256, episodes=3, demo_steps=300, bc_epochs=2)
+    settings = {"timesteps": 1024, "n_steps": 256, "episodes": 3, "demo_steps": 300, "bc_epochs": 2}
     local = tmp_path / "local"
-    reproduce([cfg], [0, 1], local, workers=2, progress=False)
+    reproduce(["maze"], 2, local, settings, workers=2, progress=False)
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
     cluster.add_node(num_cpus=1)
@@ -191,7 +190,7 @@ def test_the_ray_executor_runs_a_grid_on_two_nodes_without_a_shared_file_system(
         for _, training_file, package_file in where:  # imported from the uploaded copy, not the repository
             assert not training_file.startswith(str(ROOT)) and not package_file.startswith(str(ROOT))
         remote = tmp_path / "ray"
-        reproduce([cfg], [0, 1], remote, progress=False, executor="ray")
+        reproduce(["maze"], 2, remote, settings, progress=False, executor="ray")
     finally:
         ray.shutdown()
         cluster.shutdown()
