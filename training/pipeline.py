@@ -58,7 +58,7 @@ from wtp_meta.atomic import write_json
 from wtp_meta.bringup.artefacts import MANIFEST, Manifest
 from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, ReactivePolicy, load_ensemble, save_ensemble
-from wtp_sim import make_env
+from wtp_sim import EnvConfig, make_env
 
 log = logging.getLogger(__name__)
 
@@ -249,7 +249,11 @@ def _write_manifest(out: Path, cfg: ExperimentConfig, seed: int, model_path: Pat
         ensemble=os.path.relpath(run_ensemble_path(out, cfg, seed), folder),
         meta_policy=os.path.relpath(model_path, folder),
         meta_config=cfg.meta_config().to_dict(),
-        env_config={"noise": cfg.noise, "id_fraction": cfg.id_fraction, "dynamics": cfg.dynamics},
+        env_config={  # dynamics only when not static, so the manifests of static runs keep their bytes
+            "noise": cfg.noise,
+            "id_fraction": cfg.id_fraction,
+            **({"dynamics": cfg.dynamics} if cfg.dynamics != EnvConfig.dynamics else {}),
+        },
         training={"timesteps": cfg.timesteps, "ent_coef": cfg.ent_coef, "run_tag": cfg.run_tag()},
         default=cfg.is_default(),
     )

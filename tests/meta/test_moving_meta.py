@@ -8,6 +8,8 @@ import pytest
 
 from training.config import ConfigError, ExperimentConfig
 from wtp_meta.mdp import (
+    AwaitPlan,
+    EpisodeAccount,
     ExecuteActions,
     Execution,
     MetaConfig,
@@ -15,6 +17,7 @@ from wtp_meta.mdp import (
     MetaEnv,
     PassTime,
     RequestPlan,
+    StartPlan,
     drive,
     run_option,
 )
@@ -117,16 +120,26 @@ def test_predictive_blocking_plans_are_made_for_the_state_after_the_ticks_and_ne
     assert collisions and not any(collisions)
 
 
-def scripted(option, outcome, config, rewards_per_step=-1.0):
+def scripted(option, outcome, config, rewards_per_step=-1.0, ends_after=None):
+    """``run_option`` against a scripted driver; with ``ends_after`` the episode ends at that world step."""
     seen = []
+    steps = [0]
+
+    def execution(n, **kwargs):
+        if ends_after is not None:
+            n = min(n, ends_after - steps[0])
+        steps[0] += n
+        return Execution((rewards_per_step,) * n, ends_after == steps[0], False, **kwargs)
 
     def perform(request):
         seen.append(request)
-        if isinstance(request, RequestPlan):
+        if isinstance(request, (RequestPlan, AwaitPlan)):
             return outcome
+        if isinstance(request, StartPlan):
+            return None
         if isinstance(request, PassTime):
-            return Execution((rewards_per_step,) * request.ticks, False, False, actions=(7,) * request.ticks)
-        return Execution((rewards_per_step,) * len(request.actions), False, False)
+            return execution(request.ticks, actions=(7,) * request.ticks)
+        return execution(len(request.actions))
 
     record, _ = drive(run_option(option, ReactiveOutput(3, 0.2), 4.0, 0, 0, config), perform)
     return record, seen
@@ -136,7 +149,8 @@ def test_async_planning_acts_reactively_for_the_ticks_then_runs_the_rest_of_the_
     config = MetaConfig.for_env("maze", planning="async")
     outcome = PlanOutcome((1, 1, 2, 0), 0.001, status="horizon")
     record, seen = scripted(2, outcome, config)
-    assert seen == [RequestPlan(4), PassTime(2), ExecuteActions((2, 0), planned=True)]
+    # the search starts before the ticks and is awaited after them: a driver can search while the agent acts
+    assert seen == [StartPlan(4), PassTime(2), AwaitPlan(), ExecuteActions((2, 0), planned=True)]
     assert record.actions == (7, 7, 2, 0) and record.steps_executed == 4
     assert record.cost == -4.0  # the planning time is the ticks spent acting, not on top of them
 
@@ -144,15 +158,41 @@ def test_async_planning_acts_reactively_for_the_ticks_then_runs_the_rest_of_the_
 def test_async_plans_shorter_than_the_ticks_leave_nothing_to_run():
     config = MetaConfig.for_env("maze", planning="async", alpha=1.0)
     record, seen = scripted(3, PlanOutcome((1, 2), 0.001, status="goal"), config)  # 6 ticks
-    assert seen == [RequestPlan(6), PassTime(6)]
+    assert seen == [StartPlan(6), PassTime(6), AwaitPlan()]
     assert record.actions == (7,) * 6 and record.cost == -6.0
 
 
 def test_async_with_no_ticks_and_an_empty_plan_falls_back_to_the_reactive_action():
     config = MetaConfig.for_env("maze", planning="async", alpha=0.0)
     record, seen = scripted(1, PlanOutcome((), 0.001, status="failed"), config)
-    assert seen == [RequestPlan(2), ExecuteActions((3,), planned=False)]
+    assert seen == [StartPlan(2), AwaitPlan(), ExecuteActions((3,), planned=False)]
     assert record.fallback and record.cost == -1.0
+
+
+@pytest.mark.parametrize("outcome", [PlanOutcome((), 0.001, status="failed"), PlanOutcome((1, 2, 3), 0.001)])
+def test_an_async_plan_the_episode_outlived_is_awaited_with_cancel_and_is_no_fallback(outcome):
+    config = MetaConfig.for_env("maze", planning="async")
+    record, seen = scripted(3, outcome, config, ends_after=2)  # long: 3 ticks; the episode ends at the 2nd
+    assert seen == [StartPlan(6), PassTime(3), AwaitPlan(cancel=True)]
+    assert record.actions == (7, 7) and record.steps_executed == 2 and not record.fallback
+
+
+def test_latency_async_awaits_the_plan_first_its_measured_time_is_the_ticks():
+    config = MetaConfig.for_env("maze", planning="async", planning_cost="latency", control_period=0.01)
+    record, seen = scripted(1, PlanOutcome((1, 2, 3, 0), 0.025, status="horizon"), config)
+    assert seen == [StartPlan(2), AwaitPlan(), PassTime(3), ExecuteActions((0,), planned=True)]
+    assert record.actions == (7, 7, 7, 0)
+
+
+def test_a_cancelled_search_is_counted_per_episode():
+    account = EpisodeAccount()
+    config = MetaConfig.for_env("maze", planning="async")
+    for outcome in (PlanOutcome.cancelled_by_requester("timed out", 0.3), PlanOutcome((1,), 0.001)):
+        record, _ = scripted(1, outcome, config)
+        account.add(record)
+    summary = account.record("maze", 0, 1, 0, False)
+    assert summary.cancellations == 1 and summary.to_dict()["cancellations"] == 1
+    assert "cancellations" not in EpisodeAccount().record("maze", 0, 1, 0, False).to_dict()
 
 
 def test_async_planning_in_the_bridge_takes_reactive_steps_while_planning():
@@ -200,3 +240,12 @@ def test_the_run_and_demonstration_tags_name_a_moving_world_and_leave_the_defaul
     assert moving.meta_config().to_dict()["planning"] == "async"
     assert not {"dynamics", "planning", "planner_model"} & set(default.to_dict())
     assert moving.to_dict()["dynamics"] == "moving" and ExperimentConfig.from_dict(moving.to_dict()) == moving
+
+
+def test_the_graph_refuses_async_planning_in_latency_mode_with_a_reason():
+    from wtp_meta.arbiter import Arbiter, ArbiterError
+
+    config = MetaConfig(planning="async", planning_cost="latency")
+    with pytest.raises(ArbiterError, match="asynchronous planning with planning_cost latency runs offline only"):
+        Arbiter("maze", policy=None, config=config, uncertainty_scale=1.0, distance_scale=1.0)  # type: ignore[arg-type]
+    Arbiter("maze", policy=None, config=MetaConfig(planning="async"), uncertainty_scale=1.0, distance_scale=1.0)  # type: ignore[arg-type]

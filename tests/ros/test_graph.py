@@ -110,12 +110,12 @@ def check_messages_add_up(listener: Listener) -> None:
                 assert seconds(d.planning_time) == 0 and not d.fallback
 
 
-def pick_episode(env: str, files, dynamics: str = "static"):
+def pick_episode(env: str, files, dynamics: str = "static", planning: str = "blocking"):
     """A (task, seed) whose offline episode uses more than one option (and, in a moving world, has a
     step a mover blocked), with that episode."""
     ensemble, _ = load_ensemble(files.ensemble)
     policy = load_meta_policy(files.meta_policy)
-    config = MetaConfig.for_env(env)
+    config = MetaConfig.for_env(env, planning=planning)
     first = None
     for task, seed in CANDIDATES:
         actions, summary, options = offline_episode(env, ensemble, policy, task, seed, config, dynamics)
@@ -152,20 +152,23 @@ def test_graph_episode_equals_the_gym_bridge(env, executor, artefacts, ros_conte
     check_bag(tmp_path / "bags", env, episode, run.decisions)
 
 
-def test_a_moving_world_graph_episode_equals_the_gym_bridge(artefacts, ros_context, tmp_path):
-    """Maze with movers, blocking planning: the plans' idle ticks pass in the simulator (StepSim.idle_ticks),
-    the planner plans among the movers where the state vector says they are, and the blocked steps are
-    counted in the summary, the messages and the bag, all as the gym bridge does."""
+@pytest.mark.parametrize("planning", ["blocking", "async"])
+def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, artefacts, ros_context, tmp_path):
+    """Maze with movers: the planner plans among the movers where the state vector says they are, the
+    blocked steps are counted in the summary, the messages and the bag, all as the gym bridge does.
+    Blocking: the plans' idle ticks pass in the simulator (StepSim.idle_ticks). Async: the plan is an
+    action goal the planner searches while the arbiter takes the ticks' reactive steps."""
     from wtp_meta.recording import episode_bag_path
     from wtp_meta.replay.check import check as check_recorded
     from wtp_meta.replay.check import read_episode, recompute
 
     files = artefacts("maze")
-    task, seed, actions, offline, options = pick_episode("maze", files, dynamics="moving")
+    task, seed, actions, offline, options = pick_episode("maze", files, "moving", planning)
     assert offline.collisions > 0 and len(set(options)) > 1, "no candidate episode plans and meets a mover"
-    extra = {"record_dir": str(tmp_path / "bags")}
+    extra = {"record_dir": str(tmp_path / "bags"), "planning": planning}
     run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
     (episode,) = run.episodes
+    assert episode.fallbacks == offline.fallbacks, [d.fallback_reason for d in run.decisions if d.fallback]
     assert [a for d in run.decisions for a in d.actions] == actions
     assert [d.option for d in run.decisions] == options
     assert (episode.episode_return, episode.steps, episode.collisions) == (
@@ -176,11 +179,39 @@ def test_a_moving_world_graph_episode_equals_the_gym_bridge(artefacts, ros_conte
     (summary,) = listener.summaries
     assert summary.collisions == offline.collisions
     check_messages_add_up(listener)
-    check_bag(tmp_path / "bags", "maze", episode, run.decisions)
+    if planning == "blocking":  # async takes reactive steps inside plan options: more observations than decisions
+        check_bag(tmp_path / "bags", "maze", episode, run.decisions)
     recorded = read_episode(episode_bag_path(tmp_path / "bags", "maze", episode.episode))
     assert recorded.custom_data["wtp.dynamics"] == "moving"
     stats = recompute(recorded)
     assert stats["collisions"] == offline.collisions and check_recorded(recorded, stats) == []
+
+
+def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artefacts, ros_context, monkeypatch):
+    """Asynchronous planning against a planner whose searches never end: every plan goal times out, is
+    cancelled (the planner ends it CANCELED at its next slice), falls back, and is counted."""
+    import wtp_planner.planner_node as planner_node
+
+    def endless(*args, **kwargs):
+        while True:
+            time.sleep(0.001)
+            yield 0
+
+    monkeypatch.setattr(planner_node, "plan_from_in_slices", endless)
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    params = graph_parameters("maze", files, task, seed, planning="async", plan_timeout=0.2, lost_planner_timeout=0.05)
+    run, listener = run_graph(ros_context, params)
+    (episode,) = run.episodes
+    plans = [d for d in run.decisions if d.option != 0]
+    cancelled = [d for d in plans if d.plan_status == "cancelled"]
+    assert plans and episode.complete and all(d.fallback for d in plans)
+    # every plan's goal timed out and was cancelled; only a goal sent before the action server was seen is not
+    others = [d.fallback_reason for d in plans if d not in cancelled]
+    assert all(reason.startswith("planner unavailable") for reason in others), others
+    assert len(cancelled) > len(plans) // 2 and all("goal cancelled" in d.fallback_reason for d in cancelled)
+    (summary,) = listener.summaries
+    assert episode.cancellations == summary.cancellations == len(cancelled) and summary.fallbacks == len(plans)
 
 
 def check_bag(folder, env, episode, decisions) -> None:

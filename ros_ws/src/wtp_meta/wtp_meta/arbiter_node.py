@@ -4,8 +4,9 @@ It runs ``episodes`` episodes of :class:`wtp_meta.arbiter.Arbiter` (all decision
 accounting and fallback rules live there and in :mod:`wtp_meta.mdp.option`) and exits. This node
 only performs the arbiter's requests: ``/wtp/sim/reset`` and ``/wtp/sim/step`` calls (a whole plan
 is one step request), waiting for the ``/wtp/reactive/action`` of a decision state, ``/wtp/plan``
-calls, and publishing ``/wtp/meta/decision`` (MetaDecision) per meta-step and ``/wtp/episode``
-(EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.messages`.
+calls (asynchronous planning: ``/wtp/plan_action`` goals, with reactive steps while the planner
+searches; both through :mod:`wtp_meta.planner_client_node`), and publishing ``/wtp/meta/decision`` (MetaDecision)
+per meta-step and ``/wtp/episode`` (EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.messages`.
 
 The episodes run as one coroutine on the node's executor (``wtp_sim.ros_coroutine.CoroutineDriver``):
 every service call is ``call_async`` awaited with a deadline, so no callback ever blocks and the
@@ -55,13 +56,14 @@ from wtp_meta.arbiter import (
 from wtp_meta.arbiter.node_config import ArbiterNodeConfig
 from wtp_meta.arbiter.node_status import ArbiterStatus
 from wtp_meta.atomic import write_json
-from wtp_meta.mdp import ExecuteActions, Execution, RequestPlan
+from wtp_meta.mdp import AwaitPlan, ExecuteActions, Execution, PassTime, RequestPlan, StartPlan
+from wtp_meta.planner_client_node import PlannerClient
 from wtp_meta.recording.recorder_node import EpisodeRecorder
 from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction
-from wtp_msgs.srv import Plan, ResetSim, StepSim
+from wtp_msgs.srv import ResetSim, StepSim
 from wtp_reactive import load_ensemble
 from wtp_sim import auth, make_env, messages, options, topics
-from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
+from wtp_sim.records import Action, DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
 from wtp_sim.ros_coroutine import CoroutineDriver
 from wtp_sim.ros_runtime import publish_diagnostics, run_node
 
@@ -104,7 +106,6 @@ class ArbiterNode(Node):
         )
         self._reset = self.create_client(ResetSim, topics.RESET.name)
         self._step = self.create_client(StepSim, topics.STEP.name)
-        self._planner = self.create_client(Plan, topics.PLAN.name)
         self._decision_pub = self.create_publisher(MetaDecision, topics.DECISION.name, _qos(topics.DECISION))
         self._episode_pub = self.create_publisher(EpisodeSummary, topics.EPISODE.name, _qos(topics.EPISODE))
         self.create_subscription(
@@ -114,9 +115,12 @@ class ArbiterNode(Node):
 
         self.status = ArbiterStatus(cfg.episodes, self.get_logger())
         """What the run counts (ignored and refused messages, fallbacks) and whether the planner is lost."""
+        self._planner = PlannerClient(self, self.auth, self.status, self.env.decode_actions, self._record)
+        """The planner's service (blocking planning) and action (asynchronous planning)."""
         self._episode: int | None = None
         self._world: WorldSnapshot | None = None
         self._reactive: dict[int, ReactiveOutput] = {}  # step -> output, for the running episode only
+        self._decided: tuple[int, ReactiveOutput] | None = None  # the last state's output taken (asynchronous ticks)
         self._waiters: dict[int, Future] = {}
         self.finished = Future()
         self.driver = CoroutineDriver(self, self._run())
@@ -196,8 +200,18 @@ class ArbiterNode(Node):
             return await self._await_reactive(request.step)
         if isinstance(request, ExecuteActions):
             return await self._execute(request)
+        timeout = self.config.lost_planner_timeout if self.status.planner_lost else self.config.plan_timeout
         if isinstance(request, RequestPlan):
-            return await self._plan(request.horizon)
+            assert self._world is not None
+            return await self._planner.plan(self._call, self.config.env, self._world.state, request.horizon, timeout)
+        if isinstance(request, StartPlan):
+            assert self._world is not None
+            self._planner.start(self.config.env, self._world.state, request.horizon)
+            return None
+        if isinstance(request, AwaitPlan):
+            return await self._planner.outcome(self._await, timeout, request.cancel)
+        if isinstance(request, PassTime):
+            return await self._act_reactively(request.ticks)
         if isinstance(request, ResetWorld):
             return await self._reset_world(request)
         if isinstance(request, Publish):
@@ -251,36 +265,23 @@ class ArbiterNode(Node):
         last = snapshots[-1]
         return Execution(tuple(s.reward for s in snapshots), last.terminated, last.truncated, tuple(snapshots))
 
-    async def _plan(self, horizon: int) -> PlanOutcome:
-        cfg = self.config
-        assert self._world is not None
-        t0 = time.perf_counter()
-        if not self._planner.service_is_ready():
-            self.status.planner_gone(f"no {topics.PLAN.name} server")
-            return PlanOutcome.unanswered(
-                f"planner unavailable: no {topics.PLAN.name} server", time.perf_counter() - t0
-            )
-        request = messages.fill(Plan.Request(), messages.plan_request(cfg.env, self._world.state, horizon))
-        self.auth.sign(request)
-        self._record(topics.PLAN_REQUEST, request)
-        timeout = cfg.lost_planner_timeout if self.status.planner_lost else cfg.plan_timeout
-        response = await self._call(self._planner, request, timeout)
-        waited = time.perf_counter() - t0
-        if response is None:
-            self.status.planner_gone(f"no answer within {timeout:g} s")
-            return PlanOutcome.unanswered(f"planner timed out after {timeout:g} s", waited)
-        reason = self.auth.check(response, None, answers=request.sequence)
-        if reason:
-            self.status.refuse(reason, "plan answer", self.auth.refused_total)
-            return PlanOutcome.unanswered(f"a {reason} plan answer was refused", waited)
-        self.status.refused["planner"] = int(response.refused)
-        self.status.planner_back()
-        self._record(topics.PLAN_RESPONSE, response)
-        try:
-            return messages.plan_outcome(response, self.env.decode_actions, waited)
-        except ValueError as exc:
-            self.status.ignore(f"a plan response with invalid actions: {exc}")
-            return PlanOutcome((), waited, searched=False, message=f"invalid plan actions: {exc}", round_trip_s=waited)
+    async def _act_reactively(self, ticks: int) -> Execution:
+        """Asynchronous planning: one reactive step per tick while the planner searches (as the gym bridge)."""
+        actions: list[Action] = []
+        snapshots: list[WorldSnapshot] = []
+        for _ in range(ticks):
+            assert self._world is not None
+            step = self._world.step
+            decided = self._decided
+            reactive = decided[1] if decided is not None and decided[0] == step else await self._await_reactive(step)
+            execution = await self._execute(ExecuteActions((reactive.action,)))
+            actions.append(reactive.action)
+            snapshots += execution.snapshots
+            if execution.done:
+                break
+        last = snapshots[-1]
+        rewards = tuple(s.reward for s in snapshots)
+        return Execution(rewards, last.terminated, last.truncated, tuple(snapshots), actions=tuple(actions))
 
     def _check_answer(self, response: Any, request: Any, what: str) -> None:
         """Raise _LostError for an answer that is not the authentic one to ``request`` (it counts as none)."""
@@ -316,7 +317,9 @@ class ArbiterNode(Node):
                     f"no {topics.REACTIVE_ACTION.name} for step {step} within {self.config.timeout:g} s "
                     "(is reactive_node running on the same ROS_DOMAIN_ID?)"
                 )
-        return self._reactive.pop(step)
+        output = self._reactive.pop(step)
+        self._decided = (step, output)
+        return output
 
     async def _wait_for_graph(self, timeout_s: float, when: str) -> None:
         deadline = time.monotonic() + timeout_s
@@ -340,9 +343,9 @@ class ArbiterNode(Node):
         if self.recorder is not None:
             await self.recorder.wait_for_sources(deadline, self._sleep)
         planner_deadline = time.monotonic() + self.config.planner_wait
-        while not self._planner.service_is_ready() and time.monotonic() < planner_deadline:
+        while not self._planner.ready() and time.monotonic() < planner_deadline:
             await self._sleep(0.05)
-        if not self._planner.service_is_ready():
+        if not self._planner.ready():
             self.status.planner_gone(f"no {topics.PLAN.name} server {when}")
 
     # -- subscriptions -----------------------------------------------------------------------------
@@ -374,6 +377,7 @@ class ArbiterNode(Node):
     def destroy_node(self) -> None:
         # Ctrl-C mid-episode: unwind the run so an open bag is discarded instead of left half-written.
         self.driver.close()
+        self._planner.destroy()
         super().destroy_node()
 
 

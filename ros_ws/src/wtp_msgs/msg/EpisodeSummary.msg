@@ -15,6 +15,9 @@ uint32[4] option_counts
 uint32 fallbacks
 # World steps a moving obstacle blocked (dynamics "moving"; 0 in a static world).
 uint32 collisions
+# Plan searches the arbiter cancelled (asynchronous planning's action goals: timed out, or the
+# episode ended while the plan was made).
+uint32 cancellations
 
 # False when the episode was cut short because a node of the graph was lost.
 bool complete

@@ -22,7 +22,7 @@ result) searches in slices of about 5 ms, giving the executor a turn between the
 (``YieldToExecutor``; docs/ros_action.md): feedback (nodes expanded, elapsed time) about every
 50 ms; a cancel request is accepted and ends the goal CANCELED at the next slice; a newer goal
 preempts (aborts) the one still searching. A goal the service would refuse is aborted with the
-same message. The arbiter does not use the action yet.
+same message. The arbiter sends goals for asynchronous planning (:mod:`wtp_meta.planner_client_node`).
 """
 
 from __future__ import annotations

@@ -289,6 +289,7 @@ def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
         "option_counts": [int(c) for c in record.option_counts],
         "fallbacks": record.fallbacks,
         "collisions": int(record.collisions),
+        "cancellations": int(record.cancellations),
         "complete": bool(record.complete),
         "invalid_reason": record.invalid_reason,
     }

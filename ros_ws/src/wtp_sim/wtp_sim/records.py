@@ -94,7 +94,8 @@ class PlanOutcome(Immutable):
         searched: True when the planner ran a search (its ``planning_time`` is then meaningful).
         nodes_expanded: search nodes expanded.
         reaches_goal: whether the plan ends at the goal (in the planner's model).
-        status: how the search ended (``wtp_planner.PlanStatus`` value), empty without a search.
+        status: how the search ended (``wtp_planner.PlanStatus`` value), empty without a search;
+            ``"cancelled"`` when the requester cancelled the search (:meth:`cancelled_by_requester`).
         message: the planner's message, or why there was no answer.
         round_trip_s: request-to-answer wall time seen by the requester (seconds).
     """
@@ -113,6 +114,18 @@ class PlanOutcome(Immutable):
     def unanswered(cls, reason: str, waited_s: float) -> PlanOutcome:
         """No answer: the planner is unavailable (``waited_s`` about 0) or timed out."""
         return cls((), waited_s, answered=False, searched=False, message=reason, round_trip_s=waited_s)
+
+    @classmethod
+    def cancelled_by_requester(cls, reason: str, waited_s: float) -> PlanOutcome:
+        """No plan: the requester cancelled the search (it timed out, or the plan was no longer needed)."""
+        return cls(
+            (), waited_s, answered=False, searched=False, status="cancelled", message=reason, round_trip_s=waited_s
+        )
+
+    @property
+    def cancelled(self) -> bool:
+        """Whether the requester cancelled the search (:meth:`cancelled_by_requester`)."""
+        return self.status == "cancelled"
 
 
 @dataclass(frozen=True)
@@ -180,9 +193,12 @@ class EpisodeRecord(Immutable):
     """Interruptible plans: decisions that dropped the rest of a running plan."""
     collisions: int = 0
     """Moving worlds: world steps a moving obstacle blocked (``info["collision"]``; the gym bridge counts them)."""
+    cancellations: int = 0
+    """Plan searches the requester cancelled (the ROS arbiter's action goals: timed out, or no longer needed)."""
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready, option counts by name (``continues``, ``interruptions`` and ``collisions`` only when not zero)."""
+        """JSON-ready, option counts by name (``continues``, ``interruptions``, ``collisions`` and
+        ``cancellations`` only when not zero)."""
         data: dict[str, Any] = {
             "env": self.env,
             "episode": self.episode,
@@ -202,4 +218,6 @@ class EpisodeRecord(Immutable):
             data.update(continues=self.continues, interruptions=self.interruptions)
         if self.collisions:
             data["collisions"] = self.collisions
+        if self.cancellations:
+            data["cancellations"] = self.cancellations
         return data

@@ -91,7 +91,7 @@ RESET = Service("/wtp/sim/reset", "wtp_msgs/srv/ResetSim")
 STEP = Service("/wtp/sim/step", "wtp_msgs/srv/StepSim")
 PLAN = Service("/wtp/plan", "wtp_msgs/srv/Plan")
 PLAN_ACTION = Service("/wtp/plan_action", "wtp_msgs/action/Plan")
-"""The planner as a preemptible action (docs/ros_action.md): served beside PLAN; the arbiter uses PLAN so far."""
+"""The planner as a preemptible action (docs/ros_action.md), served beside PLAN: the arbiter's asynchronous planning."""
 
 
 def camera(name: str) -> Topic:

@@ -119,15 +119,15 @@ class Arbiter:
     """Every decision of every episode run so far, in order (when ``keep_decisions``)."""
 
     def __post_init__(self) -> None:
-        if self.config.planning != "blocking":
+        if self.config.planning == "async" and self.config.planning_cost != "alpha":
             raise ArbiterError(
-                f"planning {self.config.planning!r} runs offline only so far (the gym bridge); the graph plans "
-                "blocking (issue 24: the planner as a ROS 2 action)"
+                "asynchronous planning with planning_cost latency runs offline only (the gym bridge): its ticks are "
+                "the measured planning time; the graph runs asynchronous planning with planning_cost alpha"
             )
         if self.config.interrupt:
             raise ArbiterError(
                 "interruptible plans (interrupt true) run offline only so far (the gym bridge); the graph runs "
-                "whole plans (issue 24: the planner as a ROS 2 action)"
+                "whole plans"
             )
         self.config = self.config.resolved(self.env)
         self.builder = MetaObservationBuilder(self.config, self.uncertainty_scale, self.distance_scale)

@@ -32,6 +32,9 @@ class ArbiterNodeConfig:
     """alpha (alpha * k) or latency (the planner's measured time / control_period)."""
     control_period: float = MetaConfig.control_period
     """Seconds per world step (planning_cost latency)."""
+    planning: str = MetaConfig.planning
+    """blocking (the agent waits for the plan: the Plan service) or async (it acts reactively while the
+    planner searches: the Plan action; planning_cost alpha only)."""
     episodes: int = 1
     """Episodes to run before the node exits."""
     task: int = -1
@@ -85,4 +88,5 @@ class ArbiterNodeConfig:
             ablation=self.ablation,
             planning_cost=self.planning_cost,
             control_period=self.control_period,
+            planning=self.planning,
         )

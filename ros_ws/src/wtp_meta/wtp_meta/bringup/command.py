@@ -145,6 +145,7 @@ def node_parameters(
         ablation=meta.ablation,
         planning_cost=meta.planning_cost,
         control_period=meta.control_period,
+        planning=meta.planning,
         episodes=bring.episodes,
         task=-1 if bring.task is None else bring.task,
         seed=bring.seed,
@@ -197,8 +198,8 @@ def episode_status(episode: dict[str, Any]) -> str:
 def summary_table(episodes: list[dict[str, Any]]) -> str:
     """A Markdown table: one row per episode with its status, and the mean over the complete, valid
     episodes (the others are counted beside it, never averaged in)."""
-    moving = any(e.get("collisions", 0) for e in episodes)  # a column only where a moving obstacle blocked a step
-    extra = ["collisions"] if moving else []
+    # a column only where a moving obstacle blocked a step, or the arbiter cancelled a search
+    extra = [key for key in ("collisions", "cancellations") if any(e.get(key, 0) for e in episodes)]
     header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", *extra, "status"]
     rows = []
     for e in episodes:

@@ -33,11 +33,14 @@ from wtp_meta.mdp.config import MetaConfig
 from wtp_meta.mdp.interrupt import PlanRunner
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder
 from wtp_meta.mdp.option import (
+    AwaitPlan,
     EpisodeAccount,
-    ExecuteActions,
     Execution,
+    OptionAnswer,
+    OptionRequest,
     PassTime,
     RequestPlan,
+    StartPlan,
     check_option,
     drive,
 )
@@ -121,6 +124,8 @@ class MetaEnv(gym.Env):
         self._collisions = 0
         """World steps of this episode that a moving obstacle blocked."""
         self._seed = -1
+        self._started: PlanOutcome | None = None
+        """The outcome of the search a StartPlan started (asynchronous planning), until AwaitPlan takes it."""
 
     # -- meta-observation ------------------------------------------------------------------
 
@@ -168,9 +173,16 @@ class MetaEnv(gym.Env):
             )
         return obs, float(record.cost), execution.terminated, execution.truncated, info
 
-    def _perform(self, request: RequestPlan | ExecuteActions | PassTime) -> PlanOutcome | Execution:
+    def _perform(self, request: OptionRequest) -> OptionAnswer:
         if isinstance(request, RequestPlan):
             return self._plan(request.horizon)
+        if isinstance(request, StartPlan):  # the search runs at once: simulated time, nothing to overlap
+            self._started = self._plan(request.horizon)
+            return None
+        if isinstance(request, AwaitPlan):  # never cancelled: the search has already finished
+            assert self._started is not None, "AwaitPlan without a StartPlan"
+            outcome, self._started = self._started, None
+            return outcome
         if isinstance(request, PassTime):
             return self._act_reactively(request.ticks)
         self.world.pass_time(request.idle_ticks)

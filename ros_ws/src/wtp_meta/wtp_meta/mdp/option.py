@@ -5,7 +5,9 @@ which PPO trains on), the ROS arbiter (:class:`wtp_meta.arbiter.Arbiter`) and, t
 records, the recorders. It is written *sans-IO*: :func:`run_option` is a generator that yields
 what it needs done and receives each answer through ``send``:
 
-* :class:`RequestPlan` (plan options only) -> a :class:`~wtp_sim.records.PlanOutcome`;
+* :class:`RequestPlan` (plan options, blocking planning) -> a :class:`~wtp_sim.records.PlanOutcome`;
+* :class:`StartPlan` then :class:`AwaitPlan` (plan options, asynchronous planning) -> None, then the
+  started search's :class:`~wtp_sim.records.PlanOutcome`;
 * :class:`ExecuteActions` -> an :class:`Execution` (the world let its ``idle_ticks`` pass, ran the
   actions in order and stopped early only when its episode ended);
 * :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
@@ -30,7 +32,13 @@ ticks (``idle_ticks``), and whoever answers it lets them pass before the actions
 world nothing changes, so every result is the paper setting's); the option is charged as above. ``async``: the agent keeps acting, one reactive
 step per tick (:class:`PassTime`), and the plan, computed from the decision state, is a
 timetable: its first actions were meant for the ticks already spent, so the rest of it (from
-action ``ticks`` on) runs from wherever the agent is. The option is charged -1 per world step,
+action ``ticks`` on) runs from wherever the agent is. The search is started (:class:`StartPlan`)
+before the ticks and awaited after them (:class:`AwaitPlan`), so a driver can search while the
+agent acts (the ROS arbiter sends an action goal); with ``planning_cost="alpha"`` the ticks are
+known up front, and if the episode ends during them the plan is no longer needed
+(``AwaitPlan(cancel=True)``: the driver may cancel a search still running; the record is not a
+fallback). With ``"latency"`` the ticks are the measured planning time, so the plan is awaited
+first and the ticks follow. The option is charged -1 per world step,
 reactive or planned, and no planning cost: the planning time is the ticks the agent spent acting,
 not on top of them. A plan shorter than the ticks leaves nothing to run; an empty plan with no
 ticks (alpha 0) falls back as above.
@@ -64,6 +72,24 @@ class RequestPlan:
     """Plan from the current world state with this horizon; answered with a PlanOutcome (never an exception)."""
 
     horizon: int
+
+
+@dataclass(frozen=True)
+class StartPlan:
+    """Asynchronous planning: start a search from the current world state with this horizon; answered with None."""
+
+    horizon: int
+
+
+@dataclass(frozen=True)
+class AwaitPlan:
+    """The outcome of the search :class:`StartPlan` started (a PlanOutcome, never an exception).
+
+    ``cancel``: the plan is no longer needed (the episode ended while it was made); a driver whose
+    search still runs may cancel it and answer ``PlanOutcome.cancelled_by_requester``.
+    """
+
+    cancel: bool = False
 
 
 @dataclass(frozen=True)
@@ -113,8 +139,9 @@ class Execution:
         return self.terminated or self.truncated
 
 
-OptionRequest = RequestPlan | ExecuteActions | PassTime
-OptionAnswer = PlanOutcome | Execution
+OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime
+OptionAnswer = PlanOutcome | Execution | None
+"""None answers StartPlan."""
 
 
 class OptionError(ValueError):
@@ -192,23 +219,27 @@ def run_option_with_rest(
     idle_ticks = 0  # the world ticks of planning, the agent standing still (blocking)
     if option != REACTIVE:
         horizon = config.horizon(option)
-        answer = yield RequestPlan(horizon)
-        assert isinstance(answer, PlanOutcome), f"RequestPlan must be answered with a PlanOutcome, got {answer!r}"
-        outcome = answer
-        planning_time_s, round_trip_s = outcome.planning_time_s, outcome.round_trip_s
-        nodes, status = outcome.nodes_expanded, outcome.status
         if config.planning == "async":
-            ticks = config.planning_ticks(horizon, planning_time_s)
-            if ticks:
-                passed = yield PassTime(ticks)
-                assert isinstance(passed, Execution), f"PassTime must be answered with an Execution, got {passed!r}"
-                meanwhile = passed
+            yield StartPlan(horizon)
+            if config.planning_cost == "alpha":  # the ticks are known before the plan: act, then await it
+                ticks = config.planning_ticks(horizon, 0.0)
+                meanwhile = yield from _pass_time(ticks)
+                outcome = yield from _await_plan(AwaitPlan(cancel=meanwhile.done))
+            else:  # the ticks are the measured planning time
+                outcome = yield from _await_plan(AwaitPlan())
+                ticks = config.planning_ticks(horizon, outcome.planning_time_s)
+                meanwhile = yield from _pass_time(ticks)
             actions = outcome.actions[ticks:]
         else:
-            cost = -config.planning_cost_of(horizon, planning_time_s)
-            idle_ticks = config.planning_ticks(horizon, planning_time_s)
+            answer = yield RequestPlan(horizon)
+            assert isinstance(answer, PlanOutcome), f"RequestPlan must be answered with a PlanOutcome, got {answer!r}"
+            outcome = answer
+            cost = -config.planning_cost_of(horizon, outcome.planning_time_s)
+            idle_ticks = config.planning_ticks(horizon, outcome.planning_time_s)
             actions = outcome.actions
-        if not outcome.actions:
+        planning_time_s, round_trip_s = outcome.planning_time_s, outcome.round_trip_s
+        nodes, status = outcome.nodes_expanded, outcome.status
+        if not outcome.actions and not meanwhile.done:  # a plan the episode outlived is no fallback
             reason = fallback_reason(outcome)
             if not meanwhile.rewards:
                 actions = (reactive.action,)
@@ -255,6 +286,21 @@ def run_option_with_rest(
     return record, execution, pending
 
 
+def _pass_time(ticks: int) -> Generator[OptionRequest, OptionAnswer, Execution]:
+    """The reactive steps of ``ticks`` ticks of asynchronous planning (none for 0 ticks)."""
+    if not ticks:
+        return Execution((), False, False)
+    passed = yield PassTime(ticks)
+    assert isinstance(passed, Execution), f"PassTime must be answered with an Execution, got {passed!r}"
+    return passed
+
+
+def _await_plan(request: AwaitPlan) -> Generator[OptionRequest, OptionAnswer, PlanOutcome]:
+    answer = yield request
+    assert isinstance(answer, PlanOutcome), f"AwaitPlan must be answered with a PlanOutcome, got {answer!r}"
+    return answer
+
+
 class EpisodeAccount:
     """Adds up the decision records of one episode (return in the order of the decisions)."""
 
@@ -266,6 +312,7 @@ class EpisodeAccount:
         self.fallbacks = 0
         self.continues = 0
         self.interruptions = 0
+        self.cancellations = 0
 
     def add(self, record: DecisionRecord) -> None:
         self.episode_return += record.cost
@@ -277,6 +324,7 @@ class EpisodeAccount:
             self.option_counts[record.option] += 1
         self.interruptions += int(record.interrupted)
         self.fallbacks += int(record.fallback)
+        self.cancellations += int(record.plan is not None and record.plan.cancelled)
 
     def record(
         self,
@@ -308,6 +356,7 @@ class EpisodeAccount:
             continues=self.continues,
             interruptions=self.interruptions,
             collisions=collisions,
+            cancellations=self.cancellations,
         )
 
 

@@ -5,7 +5,8 @@ For every finished bag (one directory, or every bag below a folder; unfinished o
 
 (a) the episode is recomputed from its ``MetaDecision`` messages (return = sum of ``cost``,
     world steps, meta-steps, options used, fallbacks, planning-time mean / p50 / max; in a moving
-    world the steps its ``WorldState`` messages flag as blocked by a mover) and
+    world the steps its ``WorldState`` messages flag as blocked by a mover; the searches the arbiter
+    cancelled, plan status ``cancelled``) and
     checked against the recorded ``EpisodeSummary``. A disagreement, a missing summary or a
     non-fallback planning decision without a positive ``planning_time`` ends with exit status 1.
 (b) ``--render out.png`` draws the trajectory over the env's start frame (:mod:`wtp_meta.replay.render`:
@@ -193,6 +194,7 @@ def recompute(episode: RecordedEpisode) -> dict[str, Any]:
         "option_counts": counts,
         "fallbacks": int(sum(bool(d.fallback) for d in decisions)),
         "collisions": _collisions(episode.world_states),
+        "cancellations": int(sum(str(d.plan_status) == "cancelled" for d in decisions)),
         "planning_time_ms": {
             "plans": len(plans),
             "mean": float(times_ms.mean()) if len(plans) else None,
@@ -242,6 +244,11 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
         problems.append(
             f"collisions: the WorldState messages flag {stats['collisions']} steps blocked by a moving obstacle, "
             f"EpisodeSummary says {int(getattr(summary, 'collisions', 0))}"
+        )
+    if stats["cancellations"] != int(getattr(summary, "cancellations", 0)):
+        problems.append(
+            f"cancellations: the decisions show {stats['cancellations']} cancelled searches, "
+            f"EpisodeSummary says {int(getattr(summary, 'cancellations', 0))}"
         )
     if not getattr(summary, "complete", True):
         problems.append(f"the episode is incomplete: {summary.invalid_reason or 'a node of the graph was lost'}")

@@ -1,0 +1,202 @@
+"""The arbiter's client of the planner: the ``/wtp/plan`` service and the ``/wtp/plan_action`` action.
+
+Part of ``arbiter_node``, not a node of its own (the ``_node`` in the name marks a module that
+imports ROS; tests/ros/test_layering.py). :class:`PlannerClient` turns the planner's answers into
+:class:`~wtp_sim.records.PlanOutcome` the same way for both: signed requests (:mod:`wtp_sim.auth`),
+a forged or replayed answer refused and counted, invalid actions ignored and counted, the planner
+lost after a missing answer and back after the next one.
+
+* Blocking planning (:class:`wtp_meta.mdp.RequestPlan`) calls the service (:meth:`PlannerClient.plan`):
+  the agent waits for the plan, and a service call costs a tenth of an action goal's round trip
+  (docs/ros_action.md).
+* Asynchronous planning (:class:`~wtp_meta.mdp.StartPlan`, then :class:`~wtp_meta.mdp.AwaitPlan`)
+  sends an action goal (:meth:`PlannerClient.start`), which the planner searches while the arbiter
+  steps the world, and awaits it (:meth:`PlannerClient.outcome`) until ``plan_timeout`` after the
+  start. One goal at a time; its acceptance and result arrive through done callbacks that fill one
+  outcome future. A goal no longer needed is cancelled: the time ran out (the planner then counts as
+  lost, as for the service), or the episode ended while the plan was made (``cancel``). It answers
+  ``PlanOutcome.cancelled_by_requester``, which the episode's record counts (``cancellations``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from rclpy.action import ActionClient
+from rclpy.node import Node
+from rclpy.task import Future
+
+from wtp_meta.arbiter.node_status import ArbiterStatus
+from wtp_msgs.action import Plan as PlanAction
+from wtp_msgs.srv import Plan
+from wtp_sim import auth, messages, topics
+from wtp_sim.records import Action, PlanOutcome
+
+PLAN_FIELDS = ("env", "state", "horizon", "sequence", "mac")
+"""Fields a goal shares with ``srv/Plan``'s request (bags record goals as requests: one plan topic type)."""
+RESULT_FIELDS = (
+    "success",
+    "message",
+    "status",
+    "actions",
+    "action_dim",
+    "nodes_expanded",
+    "reaches_goal",
+    "planning_time",
+    "refused",
+    "sequence",
+    "mac",
+)
+"""Fields a result shares with ``srv/Plan``'s response."""
+
+
+class PlannerClient:
+    """The planner's service and action, as the arbiter uses them (module docstring).
+
+    Args:
+        node: the arbiter node (its executor runs the callbacks).
+        authenticator: signs the requests and checks the answers.
+        status: the run's counts (refused and ignored answers, the planner lost and back).
+        decode_actions: the env's ``decode_actions`` (checks an answer's actions).
+        record: ``record(topic, message)`` puts a message into the episode's bag.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        authenticator: auth.Authenticator,
+        status: ArbiterStatus,
+        decode_actions: Callable[[Sequence[float], int], Sequence[Action]],
+        record: Callable[[topics.Topic, Any], None],
+    ) -> None:
+        self._service = node.create_client(Plan, topics.PLAN.name)
+        self._action = ActionClient(node, PlanAction, topics.PLAN_ACTION.name)
+        self._auth, self._status, self._decode, self._record = authenticator, status, decode_actions, record
+        self._goal: _Goal | None = None
+
+    def ready(self) -> bool:
+        """Whether the planner's service and action are both up (discovered apart, so checked apart)."""
+        return bool(self._service.service_is_ready() and self._action.server_is_ready())
+
+    def destroy(self) -> None:
+        self._action.destroy()
+
+    # -- blocking planning: the service ------------------------------------------------------------
+
+    async def plan(self, call: Callable[..., Any], env: str, state: Any, horizon: int, timeout_s: float) -> PlanOutcome:
+        """One plan from the service; ``call(client, request, timeout_s)`` is the driver's awaited call."""
+        t0 = time.perf_counter()
+        if not self._service.service_is_ready():
+            self._status.planner_gone(f"no {topics.PLAN.name} server")
+            return PlanOutcome.unanswered(
+                f"planner unavailable: no {topics.PLAN.name} server", time.perf_counter() - t0
+            )
+        request = self._auth.sign(messages.fill(Plan.Request(), messages.plan_request(env, state, horizon)))
+        self._record(topics.PLAN_REQUEST, request)
+        response = await call(self._service, request, timeout_s)
+        waited = time.perf_counter() - t0
+        if response is None:
+            self._status.planner_gone(f"no answer within {timeout_s:g} s")
+            return PlanOutcome.unanswered(f"planner timed out after {timeout_s:g} s", waited)
+        return self._outcome_of(response, request.sequence, waited, response)
+
+    # -- asynchronous planning: the action ---------------------------------------------------------
+
+    def start(self, env: str, state: Any, horizon: int) -> None:
+        """Send the goal of a search from ``state`` (a state vector) with ``horizon``."""
+        self._goal = goal = _Goal(time.perf_counter())
+        if not self._action.server_is_ready():
+            self._status.planner_gone(f"no {topics.PLAN_ACTION.name} server")
+            goal.result.set_result(
+                PlanOutcome.unanswered(f"planner unavailable: no {topics.PLAN_ACTION.name} server", 0.0)
+            )
+            return
+        goal.request = self._auth.sign(messages.fill(PlanAction.Goal(), messages.plan_request(env, state, horizon)))
+        self._record(topics.PLAN_REQUEST, _copy(goal.request, Plan.Request(), PLAN_FIELDS))
+        self._action.send_goal_async(goal.request).add_done_callback(lambda sent: self._on_sent(goal, sent))
+
+    async def outcome(self, wait: Callable[[Future, float], Any], timeout_s: float, cancel: bool) -> PlanOutcome:
+        """The started goal's outcome; cancels the goal when ``cancel`` (no longer needed) or past ``timeout_s``."""
+        goal, self._goal = self._goal, None
+        assert goal is not None, "outcome() without start()"
+        if not cancel:
+            await wait(goal.result, max(timeout_s - goal.waited(), 0.0))
+        if goal.result.done() and not goal.result.cancelled():
+            outcome: PlanOutcome = goal.result.result()
+            return outcome
+        goal.abandon()  # cancels it now if accepted, else as soon as it is
+        if cancel:
+            return PlanOutcome.cancelled_by_requester(
+                "cancelled: the episode ended while the plan was made", goal.waited()
+            )
+        self._status.planner_gone(f"no plan result within {timeout_s:g} s")
+        return PlanOutcome.cancelled_by_requester(
+            f"planner timed out after {timeout_s:g} s (goal cancelled)", goal.waited()
+        )
+
+    def _on_sent(self, goal: _Goal, sent: Future) -> None:
+        handle = None if sent.cancelled() else sent.result()
+        if handle is None or not handle.accepted:
+            if not goal.result.done():
+                goal.result.set_result(
+                    PlanOutcome((), goal.waited(), searched=False, message="planner rejected the goal")
+                )
+            return
+        goal.handle = handle
+        if goal.abandoned:  # given up on before the planner accepted it
+            handle.cancel_goal_async()
+            return
+        handle.get_result_async().add_done_callback(lambda done: self._on_result(goal, done))
+
+    def _on_result(self, goal: _Goal, done: Future) -> None:
+        if goal.abandoned or goal.result.done() or done.cancelled() or done.result() is None:
+            return
+        goal.result.set_result(self._outcome_of(done.result().result, goal.request.sequence, goal.waited(), None))
+
+    # -- both ------------------------------------------------------------------------------------
+
+    def _outcome_of(self, answer: Any, sequence: int, waited: float, as_response: Any) -> PlanOutcome:
+        """The outcome of an authentic answer to request ``sequence`` (a refused one counts as none)."""
+        reason = self._auth.check(answer, None, answers=sequence)
+        if reason:
+            self._status.refuse(reason, "plan answer", self._auth.refused_total)
+            return PlanOutcome.unanswered(f"a {reason} plan answer was refused", waited)
+        self._status.refused["planner"] = int(answer.refused)
+        self._status.planner_back()
+        self._record(
+            topics.PLAN_RESPONSE,
+            as_response if as_response is not None else _copy(answer, Plan.Response(), RESULT_FIELDS),
+        )
+        try:
+            return messages.plan_outcome(answer, self._decode, waited)
+        except ValueError as exc:
+            self._status.ignore(f"a plan response with invalid actions: {exc}")
+            return PlanOutcome((), waited, searched=False, message=f"invalid plan actions: {exc}", round_trip_s=waited)
+
+
+class _Goal:
+    """One goal of asynchronous planning: its request, handle once accepted, and outcome future."""
+
+    def __init__(self, started: float) -> None:
+        self.started = started
+        self.request: Any = None
+        self.handle: Any = None
+        self.result = Future()
+        self.abandoned = False
+
+    def waited(self) -> float:
+        return time.perf_counter() - self.started
+
+    def abandon(self) -> None:
+        """No longer needed: cancel it (a late acceptance or result of it is then ignored)."""
+        self.abandoned = True
+        if self.handle is not None:
+            self.handle.cancel_goal_async()  # the planner stops at its next slice; its answer is not awaited
+
+
+def _copy(source: Any, target: Any, fields: tuple[str, ...]) -> Any:
+    for name in fields:
+        setattr(target, name, getattr(source, name))
+    return target
