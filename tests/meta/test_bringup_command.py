@@ -164,6 +164,40 @@ def test_the_run_with_exactly_the_requested_settings_is_chosen_and_the_reason_gi
     assert choose_run(tmp_path, "maze", 0, MetaConfig(), EnvConfig()).meta_policy == default / "meta_policy.pt"
 
 
+def write_manifest_as_training_does(root: Path, tag: str, meta: MetaConfig, dynamics: str = "static") -> Path:
+    """A manifest as training/pipeline.py writes it: settings at their defaults are left out."""
+    folder = root / "maze" / "runs" / tag / "seed_0"
+    env_config = {"noise": 0.0, "id_fraction": 0.5, **({"dynamics": dynamics} if dynamics != "static" else {})}
+    manifest = Manifest(
+        "maze", 0, "e.pt", "meta_policy.pt", meta.resolved("maze").to_dict(), env_config, {"timesteps": 60_000}
+    )
+    write_json(folder / MANIFEST, manifest.to_dict())
+    for model in (folder / "e.pt", folder / "meta_policy.pt"):
+        model.touch()
+    return folder
+
+
+def test_settings_left_out_of_a_manifest_at_their_defaults_still_tell_runs_apart(tmp_path):
+    """A blocking request must not get a policy trained with asynchronous planning, interruptible
+    plans or movers (their manifests hold those settings; a default run's leaves them out)."""
+    moving = {"dynamics": "moving"}
+    runs = {
+        "blocking": write_manifest_as_training_does(tmp_path, "a_blocking", MetaConfig(), **moving),
+        "async": write_manifest_as_training_does(tmp_path, "a_async", MetaConfig(planning="async"), **moving),
+        "interrupt": write_manifest_as_training_does(tmp_path, "a_interrupt", MetaConfig(interrupt=True), **moving),
+        "static": write_manifest_as_training_does(tmp_path, "b_static", MetaConfig()),
+    }
+    for name, meta, world in [
+        ("blocking", MetaConfig(), EnvConfig(dynamics="moving")),
+        ("async", MetaConfig(planning="async"), EnvConfig(dynamics="moving")),
+        ("interrupt", MetaConfig(interrupt=True), EnvConfig(dynamics="moving")),
+        ("static", MetaConfig(), EnvConfig()),
+    ]:
+        found = choose_run(tmp_path, "maze", 0, meta, world)
+        assert found.meta_policy == runs[name] / "meta_policy.pt", (name, found.source)
+        assert "exact match" in found.source and "runs match" not in found.source
+
+
 def test_among_matching_runs_the_default_run_of_the_canonical_folder_is_preferred(tmp_path):
     """A copy or an investigation below the results folder (sorted first by path) is not what bringup loads."""
     make_run(tmp_path / "a_investigation", "entropy", training={"ent_coef": 0.05})

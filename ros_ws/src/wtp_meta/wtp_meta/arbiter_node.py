@@ -19,7 +19,9 @@ stops answering ends the episode at once, marked incomplete (its bag is closed, 
 published); the run then waits up to ``startup_timeout`` for the node to be back (bringup respawns
 it) and continues, or stops with an error. Every incoming ReactiveAction is validated (running
 episode, action in the action space, finite uncertainty); an invalid or foreign one is counted,
-logged once and ignored. Requests are signed and answers and ReactiveActions checked
+logged once and ignored. One for an earlier episode of the run is the reactive node's late answer
+for a state nobody decided in (after asynchronous planning's last tick the episode can end inside
+the plan): dropped, not counted. Requests are signed and answers and ReactiveActions checked
 (:mod:`wtp_sim.auth`): a forged or replayed ReactiveAction is refused; a forged answer counts as
 no answer (a step or reset: the episode ends incomplete; a plan: the fallback). The run's
 ``refused`` counts come from every node's latest authenticated report.
@@ -121,6 +123,7 @@ class ArbiterNode(Node):
         self._world: WorldSnapshot | None = None
         self._reactive: dict[int, ReactiveOutput] = {}  # step -> output, for the running episode only
         self._decided: tuple[int, ReactiveOutput] | None = None  # the last state's output taken (asynchronous ticks)
+        self._episodes_started = 0  # episodes are numbered 0, 1, ... in the order they run
         self._waiters: dict[int, Future] = {}
         self.finished = Future()
         self.driver = CoroutineDriver(self, self._run())
@@ -158,6 +161,7 @@ class ArbiterNode(Node):
         cfg = self.config
         steps = self.arbiter.run_episode(episode, None if cfg.task < 0 else cfg.task, episode_seed(cfg.seed, episode))
         self._episode, self._world = episode, None
+        self._episodes_started = episode + 1
         self._reactive.clear()
         if self.recorder is not None:
             self.recorder.open(episode)
@@ -357,6 +361,8 @@ class ArbiterNode(Node):
             return
         try:
             episode, step = int(msg.episode), int(msg.step)
+            if 0 <= episode < self._episodes_started and episode != self._episode:
+                return  # our reactive node's late answer for a state of an earlier episode nobody needed: not foreign
             if episode != self._episode:
                 raise ValueError(f"episode {episode} is not the running episode {self._episode}")
             output = messages.reactive_output(msg, self.env.decode_actions, self.env.action_dim)

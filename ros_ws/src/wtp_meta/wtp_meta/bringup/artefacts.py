@@ -104,10 +104,19 @@ def _preference(folder: Path, path: Path, manifest: Manifest) -> tuple[bool, boo
 
 
 def _settings(meta: MetaConfig, world: EnvConfig) -> dict[str, Any]:
-    values = meta.to_dict()
+    """Every setting compared, each field present (``to_dict`` leaves out the ones at their defaults)."""
+    values = dataclasses.asdict(meta)
     values["horizons"] = list(meta.horizons or ())
     values.update(noise=world.noise, id_fraction=world.id_fraction, dynamics=world.dynamics)
     return values
+
+
+def _saved_settings(manifest: Manifest) -> dict[str, Any]:
+    """A manifest's settings with the defaults of the fields a manifest holds only when set."""
+    saved = {**dataclasses.asdict(MetaConfig()), **manifest.meta_config}
+    saved["horizons"] = list(saved.get("horizons") or ())
+    saved.update({"dynamics": EnvConfig.dynamics, **manifest.env_config})
+    return saved
 
 
 def _artefacts(path: Path, manifest: Manifest, source: str, root: Path | None = None) -> Artefacts:
@@ -157,9 +166,7 @@ def choose_run(
         )
 
     def differences(manifest: Manifest) -> list[str]:
-        saved = dict(manifest.meta_config)
-        saved["horizons"] = list(saved.get("horizons") or ())
-        saved.update({"dynamics": EnvConfig.dynamics, **manifest.env_config})
+        saved = _saved_settings(manifest)
         diff = [f"{k} {saved.get(k)!r} (requested {v!r})" for k, v in requested.items() if saved.get(k) != v]
         if manifest.training.get("timesteps") != budget:
             diff.append(f"timesteps {manifest.training.get('timesteps')} (requested {budget})")
