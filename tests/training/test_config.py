@@ -40,3 +40,19 @@ def test_a_bad_meta_setting_is_refused_by_the_experiment_config_with_metaconfigs
     with pytest.raises(ConfigError) as caught:
         ExperimentConfig(env="maze", **setting)
     assert str(caught.value) == message
+
+
+def test_the_arbiter_node_declares_the_graphs_meta_settings_under_metaconfigs_names_and_defaults():
+    from wtp_meta.arbiter.node_config import GRAPH_META_FIELDS, ArbiterNodeConfig
+
+    node = {f.name: f.default for f in dataclasses.fields(ArbiterNodeConfig)}
+    meta = {f.name: f.default for f in dataclasses.fields(MetaConfig)}
+    assert set(GRAPH_META_FIELDS) <= set(meta) and set(GRAPH_META_FIELDS) <= set(node)
+    for name in GRAPH_META_FIELDS:
+        assert node[name] == (meta[name] if name != "horizons" else ()), name  # () stands for "the env's"
+    assert set(meta) & set(node) == set(GRAPH_META_FIELDS)  # the rest the graph refuses, not declares
+    wanted = MetaConfig.for_env("maze", alpha=0.25, history=2, planning="async", horizons=(1, 2, 3))
+    config = ArbiterNodeConfig(**ArbiterNodeConfig.meta_parameters(wanted))
+    assert config.meta_config() == wanted
+    with pytest.raises(ValueError, match="history must be a positive integer, got 0"):
+        ArbiterNodeConfig(history=0).meta_config()

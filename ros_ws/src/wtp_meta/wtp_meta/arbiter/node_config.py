@@ -7,6 +7,11 @@ from dataclasses import dataclass
 from wtp_meta.mdp import MetaConfig
 from wtp_sim.env_config import EnvConfig
 
+GRAPH_META_FIELDS = ("alpha", "horizons", "history", "ablation", "planning_cost", "control_period", "planning")
+"""The ``MetaConfig`` settings the graph runs, declared below under the same names and defaults (ROS
+parameters are flat) and validated by ``MetaConfig`` alone (:meth:`ArbiterNodeConfig.meta_config`);
+the graph refuses the others (``planner_model``, ``interrupt``) at their non-default values."""
+
 
 @dataclass(frozen=True)
 class ArbiterNodeConfig:
@@ -79,14 +84,14 @@ class ArbiterNodeConfig:
             raise ValueError("parameters meta_policy (a meta_policy.pt) and ensemble (a .pt) are required")
 
     def meta_config(self) -> MetaConfig:
-        """The meta-MDP of the policy (resolved horizons)."""
-        return MetaConfig.for_env(
-            self.env,
-            alpha=self.alpha,
-            horizons=self.horizons or None,
-            history=self.history,
-            ablation=self.ablation,
-            planning_cost=self.planning_cost,
-            control_period=self.control_period,
-            planning=self.planning,
-        )
+        """The meta-MDP of the policy (resolved horizons; MetaConfigError names a bad setting)."""
+        values = {name: getattr(self, name) for name in GRAPH_META_FIELDS}
+        values["horizons"] = tuple(self.horizons) or None
+        return MetaConfig.for_env(self.env, **values)
+
+    @staticmethod
+    def meta_parameters(meta: MetaConfig) -> dict:
+        """The :data:`GRAPH_META_FIELDS` of ``meta`` as this config's fields (what bringup passes)."""
+        values = {name: getattr(meta, name) for name in GRAPH_META_FIELDS}
+        values["horizons"] = tuple(meta.horizons or ())
+        return values
