@@ -115,7 +115,7 @@ class TaskEnv(ActionRules, Generic[S]):
 
         For callers that read the state, or build the observation later only if they need it (the
         gym bridge's reactive memo, the sim node): a Fetch observation is two rendered camera
-        images, about 10 ms, and most Fetch episodes are one or two meta-steps long.
+        images (docs/fetch.md has their cost), and most Fetch episodes are one or two meta-steps long.
         """
         super().reset(seed=seed)
         options = options or {}

@@ -92,8 +92,8 @@ def fill(message: Any, fields: Fields) -> Any:
     """Set ``fields`` on an rclpy message (nested dicts go into nested messages); returns it.
 
     A float32/float64 numpy vector goes in as the ``array.array`` rclpy stores it in, made from its
-    bytes: rclpy's setter would otherwise build that array element by element (DoorKey's 453-float
-    observation: 54.5 us that way, 1.1 us this way; ``benchmarks/probe_rclpy.py``).
+    bytes: rclpy's setter would otherwise build that array element by element (the figures:
+    docs/benchmarks.md, ``benchmarks/probe_rclpy.py``).
     """
     for name, value in fields.items():
         if isinstance(value, dict):
