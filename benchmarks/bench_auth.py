@@ -1,4 +1,4 @@
-"""The cost of the graph's message authentication (wtp_sim.auth), per message and per meta-step.
+"""The cost of the graph's message authentication (wtp_sim.interface.auth), per message and per meta-step.
 
 Usage (the ROS environment is needed: the messages are wtp_msgs')::
 
@@ -48,8 +48,9 @@ from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
-from wtp_sim import auth, env_names, make_env, messages
-from wtp_sim.records import PlanOutcome, ReactiveOutput
+from wtp_sim import env_names, make_env
+from wtp_sim.interface import auth, messages
+from wtp_sim.interface.records import PlanOutcome, ReactiveOutput
 
 
 def microseconds(call: Callable[[], Any], number: int) -> float:

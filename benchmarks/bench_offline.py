@@ -27,7 +27,7 @@ from wtp_meta.mdp import MetaConfig, MetaEnv, NoPlanCache
 from wtp_planner import plan_from
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import env_class, env_names, make_env
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 
 def meta_steps_per_second(name: str, option: int, seconds: float, cached: bool) -> float:

@@ -29,7 +29,8 @@ from rclpy.node import Node
 from wtp_meta.bringup import command as bringup
 from wtp_msgs.action import Plan as PlanAction
 from wtp_msgs.srv import Plan as PlanService
-from wtp_sim import make_env, topics
+from wtp_sim import make_env
+from wtp_sim.interface import topics
 
 ROOT = Path(__file__).resolve().parents[1]
 

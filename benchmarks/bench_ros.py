@@ -13,7 +13,7 @@ caches, DDS matching) and is left out of the timings; the next ``--episodes`` ar
 * offline, without caches (every meta-step searches and runs the ensemble, as the graph does);
 * through the composed graph (all nodes in this process, one executor), authenticated as
   bringup runs it (a per-run key: every episode-changing message signed and checked,
-  ``wtp_sim.auth``);
+  ``wtp_sim.interface.auth``);
 * the same without a key ("no key": nothing signed), so the difference is the MACs' cost;
 * through the multi-process graph (bringup's processes mode, authenticated), and the same without
   a key (both skipped with ``--no-processes``).
@@ -62,8 +62,9 @@ from wtp_meta.bringup.artefacts import Artefacts, choose_run, untrained_artefact
 from wtp_meta.bringup.processes import run_processes
 from wtp_meta.mdp import MetaConfig, MetaEnv, NoPlanCache
 from wtp_reactive import load_ensemble
-from wtp_sim import EnvConfig, auth, env_names, make_env
-from wtp_sim.records import OPTIONS
+from wtp_sim import EnvConfig, env_names, make_env
+from wtp_sim.interface import auth
+from wtp_sim.interface.records import OPTIONS
 
 WARM_UP = 1
 """Episodes played first and left out of the timings (identical in every way; returns still compared)."""

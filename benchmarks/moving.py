@@ -35,7 +35,7 @@ from wtp_meta.mdp import MetaConfig, MetaEnv  # noqa: E402
 from wtp_reactive import ReactivePolicy  # noqa: E402
 from wtp_reactive.training import load_ensemble  # noqa: E402
 from wtp_sim import EnvConfig, make_env  # noqa: E402
-from wtp_sim.records import OPTIONS, ReactiveOutput  # noqa: E402
+from wtp_sim.interface.records import OPTIONS, ReactiveOutput  # noqa: E402
 
 DEFAULT_ENSEMBLE = "results/{env}/ensembles/id0.50_n10000_dev0.25_e30_b64_m4_seed0.pt"
 SETTINGS = (

@@ -44,7 +44,8 @@ from rclpy.task import Future
 from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_msgs.srv import Plan
 from wtp_planner.planner_node import PlannerNode
-from wtp_sim import make_env, messages
+from wtp_sim import make_env
+from wtp_sim.interface import messages
 from wtp_sim.ros_coroutine import destroy_timer
 from wtp_sim.ros_runtime import parameters_from
 

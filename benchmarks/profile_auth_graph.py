@@ -29,7 +29,7 @@ def profile_run(keyed: bool, episodes: int) -> tuple[dict, int]:
     from wtp_meta.bringup import command as bringup
     from wtp_meta.bringup.artefacts import untrained_artefacts
     from wtp_meta.bringup.composed_node import run_composed
-    from wtp_sim import auth
+    from wtp_sim.interface import auth
 
     domain = 1 + (os.getpid() + int(keyed)) % 100
     folder = Path(tempfile.mkdtemp(prefix="wtp_profile_auth_"))

@@ -51,7 +51,8 @@ from wtp_meta.bringup.processes import die_with_parent
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
-from wtp_sim import make_env, messages, topics
+from wtp_sim import make_env
+from wtp_sim.interface import messages, topics
 from wtp_sim.ros_coroutine import run_done_callbacks_inline
 
 ROLES = ("sim", "reactive", "planner")

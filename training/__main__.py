@@ -28,7 +28,8 @@ from wtp_meta.mdp import MetaConfigError
 from wtp_meta.recording import EpisodeRecorder, RecordingError
 from wtp_planner import PlannerInputError
 from wtp_reactive import ModelFileError, load_ensemble
-from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name, env_names, options
+from wtp_sim import EnvConfigError, UnknownEnvError, check_env_name, env_names
+from wtp_sim.interface import options
 
 USER_ERRORS = (
     MetaPolicyFileError,

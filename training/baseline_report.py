@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from training.ppo import set_single_thread
 from wtp_meta.mdp import MetaConfig, PlanCache
 from wtp_sim import UnknownEnvError, env_class, make_env
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 from wtp_planner import PlannerConfig, PlanStatus, plan_from
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, spec_for, train_behaviour_cloning
 from wtp_sim import TaskEnv
-from wtp_sim.records import Action
+from wtp_sim.interface.records import Action
 
 EXPERT_HORIZON = 10_000
 EXPERT_PLANNER = PlannerConfig(max_expansions=500_000)

@@ -30,7 +30,7 @@ from training.ppo import set_single_thread
 from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_reactive import ModelFileError, load_ensemble
 from wtp_sim import UnknownEnvError, make_env
-from wtp_sim.records import OPTIONS, REACTIVE
+from wtp_sim.interface.records import OPTIONS, REACTIVE
 
 LONG = len(OPTIONS) - 1
 

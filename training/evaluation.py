@@ -18,7 +18,7 @@ from wtp_meta.arbiter import MetaPolicyModel, episode_seed
 from wtp_meta.mdp import CONTINUE, PlanCache
 from wtp_reactive import ReactiveEnsemble
 from wtp_sim import env_class, make_env
-from wtp_sim.records import OPTIONS, REACTIVE
+from wtp_sim.interface.records import OPTIONS, REACTIVE
 
 
 def evaluate(env: gym.Env, choose: Callable[[np.ndarray], int], episodes: int, seed: int) -> dict[str, Any]:

@@ -24,7 +24,7 @@ from training.experiment_run import run_experiment
 from training.experiments import EXPERIMENTS, Experiment
 from training.figures import environments_figure
 from training.runner import EXECUTORS
-from wtp_sim import options
+from wtp_sim.interface import options
 
 
 def add_parser(sub: Any) -> None:

@@ -27,7 +27,7 @@ import torch
 from wtp_meta.mdp import MetaEnv
 from wtp_reactive import BCConfig, EnsembleNet, ReactiveEnsemble, train_behaviour_cloning
 from wtp_sim import TaskEnv
-from wtp_sim.records import Action
+from wtp_sim.interface.records import Action
 
 BUFFER_SIZE = 10_000
 JOINT_BC = BCConfig(epochs=3, batch_size=64, learning_rate=1e-4)

@@ -44,7 +44,7 @@ from wtp_meta.mdp import MetaConfig
 from wtp_planner import PlannerConfig, plan_from
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.records import OPTIONS, REACTIVE, Action
+from wtp_sim.interface.records import OPTIONS, REACTIVE, Action
 
 
 class UnreachableGoalError(RuntimeError):

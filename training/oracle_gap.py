@@ -43,7 +43,7 @@ from wtp_meta.arbiter import episode_seed
 from wtp_meta.mdp import MetaConfig
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.records import OPTIONS, REACTIVE, Action
+from wtp_sim.interface.records import OPTIONS, REACTIVE, Action
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ from training.pipeline import make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed, load_meta_policy
 from wtp_reactive import load_ensemble
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 STUCK_WINDOW = 10
 

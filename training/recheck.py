@@ -23,7 +23,7 @@ from training.evaluation import evaluate, fixed_option, greedy, memo_caches
 from training.pipeline import ensure_bulk, make_meta_env
 from training.ppo import set_single_thread
 from wtp_sim import env_names
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 
 def recheck(

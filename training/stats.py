@@ -10,7 +10,7 @@ import numpy as np
 from scipy import stats as sps
 
 from wtp_sim import env_class
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0

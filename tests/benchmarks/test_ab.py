@@ -19,8 +19,8 @@ pytestmark = pytest.mark.skipif(
 def test_before_imports_the_refs_packages_and_after_the_working_trees(tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text(
-        f"import sys\nsys.path.append({str(ROOT)!r})\nimport training.pipeline, wtp_sim.records\n"
-        "print('FILES', training.pipeline.__file__, wtp_sim.records.__file__)\n"
+        f"import sys\nsys.path.append({str(ROOT)!r})\nimport training.pipeline, wtp_sim.interface.records\n"
+        "print('FILES', training.pipeline.__file__, wtp_sim.interface.records.__file__)\n"
     )
     out = subprocess.run(
         [sys.executable, str(AB), "--ref", "HEAD", "--", sys.executable, str(probe)],

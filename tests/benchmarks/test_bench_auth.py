@@ -27,7 +27,7 @@ def test_bench_auth_prints_a_cost_per_meta_step(capsys):
 def test_bench_auth_times_the_macs_inside_the_graph_and_puts_everything_back(capfd):
     import os
 
-    from wtp_sim import auth
+    from wtp_sim.interface import auth
 
     before = (dict(os.environ), dict(vars(auth.Authenticator)))
     assert (

@@ -9,7 +9,7 @@ from training.config import ConfigError, ExperimentConfig
 from wtp_meta.arbiter import Arbiter, ArbiterError
 from wtp_meta.mdp import CONTINUE, MetaConfig, MetaConfigError, MetaEnv, OptionError
 from wtp_sim import EnvConfig, make_env
-from wtp_sim.records import REACTIVE, ReactiveOutput
+from wtp_sim.interface.records import REACTIVE, ReactiveOutput
 
 
 class Wandering:

@@ -12,7 +12,7 @@ from wtp_meta.arbiter.node_config import ArbiterNodeConfig
 from wtp_meta.bringup.processes import NODE_MODULES
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_reactive.node_config import ReactiveNodeConfig
-from wtp_sim import auth
+from wtp_sim.interface import auth
 from wtp_sim.node_config import SimNodeConfig
 
 SRC = Path(__file__).resolve().parents[2] / "ros_ws" / "src"

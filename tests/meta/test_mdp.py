@@ -26,7 +26,7 @@ from wtp_meta.mdp import (
 )
 from wtp_planner import plan
 from wtp_sim import EnvConfig, make_env
-from wtp_sim.records import OPTIONS, PlanOutcome, ReactiveOutput
+from wtp_sim.interface.records import OPTIONS, PlanOutcome, ReactiveOutput
 
 
 class FixedReactive:

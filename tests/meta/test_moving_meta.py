@@ -22,7 +22,7 @@ from wtp_meta.mdp import (
     run_option,
 )
 from wtp_sim import EnvConfig, make_env
-from wtp_sim.records import PlanOutcome, ReactiveOutput
+from wtp_sim.interface.records import PlanOutcome, ReactiveOutput
 
 
 class FixedReactive:

@@ -42,8 +42,9 @@ from wtp_meta.recording import (
 from wtp_meta.recording.bag import STAGING_DIR
 from wtp_meta.replay import check as replay
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, save_ensemble, spec_for
-from wtp_sim import EnvConfig, make_env, messages, topics
-from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
+from wtp_sim import EnvConfig, make_env
+from wtp_sim.interface import messages, topics
+from wtp_sim.interface.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 
 ROOT = Path(__file__).resolve().parents[2]
 T = typestore().types
@@ -76,7 +77,7 @@ def read_all(bag: Path) -> dict[str, list[tuple[int, object]]]:
 
 
 def sample_messages(stamp: int) -> dict[str, object]:
-    """One message per recorded topic, with non-default values, built by wtp_sim.messages."""
+    """One message per recorded topic, with non-default values, built by wtp_sim.interface.messages."""
     plan = PlanOutcome((0, 1, 1, 3), 0.0015, nodes_expanded=17, status="horizon")
     decision = DecisionRecord(3, 1, 2, 4, 0.25, 5.5, -6.0, 0.0015, 4, 17, False, "", (0, 1, 1, 3), "horizon", plan=plan)
     summary = EpisodeRecord("maze", 3, 7, 42, -12.5, 9, 3, True, (1, 0, 2, 0), 0)
@@ -225,7 +226,7 @@ def test_bag_refuses_bad_input(tmp_path):
     with EpisodeBag(path) as bag:
         with pytest.raises(RecordingError, match="not recorded"):
             bag.write_raw("/nope", b"", 0)
-        with pytest.raises(RecordingError, match="wtp_sim.messages and the interface definition disagree"):
+        with pytest.raises(RecordingError, match="wtp_sim.interface.messages and the interface definition disagree"):
             bag.write_fields("/wtp/episode", {"env": "maze"}, 0)
         with pytest.raises(TypeError, match="WorldState"):
             bag.write_message("/wtp/sim/state", sample_messages(0)["/wtp/episode"], 0)

@@ -23,7 +23,7 @@ from wtp_reactive import (
     train_behaviour_cloning,
 )
 from wtp_reactive.assembly import ObservationAssembler
-from wtp_sim.records import ReactiveOutput
+from wtp_sim.interface.records import ReactiveOutput
 
 SPECS = [
     EnsembleSpec("vector", (("vector", (12,)),), 4, members=4, hidden=32),

@@ -69,7 +69,7 @@ def ros_context(ros_ready):
 def graph_key(tmp_path, monkeypatch, ros_ready):
     """This test's run key: a 0600 file named in WTP_GRAPH_KEY_FILE (nodes made now read it), and an
     Authenticator with it (the test signing as the run's own sender would)."""
-    from wtp_sim import auth
+    from wtp_sim.interface import auth
 
     path = auth.create_key_file(tmp_path)
     monkeypatch.setenv(auth.KEY_FILE_ENV, str(path))
@@ -79,6 +79,6 @@ def graph_key(tmp_path, monkeypatch, ros_ready):
 @pytest.fixture
 def stranger(ros_ready):
     """An Authenticator with a guessed key: what an intruder who does not have the run's key can sign."""
-    from wtp_sim import auth
+    from wtp_sim.interface import auth
 
     return auth.Authenticator(os.urandom(auth.KEY_BYTES))

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from wtp_meta.arbiter import episode_seed
 from wtp_meta.mdp import MetaConfig, MetaEnv
 from wtp_sim import EnvConfig, make_env
-from wtp_sim.records import Action, EpisodeRecord
+from wtp_sim.interface.records import Action, EpisodeRecord
 
 
 def offline_episode(

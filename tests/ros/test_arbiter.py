@@ -28,8 +28,9 @@ from wtp_meta.arbiter import (
 from wtp_meta.mdp import ExecuteActions, Execution, MetaConfig, RequestPlan, drive, plan_outcome
 from wtp_planner import PlannerConfig
 from wtp_reactive import load_ensemble
-from wtp_sim import env_names, make_env, messages
-from wtp_sim.records import EpisodeRecord, PlanOutcome
+from wtp_sim import env_names, make_env
+from wtp_sim.interface import messages
+from wtp_sim.interface.records import EpisodeRecord, PlanOutcome
 
 ENVS = env_names()
 

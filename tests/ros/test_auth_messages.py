@@ -1,4 +1,4 @@
-"""The graph's MACs (wtp_sim.auth) over the real signed wtp_msgs types, without a graph.
+"""The graph's MACs (wtp_sim.interface.auth) over the real signed wtp_msgs types, without a graph.
 
 Each signed kind is checked as a receiver sees it (after the CDR round trip, as rclpy delivers it):
 the genuine message passes, and the same message with any one field changed, at any depth of
@@ -24,7 +24,7 @@ from std_msgs.msg import Header  # noqa: E402
 
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState  # noqa: E402
 from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
-from wtp_sim import auth  # noqa: E402
+from wtp_sim.interface import auth  # noqa: E402
 
 
 def header(step: int) -> Header:

@@ -325,7 +325,7 @@ def kill_simulator_mid_episode(domain: int, proc: subprocess.Popen, after_episod
     from rclpy.qos import QoSProfile
 
     from wtp_msgs.msg import WorldState
-    from wtp_sim import topics
+    from wtp_sim.interface import topics
 
     def mid_episode(state: WorldState) -> bool:
         return state.episode > after_episode and state.step >= 1 and not (state.terminated or state.truncated)

@@ -32,7 +32,8 @@ from wtp_msgs.msg import EpisodeSummary, MetaDecision, Observation, ReactiveActi
 from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
-from wtp_sim import env_class, env_names, topics  # noqa: E402
+from wtp_sim import env_class, env_names  # noqa: E402
+from wtp_sim.interface import topics  # noqa: E402
 from wtp_sim.ros_runtime import parameters_from  # noqa: E402
 
 CANDIDATES = [(1, 5), (0, 5), (2, 5), (3, 5), (1, 6)]
@@ -431,7 +432,7 @@ def test_forged_and_replayed_messages_of_every_kind_leave_the_run_unaffected_and
 
 def test_without_a_key_a_nan_reactive_message_and_a_foreign_episode_are_ignored(artefacts, ros_context, monkeypatch):
     """An unauthenticated graph (no WTP_GRAPH_KEY_FILE) still validates what it receives."""
-    from wtp_sim import auth
+    from wtp_sim.interface import auth
 
     monkeypatch.delenv(auth.KEY_FILE_ENV, raising=False)
     files = artefacts("maze")

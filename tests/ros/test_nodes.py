@@ -24,7 +24,8 @@ from wtp_planner import plan  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
 from wtp_reactive.reactive_node import ReactiveNode  # noqa: E402
-from wtp_sim import make_env, messages, topics  # noqa: E402
+from wtp_sim import make_env  # noqa: E402
+from wtp_sim.interface import messages, topics  # noqa: E402
 from wtp_sim.ros_runtime import parameters_from  # noqa: E402
 from wtp_sim.sim_node import SimNode  # noqa: E402
 

@@ -20,7 +20,8 @@ from wtp_msgs.action import Plan as PlanAction  # noqa: E402
 from wtp_msgs.srv import Plan as PlanService  # noqa: E402
 from wtp_planner.astar import Plan, PlanStatus  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
-from wtp_sim import make_env, topics  # noqa: E402
+from wtp_sim import make_env  # noqa: E402
+from wtp_sim.interface import topics
 from wtp_sim.ros_runtime import parameters_from  # noqa: E402
 
 pytestmark = pytest.mark.ros

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from wtp_meta.recording import EpisodeBag, episode_bag_path, typestore
-from wtp_sim import topics
+from wtp_sim.interface import topics
 
 TOPIC_TYPES = {t.name: t.msgtype for t in topics.FIXED_TOPICS} | {topics.camera("grid").name: "sensor_msgs/msg/Image"}
 """Every recorded topic: the fixed ones and one camera."""
@@ -223,10 +223,10 @@ def test_republish_sends_the_recorded_bytes_with_their_timing(tmp_path, monkeypa
 
 
 def test_the_field_dicts_fill_rclpy_messages_and_serialize_like_rosbags():
-    """wtp_sim.messages builds one dict per message; rclpy and rosbags messages built from it agree."""
+    """wtp_sim.interface.messages builds one dict per message; rclpy and rosbags messages built from it agree."""
     from wtp_meta.recording import rosbags_message
-    from wtp_sim import messages
-    from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
+    from wtp_sim.interface import messages
+    from wtp_sim.interface.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 
     snapshot = WorldSnapshot("maze", 3, 7, 2, (7.0, 0.0, 3.0, 4.0), 5.5, -1.0, False, True, True)
     plan = PlanOutcome((1, 2), 0.0015, nodes_expanded=17, status="horizon")

@@ -1,4 +1,4 @@
-"""The graph's message authentication (wtp_sim.auth) without ROS: MACs, sequences, key files."""
+"""The graph's message authentication (wtp_sim.interface.auth) without ROS: MACs, sequences, key files."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import stat
 import numpy as np
 import pytest
 
-from wtp_sim import auth
+from wtp_sim.interface import auth
 
 
 class Message:

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from wtp_meta.recording import rosbags_message, typestore
-from wtp_sim import messages, options, topics
-from wtp_sim.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
+from wtp_sim.interface import messages, options, topics
+from wtp_sim.interface.records import DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from wtp_planner import plan, plan_from
-from wtp_sim import REGISTRY, EnvConfig, EnvConfigError, UnknownEnvError, env_class, env_names, make_env, messages
+from wtp_sim import REGISTRY, EnvConfig, EnvConfigError, UnknownEnvError, env_class, env_names, make_env
+from wtp_sim.interface import messages
 
 ENVS = env_names()
 GRID_ENVS = [name for name in ENVS if env_class(name).integer_state]

@@ -20,7 +20,7 @@ from training.pipeline import make_meta_env, run_seed
 from training.recheck import recheck
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import make_env
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 
 def _only(*names: str):

@@ -12,7 +12,7 @@ from training.artefacts import run_dir
 from training.config import ExperimentConfig
 from training.stats import gain_share, share_interval, summarise_methods, table1
 from wtp_meta.atomic import write_json
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 
 def bound(lower, upper, steps=30):

@@ -10,7 +10,7 @@ from training.evaluation import fixed_option
 from training.oracle import oracle_table
 from training.oracle_gap import play, report
 from wtp_sim import make_env
-from wtp_sim.records import ReactiveOutput
+from wtp_sim.interface.records import ReactiveOutput
 
 
 class LayoutPolicy:

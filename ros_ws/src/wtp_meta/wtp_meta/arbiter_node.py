@@ -6,7 +6,7 @@ only performs the arbiter's requests: ``/wtp/sim/reset`` and ``/wtp/sim/step`` c
 is one step request), waiting for the ``/wtp/reactive/action`` of a decision state, ``/wtp/plan``
 calls (asynchronous planning: ``/wtp/plan_action`` goals, with reactive steps while the planner
 searches; both through :mod:`wtp_meta.planner_client_node`), and publishing ``/wtp/meta/decision`` (MetaDecision)
-per meta-step and ``/wtp/episode`` (EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.messages`.
+per meta-step and ``/wtp/episode`` (EpisodeSummary) per episode. Messages are built with :mod:`wtp_sim.interface.messages`.
 
 The episodes run as one coroutine on the node's executor (``wtp_sim.ros_coroutine.CoroutineDriver``):
 every service call is ``call_async`` awaited with a deadline, so no callback ever blocks and the
@@ -22,7 +22,7 @@ episode, action in the action space, finite uncertainty); an invalid or foreign 
 logged once and ignored. One for an earlier episode of the run is the reactive node's late answer
 for a state nobody decided in (after asynchronous planning's last tick the episode can end inside
 the plan): dropped, not counted. Requests are signed and answers and ReactiveActions checked
-(:mod:`wtp_sim.auth`): a forged or replayed ReactiveAction is refused; a forged answer counts as
+(:mod:`wtp_sim.interface.auth`): a forged or replayed ReactiveAction is refused; a forged answer counts as
 no answer (a step or reset: the episode ends incomplete; a plan: the fallback). The run's
 ``refused`` counts come from every node's latest authenticated report.
 
@@ -64,8 +64,9 @@ from wtp_meta.recording.recorder_node import EpisodeRecorder
 from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction
 from wtp_msgs.srv import ResetSim, StepSim
 from wtp_reactive import load_ensemble
-from wtp_sim import auth, make_env, messages, options, topics
-from wtp_sim.records import Action, DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
+from wtp_sim import make_env
+from wtp_sim.interface import auth, messages, options, topics
+from wtp_sim.interface.records import Action, DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
 from wtp_sim.ros_coroutine import CoroutineDriver
 from wtp_sim.ros_runtime import publish_diagnostics, run_node
 

@@ -2,7 +2,7 @@
 
 Part of ``arbiter_node``, not a node of its own (the ``_node`` in the name marks a module that
 imports ROS; tests/ros/test_layering.py). :class:`PlannerClient` turns the planner's answers into
-:class:`~wtp_sim.records.PlanOutcome` the same way for both: signed requests (:mod:`wtp_sim.auth`),
+:class:`~wtp_sim.interface.records.PlanOutcome` the same way for both: signed requests (:mod:`wtp_sim.interface.auth`),
 a forged or replayed answer refused and counted, invalid actions ignored and counted, the planner
 lost after a missing answer and back after the next one.
 
@@ -31,8 +31,8 @@ from rclpy.task import Future
 from wtp_meta.arbiter.node_status import ArbiterStatus
 from wtp_msgs.action import Plan as PlanAction
 from wtp_msgs.srv import Plan
-from wtp_sim import auth, messages, topics
-from wtp_sim.records import Action, PlanOutcome
+from wtp_sim.interface import auth, messages, topics
+from wtp_sim.interface.records import Action, PlanOutcome
 
 PLAN_FIELDS = ("env", "state", "horizon", "sequence", "mac")
 """Fields a goal shares with ``srv/Plan``'s request (bags record goals as requests: one plan topic type)."""

@@ -14,7 +14,7 @@ Every request is answered and the node keeps serving. ``success=false`` with a m
 state of the wrong length, a NaN or out-of-range entry, an invalid state, another env, a horizon
 of 0 or above ``max_horizon``; also (with ``status`` "failed") for a search that found no action.
 ``planning_time`` is the server's steady-clock time for decoding the state and searching.
-Requests and answers are authenticated (:mod:`wtp_sim.auth`): a forged or replayed request is
+Requests and answers are authenticated (:mod:`wtp_sim.interface.auth`): a forged or replayed request is
 refused (``success=false``, "refused: ..."), and every answer carries the count of refused ones.
 
 The action (``wtp_msgs/action/Plan``: the service's request as the goal, its answer as the
@@ -40,9 +40,10 @@ from wtp_msgs.srv import Plan as PlanSrv
 from wtp_planner import PlannerConfig, PlannerInputError, finish, plan_from_in_slices
 from wtp_planner.astar import Plan as SearchResult
 from wtp_planner.node_config import PlannerNodeConfig
-from wtp_sim import EnvConfig, auth, make_env, messages, options, topics
+from wtp_sim import EnvConfig, make_env
 from wtp_sim.base import TaskEnv
-from wtp_sim.records import PlanOutcome
+from wtp_sim.interface import auth, messages, options, topics
+from wtp_sim.interface.records import PlanOutcome
 from wtp_sim.ros_coroutine import YieldToExecutor
 from wtp_sim.ros_runtime import ManagedNode, percentiles, publish_diagnostics, run_node
 

@@ -7,7 +7,7 @@ the complete observation once every part has arrived. It holds at most ``capacit
 observations (the oldest is dropped), so its memory is bounded whatever arrives.
 
 In an authenticated graph the (checked) ``Observation`` lists the SHA-256 of each of its images
-(:mod:`wtp_sim.auth`): an image is used only if its digest is the listed one. Images that arrive
+(:mod:`wtp_sim.interface.auth`): an image is used only if its digest is the listed one. Images that arrive
 before their ``Observation`` wait as candidates (at most :data:`CANDIDATES` per camera, the oldest
 dropped); every image not used is counted in ``refused``. Without digests the latest image of a
 camera is used.

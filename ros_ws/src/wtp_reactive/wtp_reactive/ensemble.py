@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wtp_sim.records import Action, ReactiveOutput
+from wtp_sim.interface.records import Action, ReactiveOutput
 
 ARCHITECTURES = ("vector", "image", "image_cont")
 HEADS = ("categorical", "regression")

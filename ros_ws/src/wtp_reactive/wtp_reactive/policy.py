@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from wtp_reactive.ensemble import Observation
-from wtp_sim.records import ReactiveOutput
+from wtp_sim.interface.records import ReactiveOutput
 
 
 class ReactivePolicy(Protocol):

@@ -10,7 +10,7 @@ It renders nothing and rebuilds nothing: what the sim observed is what the polic
 Parameters: :class:`wtp_reactive.node_config.ReactiveNodeConfig` (``env``, ``ensemble``,
 ``torch_threads``). An observation that does not fit the ensemble, or a message that cannot be
 decoded, is counted, logged once, and ignored; the node keeps serving. In an authenticated graph
-(:mod:`wtp_sim.auth`) a forged or replayed Observation, and an image whose digest is not the one
+(:mod:`wtp_sim.interface.auth`) a forged or replayed Observation, and an image whose digest is not the one
 its Observation lists, are refused; each ReactiveAction is signed and carries the refused count.
 """
 
@@ -29,7 +29,8 @@ from wtp_msgs.msg import Observation, ReactiveAction
 from wtp_reactive import ModelFileError, ReactiveEnsemble, load_ensemble
 from wtp_reactive.assembly import AssembledObservation, ObservationAssembler
 from wtp_reactive.node_config import ReactiveNodeConfig
-from wtp_sim import auth, env_class, messages, options, topics
+from wtp_sim import env_class
+from wtp_sim.interface import auth, messages, options, topics
 from wtp_sim.ros_runtime import ManagedNode, publish_diagnostics, run_node
 
 

@@ -7,10 +7,8 @@ cameras, drawing) is a class attribute or method of the env class, found through
 mujoco) load only when it is used. ``docs/adding_an_env.md`` walks through adding one.
 
 Besides the environments, ``wtp_sim`` is the root of the project's dependency order and holds
-the graph's ROS-free interface: the typed records of every message (:mod:`wtp_sim.records`),
-the topic and service table (:mod:`wtp_sim.topics`), the record <-> message-field conversion
-(:mod:`wtp_sim.messages`) and the dataclass-driven options and parameters
-(:mod:`wtp_sim.options`).
+the graph's ROS-free interface in :mod:`wtp_sim.interface` (records, topics, message fields,
+options and parameters, authentication, signal handling).
 """
 
 from __future__ import annotations

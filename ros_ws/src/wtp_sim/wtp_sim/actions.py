@@ -1,6 +1,6 @@
 """How an env handles the actions of its ``Discrete`` or ``Box`` action space (:class:`ActionRules`).
 
-* Actions (:data:`wtp_sim.records.Action`): an ``int`` for a ``Discrete`` action space, a tuple
+* Actions (:data:`wtp_sim.interface.records.Action`): an ``int`` for a ``Discrete`` action space, a tuple
   of floats for a ``Box`` one. A ``Box`` action must be finite and of the right length; it is
   clipped to the box (per axis). Anything else is refused with a ``ValueError`` naming the
   valid set, and the world does not change.
@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from wtp_sim.env_config import EnvConfig
-from wtp_sim.records import Action
+from wtp_sim.interface.records import Action
 
 
 class ActionRules(gym.Env):

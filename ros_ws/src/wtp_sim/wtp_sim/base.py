@@ -37,8 +37,8 @@ import numpy as np
 
 from wtp_sim.actions import ActionRules
 from wtp_sim.env_config import EnvConfig, EnvConfigError
+from wtp_sim.interface.records import Action, WorldSnapshot
 from wtp_sim.planning_problem import PlanningProblem
-from wtp_sim.records import Action, WorldSnapshot
 from wtp_sim.task_sets import task_set
 
 S = TypeVar("S", bound=Hashable)
@@ -249,7 +249,7 @@ class TaskEnv(ActionRules, Generic[S]):
     def snapshot(
         self, episode: int, reward: float, terminated: bool, truncated: bool, collision: bool = False
     ) -> WorldSnapshot:
-        """The current world as a :class:`~wtp_sim.records.WorldSnapshot` (a ``WorldState`` message);
+        """The current world as a :class:`~wtp_sim.interface.records.WorldSnapshot` (a ``WorldState`` message);
         ``collision``: the step that led here was blocked by a moving obstacle (its ``info``)."""
         return WorldSnapshot(
             env=self.name,

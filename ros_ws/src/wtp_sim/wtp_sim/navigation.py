@@ -78,6 +78,7 @@ import numpy as np
 
 from wtp_sim.base import TaskEnv
 from wtp_sim.env_config import EnvConfig
+from wtp_sim.interface.records import Action
 from wtp_sim.lattice import BoxWorld, LatticeProblem, shortest_path, steps_to_goal
 from wtp_sim.navigation_arena import (
     AGENT_RADIUS,
@@ -97,7 +98,6 @@ from wtp_sim.navigation_arena import (
     within_reach,
 )
 from wtp_sim.planning_problem import PlanningProblem
-from wtp_sim.records import Action
 
 IMAGE = 32
 RENDER_SCALE = 4

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wtp_sim.interface.records import Action
 from wtp_sim.lattice import BoxWorld
-from wtp_sim.records import Action
 
 STEP = 0.025
 """Lattice spacing of the planner."""

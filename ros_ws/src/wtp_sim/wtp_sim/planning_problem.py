@@ -6,7 +6,7 @@ from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from typing import Any
 
-from wtp_sim.records import Action
+from wtp_sim.interface.records import Action
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Each node module's ``main`` is ``run_node(<logger name>, <node class>, <errors>)``; the arbiter
 adds the future that completes when its episodes are done. Signals are handled as
-:mod:`wtp_sim.shutdown` explains; the executor is the one :func:`wtp_sim.shutdown.executor_kind`
+:mod:`wtp_sim.interface.shutdown` explains; the executor is the one :func:`wtp_sim.interface.shutdown.executor_kind`
 names.
 """
 
@@ -23,8 +23,8 @@ from rclpy.service import Service
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
-from wtp_sim import options
-from wtp_sim.shutdown import executor_kind, spin_until_stopped, stop_on_signals
+from wtp_sim.interface import options
+from wtp_sim.interface.shutdown import executor_kind, spin_until_stopped, stop_on_signals
 
 
 def make_executor(context: Any = None) -> Any:

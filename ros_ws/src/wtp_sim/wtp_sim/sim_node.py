@@ -4,7 +4,7 @@ There is no free-running clock: the world moves only when ``/wtp/sim/step`` is c
 episode is a deterministic function of its task, seed and actions.
 
 Parameters: :class:`wtp_sim.node_config.SimNodeConfig` (``env``, ``id_fraction``, ``noise``,
-``dynamics``, ``seed``); the run's key from the file named by ``WTP_GRAPH_KEY_FILE`` (:mod:`wtp_sim.auth`).
+``dynamics``, ``seed``); the run's key from the file named by ``WTP_GRAPH_KEY_FILE`` (:mod:`wtp_sim.interface.auth`).
 
 Services:
     ``/wtp/sim/reset`` (wtp_msgs/srv/ResetSim): new episode (task or a random task, seed); the
@@ -17,10 +17,10 @@ Services:
     or replayed, no episode yet, the episode is over, an action that is NaN, infinite, of the
     wrong dimension or outside the action space, idle ticks above the time limit) answers ``success=false`` with a message naming
     the valid range and executes nothing: every action is checked before the first one runs.
-    Requests and answers are authenticated (:mod:`wtp_sim.auth`); the step answer carries the
+    Requests and answers are authenticated (:mod:`wtp_sim.interface.auth`); the step answer carries the
     count of refused requests.
 
-Topics (names and QoS: :mod:`wtp_sim.topics`):
+Topics (names and QoS: :mod:`wtp_sim.interface.topics`):
     ``/wtp/sim/state`` (WorldState): after every reset and every executed action. While nobody
     subscribes the states are kept instead (as many as the topic's transient-local history holds)
     and go out in order when a subscriber matches, so a late subscriber gets what it would have got.
@@ -41,8 +41,9 @@ from sensor_msgs.msg import Image
 
 from wtp_msgs.msg import Observation, WorldState
 from wtp_msgs.srv import ResetSim, StepSim
-from wtp_sim import EnvConfig, auth, make_env, messages, options, topics
+from wtp_sim import EnvConfig, make_env
 from wtp_sim.base import TaskEnv
+from wtp_sim.interface import auth, messages, options, topics
 from wtp_sim.node_config import SimNodeConfig
 from wtp_sim.ros_runtime import ManagedNode, publish_diagnostics, run_node
 

@@ -3,11 +3,11 @@
 :meth:`Arbiter.run_episode` is a sans-IO generator. Around each meta-step of
 :mod:`wtp_meta.mdp.option` (the same code the gym bridge runs) it yields what it needs done:
 
-* :class:`ResetWorld` -> the :class:`~wtp_sim.records.WorldSnapshot` of the new episode;
-* :class:`AwaitReactive` -> the :class:`~wtp_sim.records.ReactiveOutput` of a state;
+* :class:`ResetWorld` -> the :class:`~wtp_sim.interface.records.WorldSnapshot` of the new episode;
+* :class:`AwaitReactive` -> the :class:`~wtp_sim.interface.records.ReactiveOutput` of a state;
 * the meta-step's :class:`~wtp_meta.mdp.RequestPlan` and :class:`~wtp_meta.mdp.ExecuteActions`;
-* :class:`Publish` of each finished :class:`~wtp_sim.records.DecisionRecord` and of the episode's
-  :class:`~wtp_sim.records.EpisodeRecord` -> None.
+* :class:`Publish` of each finished :class:`~wtp_sim.interface.records.DecisionRecord` and of the episode's
+  :class:`~wtp_sim.interface.records.EpisodeRecord` -> None.
 
 The ROS node (``wtp_meta.arbiter_node``) performs them with services and topics; tests perform
 them with a plain function (:func:`wtp_meta.mdp.drive`), so both run the exact same logic. An
@@ -34,7 +34,7 @@ import numpy as np
 from wtp_meta.arbiter.policy_file import MetaPolicyFileError
 from wtp_meta.mdp import EpisodeAccount, MetaConfig, MetaObservationBuilder, OptionError, check_option, run_option
 from wtp_meta.mdp.option import OptionAnswer, OptionRequest
-from wtp_sim.records import DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
+from wtp_sim.interface.records import DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
 
 
 class ArbiterError(RuntimeError):
@@ -58,7 +58,7 @@ class MetaPolicy(Protocol):
 
 @dataclass(frozen=True)
 class ResetWorld:
-    """Reset the world to a new episode; answered with a :class:`~wtp_sim.records.WorldSnapshot`."""
+    """Reset the world to a new episode; answered with a :class:`~wtp_sim.interface.records.WorldSnapshot`."""
 
     episode: int
     task: int | None
@@ -212,7 +212,7 @@ class ArbiterRun:
     """Incoming messages the arbiter refused as invalid or foreign (the ROS arbiter counts them)."""
     refused: dict[str, int] = field(default_factory=dict)
     """Messages refused as forged or replayed, per node (``sim``, ``planner``, ``reactive``, ``arbiter``),
-    as each last reported it (:mod:`wtp_sim.auth`)."""
+    as each last reported it (:mod:`wtp_sim.interface.auth`)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: the episode records and, per decision, what the benchmark and replay need."""

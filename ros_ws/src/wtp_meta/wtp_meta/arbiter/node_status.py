@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from wtp_sim.records import EpisodeRecord
+from wtp_sim.interface.records import EpisodeRecord
 
 
 class Logger(Protocol):

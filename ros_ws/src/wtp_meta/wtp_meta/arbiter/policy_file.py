@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from wtp_meta.atomic import write_with
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 FILE_FORMAT = "wtp-meta-policy/1"
 SB3_ENTRIES = frozenset(

@@ -19,7 +19,7 @@ set of trained artefacts, runs the episodes, prints a summary table and exits (a
 * The graph stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in domain
   ``--domain-id``; the default, ``1 + pid % 100``, keeps concurrent runs apart.
 * Every episode-changing message and request is authenticated with a fresh key per run
-  (:mod:`wtp_sim.auth`): bringup writes it to a file only this user can read, in a private
+  (:mod:`wtp_sim.interface.auth`): bringup writes it to a file only this user can read, in a private
   temporary folder removed at the end, and names the file in ``WTP_GRAPH_KEY_FILE`` for the
   nodes (never in a parameter or a command line). The summary counts what the nodes refused.
 
@@ -50,9 +50,10 @@ from wtp_meta.bringup.processes import GraphError, run_processes
 from wtp_meta.mdp import MetaConfig, MetaConfigError
 from wtp_planner.node_config import PlannerNodeConfig
 from wtp_reactive.node_config import ReactiveNodeConfig
-from wtp_sim import EnvConfig, auth, check_env_name, env_class, env_names, options
+from wtp_sim import EnvConfig, check_env_name, env_class, env_names
+from wtp_sim.interface import auth, options
+from wtp_sim.interface.records import OPTIONS
 from wtp_sim.node_config import SimNodeConfig
-from wtp_sim.records import OPTIONS
 
 log = logging.getLogger("wtp_meta.bringup")
 

@@ -1,4 +1,4 @@
-"""The whole graph composed in one process: the four nodes on one executor (``wtp_sim.shutdown.executor_kind``).
+"""The whole graph composed in one process: the four nodes on one executor (``wtp_sim.interface.shutdown.executor_kind``).
 
 This is what ``bringup --mode composed`` and the in-process tests run. Nodes talk through the
 same topics and services as separate processes would (intra-process, no discovery needed). It is
@@ -21,8 +21,8 @@ from wtp_meta.arbiter import ArbiterRun
 from wtp_meta.arbiter_node import ArbiterNode
 from wtp_planner.planner_node import PlannerNode
 from wtp_reactive.reactive_node import ReactiveNode
+from wtp_sim.interface.shutdown import StopRequest, spin_until_stopped
 from wtp_sim.ros_runtime import make_executor, parameters_from
-from wtp_sim.shutdown import StopRequest, spin_until_stopped
 from wtp_sim.sim_node import SimNode
 
 NODE_CLASSES: dict[str, Callable[..., Node]] = {

@@ -7,9 +7,9 @@ fifth :data:`~wtp_meta.mdp.option.CONTINUE`, and one meta-step per world step of
 semantics of :mod:`wtp_meta.mdp.option` (the same code the ROS arbiter runs), answered locally: the
 planner through a :class:`~wtp_meta.mdp.caches.PlanCache`, the world by stepping the wrapped
 :class:`~wtp_sim.TaskEnv`. ``info["decision"]`` is the step's
-:class:`~wtp_sim.records.DecisionRecord` (what the arbiter publishes as ``MetaDecision``) and the
+:class:`~wtp_sim.interface.records.DecisionRecord` (what the arbiter publishes as ``MetaDecision``) and the
 last step of an episode carries ``info["episode_summary"]``, its
-:class:`~wtp_sim.records.EpisodeRecord`.
+:class:`~wtp_sim.interface.records.EpisodeRecord`.
 
 Time while planning (``MetaConfig.planning``): an :class:`ExecuteActions` first lets its
 ``idle_ticks`` pass in the world, the agent standing still (blocking planning's ``ceil(planning
@@ -46,7 +46,7 @@ from wtp_meta.mdp.option import (
 )
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.records import Action, Immutable, PlanOutcome, ReactiveOutput
+from wtp_sim.interface.records import Action, Immutable, PlanOutcome, ReactiveOutput
 
 WorldStepHook = Callable[[TaskEnv, Action, Action, dict[str, Any]], None]
 """``hook(world, action, executed_action, world_info)`` after every world step."""

@@ -19,7 +19,7 @@ from typing import Any
 from wtp_planner import PlannerConfig, plan_from
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.records import PlanOutcome, ReactiveOutput
+from wtp_sim.interface.records import PlanOutcome, ReactiveOutput
 
 
 def plan_outcome(

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from wtp_sim import PLANNER_MODELS, env_class
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 ABLATIONS = ("none", "distance", "history", "previous_action", "uncertainty")
 """Meta-observation components that can be removed (``none``: the full method)."""

@@ -20,7 +20,7 @@ from wtp_meta.mdp.option import (
     run_option,
     run_option_with_rest,
 )
-from wtp_sim.records import REACTIVE, Action, DecisionRecord, ReactiveOutput
+from wtp_sim.interface.records import REACTIVE, Action, DecisionRecord, ReactiveOutput
 
 
 @dataclass

@@ -29,7 +29,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from wtp_meta.mdp.config import MetaConfig
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface.records import OPTIONS
 
 DISTANCE_CLIP = 4.0
 UNCERTAINTY_FLOOR = 1e-6

@@ -5,9 +5,9 @@ which PPO trains on), the ROS arbiter (:class:`wtp_meta.arbiter.Arbiter`) and, t
 records, the recorders. It is written *sans-IO*: :func:`run_option` is a generator that yields
 what it needs done and receives each answer through ``send``:
 
-* :class:`RequestPlan` (plan options, blocking planning) -> a :class:`~wtp_sim.records.PlanOutcome`;
+* :class:`RequestPlan` (plan options, blocking planning) -> a :class:`~wtp_sim.interface.records.PlanOutcome`;
 * :class:`StartPlan` then :class:`AwaitPlan` (plan options, asynchronous planning) -> None, then the
-  started search's :class:`~wtp_sim.records.PlanOutcome`;
+  started search's :class:`~wtp_sim.interface.records.PlanOutcome`;
 * :class:`ExecuteActions` -> an :class:`Execution` (the world let its ``idle_ticks`` pass, ran the
   actions in order and stopped early only when its episode ended);
 * :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
@@ -44,7 +44,7 @@ not on top of them. A plan shorter than the ticks leaves nothing to run; an empt
 ticks (alpha 0) falls back as above.
 
 :class:`EpisodeAccount` adds the records of one episode up into its
-:class:`~wtp_sim.records.EpisodeRecord`; :func:`drive` runs any such generator against a plain
+:class:`~wtp_sim.interface.records.EpisodeRecord`; :func:`drive` runs any such generator against a plain
 ``perform(request) -> answer`` function.
 """
 
@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from wtp_meta.mdp.config import MetaConfig
-from wtp_sim.records import (
+from wtp_sim.interface.records import (
     OPTIONS,
     REACTIVE,
     Action,
@@ -338,7 +338,7 @@ class EpisodeAccount:
         invalid_reason: str = "",
         collisions: int = 0,
     ) -> EpisodeRecord:
-        """The episode's :class:`~wtp_sim.records.EpisodeRecord`."""
+        """The episode's :class:`~wtp_sim.interface.records.EpisodeRecord`."""
         return EpisodeRecord(
             env=env,
             episode=episode,

@@ -6,7 +6,7 @@ A bag is a rosbag2 bag directory (format version 9, storage ``mcap``)::
         metadata.yaml                       rosbag2 metadata (topics, counts, QoS, type hashes)
         <env>_episode_<NNNNN>.mcap          profile ``ros2``, ``cdr`` messages, zstd chunks
 
-Every topic of the graph's table (:mod:`wtp_sim.topics`) that received at least one message has a
+Every topic of the graph's table (:mod:`wtp_sim.interface.topics`) that received at least one message has a
 channel, its ``offered_qos_profiles`` (the QoS its publisher offers, from the same table) and a
 schema that carries its dependencies (:mod:`wtp_meta.recording.interfaces`), so
 ``rosbags.highlevel.AnyReader`` decodes the bag without any type registered by hand and without a
@@ -36,7 +36,7 @@ from rosbags.rosbag2 import Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 
 from wtp_meta.recording.interfaces import RecordingError, message_definition, rosbags_message, typestore
-from wtp_sim import topics
+from wtp_sim.interface import topics
 
 
 def recorded_qos(qos: topics.Qos) -> Qos:
@@ -102,7 +102,7 @@ class EpisodeBag:
         path: the final bag directory (e.g. from :func:`episode_bag_path`); it must not exist.
         custom_data: string pairs stored in ``metadata.yaml``'s ``custom_data`` (e.g. the clock used).
 
-    Topics must be topics of the graph (:func:`wtp_sim.topics.topic`); a topic's channel is created
+    Topics must be topics of the graph (:func:`wtp_sim.interface.topics.topic`); a topic's channel is created
     on its first message.
     Timestamps are nanoseconds (the MCAP log and publish time; the recorder decides the clock).
     ``close()`` finishes the bag and moves it to ``path``; it is idempotent. ``discard()`` drops
@@ -158,7 +158,7 @@ class EpisodeBag:
         self.write_raw(topic, typestore().serialize_cdr(message, expected), stamp_ns)
 
     def write_fields(self, topic: str, fields: dict[str, Any], stamp_ns: int) -> None:
-        """Write a message given as the complete field dict of :mod:`wtp_sim.messages`."""
+        """Write a message given as the complete field dict of :mod:`wtp_sim.interface.messages`."""
         msgtype = _entry(topic).msgtype
         self.write_raw(topic, typestore().serialize_cdr(rosbags_message(msgtype, fields), msgtype), stamp_ns)
 

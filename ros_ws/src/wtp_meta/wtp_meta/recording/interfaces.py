@@ -180,7 +180,7 @@ def rosbags_message(msgtype: str, fields: dict[str, Any]) -> Any:
     if set(fields) != set(names):
         raise RecordingError(
             f"{msgtype} fields {sorted(names)} expected, got {sorted(fields)}: "
-            "wtp_sim.messages and the interface definition disagree"
+            "wtp_sim.interface.messages and the interface definition disagree"
         )
     values = {}
     for name, (kind, spec_value) in definition:

@@ -2,7 +2,7 @@
 
 :class:`EpisodeRecorder` wraps a ``MetaEnv``; every episode between ``reset`` and its last
 ``step`` becomes one bag (:mod:`wtp_meta.recording.bag`) holding the topics and message types the
-ROS graph publishes, built from the same records by the same conversion (:mod:`wtp_sim.messages`):
+ROS graph publishes, built from the same records by the same conversion (:mod:`wtp_sim.interface.messages`):
 
 ==============================  ===================================================================
 topic                           written
@@ -41,8 +41,9 @@ import numpy as np
 
 from wtp_meta.mdp import MetaEnv
 from wtp_meta.recording.bag import EpisodeBag, episode_bag_path
-from wtp_sim import TaskEnv, messages, topics
-from wtp_sim.records import DecisionRecord, EpisodeRecord
+from wtp_sim import TaskEnv
+from wtp_sim.interface import messages, topics
+from wtp_sim.interface.records import DecisionRecord, EpisodeRecord
 
 EVENT_SPACING_NS = 1_000
 """Time between the messages of one world step (1 microsecond)."""

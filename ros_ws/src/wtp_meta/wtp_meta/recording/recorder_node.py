@@ -18,7 +18,7 @@ from sensor_msgs.msg import Image
 
 from wtp_meta.arbiter import ArbiterError
 from wtp_msgs.msg import Observation
-from wtp_sim import topics
+from wtp_sim.interface import topics
 
 DRAIN_TIMEOUT_S = 1.0
 """At an episode's end, how long to wait for the observation messages still in flight to be recorded."""

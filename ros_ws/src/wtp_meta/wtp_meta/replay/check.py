@@ -36,9 +36,9 @@ import numpy as np
 
 from wtp_meta.recording import find_bags, find_partial_bags, is_partial
 from wtp_meta.replay.render import render_png, write_png
-from wtp_sim import topics
-from wtp_sim.messages import seconds
-from wtp_sim.records import OPTIONS
+from wtp_sim.interface import topics
+from wtp_sim.interface.messages import seconds
+from wtp_sim.interface.records import OPTIONS
 
 log = logging.getLogger(__name__)
 

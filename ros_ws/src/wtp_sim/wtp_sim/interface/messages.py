@@ -11,7 +11,7 @@ stamps are integer nanoseconds; actions travel flattened (``float64[]``) with th
 ``action_dim`` (1 for a discrete action); images are ``sensor_msgs/Image`` with 8 bits per
 channel (observation images hold multiples of 1/255, so the round trip is exact). Messages that
 can change an episode carry ``sequence`` and ``mac`` (:data:`UNSIGNED`, until
-:meth:`wtp_sim.auth.Authenticator.sign` sets them).
+:meth:`wtp_sim.interface.auth.Authenticator.sign` sets them).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from wtp_sim.records import Action, DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
+from wtp_sim.interface.records import Action, DecisionRecord, EpisodeRecord, PlanOutcome, ReactiveOutput, WorldSnapshot
 
 Fields = dict[str, Any]
 

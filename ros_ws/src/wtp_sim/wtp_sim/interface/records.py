@@ -5,7 +5,7 @@ imports none of them), so the records that travel between the nodes are defined 
 simulator's :class:`WorldSnapshot`, the reactive policy's :class:`ReactiveOutput`, the planner's
 answer as the arbiter sees it (:class:`PlanOutcome`), and the arbiter's :class:`DecisionRecord`
 and :class:`EpisodeRecord`. The gym bridge puts the same records into its ``info``; the ROS
-nodes convert them to and from messages with :mod:`wtp_sim.messages`; the recorder writes them
+nodes convert them to and from messages with :mod:`wtp_sim.interface.messages`; the recorder writes them
 into bags. Field names follow the message fields; ``*_s`` fields are seconds (``Duration``
 fields of the message without the suffix).
 
