@@ -118,7 +118,8 @@ class ArbiterNode(Node):
 
         self.status = ArbiterStatus(cfg.episodes, self.get_logger())
         """What the run counts (ignored and refused messages, fallbacks) and whether the planner is lost."""
-        self._planner = PlannerClient(self, self.auth, self.status, self.env.decode_actions, self._record)
+        timeouts = (cfg.plan_timeout, cfg.lost_planner_timeout)
+        self._planner = PlannerClient(self, self.auth, self.status, self.env.decode_actions, self._record, timeouts)
         """The planner's service (blocking planning) and action (asynchronous planning)."""
         self._episode: int | None = None
         self._world: WorldSnapshot | None = None
@@ -205,16 +206,15 @@ class ArbiterNode(Node):
             return await self._await_reactive(request.step)
         if isinstance(request, ExecuteActions):
             return await self._execute(request)
-        timeout = self.config.lost_planner_timeout if self.status.planner_lost else self.config.plan_timeout
         if isinstance(request, RequestPlan):
             assert self._world is not None
-            return await self._planner.plan(self._call, self.config.env, self._world.state, request.horizon, timeout)
+            return await self._planner.plan(self._call, self.config.env, self._world.state, request.horizon)
         if isinstance(request, StartPlan):
             assert self._world is not None
             self._planner.start(self.config.env, self._world.state, request.horizon)
             return None
         if isinstance(request, AwaitPlan):
-            return await self._planner.outcome(self._await, timeout, request.cancel)
+            return await self._planner.outcome(self._await, request.cancel)
         if isinstance(request, PassTime):
             return await self._act_reactively(request.ticks)
         if isinstance(request, ResetWorld):

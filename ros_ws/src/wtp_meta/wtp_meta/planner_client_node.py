@@ -61,6 +61,8 @@ class PlannerClient:
         status: the run's counts (refused and ignored answers, the planner lost and back).
         decode_actions: the env's ``decode_actions`` (checks an answer's actions).
         record: ``record(topic, message)`` puts a message into the episode's bag.
+        timeouts: seconds to wait for a plan, and while the planner is lost (``plan_timeout``,
+            ``lost_planner_timeout``).
     """
 
     def __init__(
@@ -70,7 +72,9 @@ class PlannerClient:
         status: ArbiterStatus,
         decode_actions: Callable[[Sequence[float], int], Sequence[Action]],
         record: Callable[[topics.Topic, Any], None],
+        timeouts: tuple[float, float],
     ) -> None:
+        self._timeouts = timeouts
         self._service = node.create_client(Plan, topics.PLAN.name)
         self._action = ActionClient(node, PlanAction, topics.PLAN_ACTION.name)
         self._auth, self._status, self._decode, self._record = authenticator, status, decode_actions, record
@@ -80,14 +84,17 @@ class PlannerClient:
         """Whether the planner's service and action are both up (discovered apart, so checked apart)."""
         return bool(self._service.service_is_ready() and self._action.server_is_ready())
 
+    def _timeout(self) -> float:
+        return self._timeouts[1] if self._status.planner_lost else self._timeouts[0]
+
     def destroy(self) -> None:
         self._action.destroy()
 
     # -- blocking planning: the service ------------------------------------------------------------
 
-    async def plan(self, call: Callable[..., Any], env: str, state: Any, horizon: int, timeout_s: float) -> PlanOutcome:
+    async def plan(self, call: Callable[..., Any], env: str, state: Any, horizon: int) -> PlanOutcome:
         """One plan from the service; ``call(client, request, timeout_s)`` is the driver's awaited call."""
-        t0 = time.perf_counter()
+        t0, timeout_s = time.perf_counter(), self._timeout()
         if not self._service.service_is_ready():
             self._status.planner_gone(f"no {topics.PLAN.name} server")
             return PlanOutcome.unanswered(
@@ -117,9 +124,9 @@ class PlannerClient:
         self._record(topics.PLAN_REQUEST, _copy(goal.request, Plan.Request(), PLAN_FIELDS))
         self._action.send_goal_async(goal.request).add_done_callback(lambda sent: self._on_sent(goal, sent))
 
-    async def outcome(self, wait: Callable[[Future, float], Any], timeout_s: float, cancel: bool) -> PlanOutcome:
-        """The started goal's outcome; cancels the goal when ``cancel`` (no longer needed) or past ``timeout_s``."""
-        goal, self._goal = self._goal, None
+    async def outcome(self, wait: Callable[[Future, float], Any], cancel: bool) -> PlanOutcome:
+        """The started goal's outcome; cancels the goal when ``cancel`` (no longer needed) or past the timeout."""
+        goal, self._goal, timeout_s = self._goal, None, self._timeout()
         assert goal is not None, "outcome() without start()"
         if not cancel:
             await wait(goal.result, max(timeout_s - goal.waited(), 0.0))

@@ -176,7 +176,8 @@ class SimNode(ManagedNode):
         except ValueError as exc:  # names the valid range; nothing ran
             response.message = str(exc)
             return response
-        self.env.pass_time(int(request.idle_ticks))
+        if request.idle_ticks:
+            self.env.pass_time(int(request.idle_ticks))
         states = []
         for action in actions:
             reward, terminated, truncated, info = self.env.advance(action)

@@ -185,7 +185,8 @@ class MetaEnv(gym.Env):
             return outcome
         if isinstance(request, PassTime):
             return self._act_reactively(request.ticks)
-        self.world.pass_time(request.idle_ticks)
+        if request.idle_ticks:  # blocking planning's ticks (none for the reactive option: the common step)
+            self.world.pass_time(request.idle_ticks)
         rewards: list[float] = []
         deviations: list[bool] = []
         terminated = truncated = False
