@@ -207,10 +207,13 @@ def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artef
     plans = [d for d in run.decisions if d.option != 0]
     cancelled = [d for d in plans if d.plan_status == "cancelled"]
     assert plans and episode.complete and all(d.fallback for d in plans)
-    # every plan's goal timed out and was cancelled; only a goal sent before the action server was seen is not
+    # every goal that was sent timed out and was cancelled. A goal is not sent while the action server is not
+    # ready: the arbiter waits for it before the first episode, but Fast DDS's readiness check (matched
+    # endpoints against the graph's count) can read false for a while on a loaded machine (a clean-clone CI
+    # run saw 16 of 22 plans so), so how many are sent is not the behaviour under test
     others = [d.fallback_reason for d in plans if d not in cancelled]
     assert all(reason.startswith("planner unavailable") for reason in others), others
-    assert len(cancelled) > len(plans) // 2 and all("goal cancelled" in d.fallback_reason for d in cancelled)
+    assert cancelled and all("goal cancelled" in d.fallback_reason for d in cancelled)
     (summary,) = listener.summaries
     assert episode.cancellations == summary.cancellations == len(cancelled) and summary.fallbacks == len(plans)
 
