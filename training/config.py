@@ -58,7 +58,7 @@ class ExperimentConfig:
     control_period: float = MetaConfig.control_period
     """Seconds per world step in latency mode."""
     dynamics: str = EnvConfig.dynamics
-    """World dynamics: static (the paper) or moving (obstacles patrol; maze, navigation; docs/moving.md)."""
+    """World dynamics: static (the paper) or moving (obstacles patrol; doorkey, maze, navigation; docs/moving.md)."""
     planning: str = MetaConfig.planning
     """While a plan is made: blocking (the agent stands still) or async (it acts reactively); docs/moving.md."""
     planner_model: str = MetaConfig.planner_model

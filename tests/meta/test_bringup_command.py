@@ -80,7 +80,7 @@ def test_corrupt_or_mismatched_models_stop_bringup(files, no_graph, capsys, tmp_
     assert bringup.main(["--env", "maze", "--dynamics", "flying"]) == 2
     assert "dynamics must be one of static, moving; got 'flying'" in capsys.readouterr().err
     assert bringup.main(["--env", "boxpush", "--dynamics", "moving"]) == 2
-    assert "boxpush has no moving obstacles (envs with them: maze, navigation)" in capsys.readouterr().err
+    assert "boxpush has no moving obstacles (envs with them: doorkey, maze, navigation)" in capsys.readouterr().err
 
 
 def test_the_command_exits_2_with_one_line(tmp_path):

@@ -8,7 +8,7 @@ from wtp_planner import plan_from
 from wtp_sim import EnvConfig, EnvConfigError, env_class, make_env
 from wtp_sim.moving import MovingWorld, step_movers
 
-MOVING = ("maze", "navigation")
+MOVING = ("maze", "navigation", "doorkey")
 
 
 def moving(name: str, **kwargs) -> MovingWorld:
@@ -111,7 +111,17 @@ def test_the_observation_shows_the_movers_in_the_static_shape(name):
     static.reset(seed=2, options={"task": env.task_index, "variant": env.variant_index})
     seen, plain = env.observation_for(env.task_index, env.variant_index, env.state), static.observation()
     assert seen.shape == plain.shape and seen.dtype == plain.dtype
-    assert seen[0].sum() > plain[0].sum() and (seen[1:] == plain[1:]).all()
+    (seen_walls, seen_rest), (plain_walls, plain_rest) = split_walls(name, seen), split_walls(name, plain)
+    assert seen_walls.sum() > plain_walls.sum() and (seen_rest == plain_rest).all()
+
+
+def split_walls(name: str, obs):
+    """The observation's obstacle (wall) channel and the rest (DoorKey's flat vector: its first 8 x 8 entries)."""
+    if name == "doorkey":
+        from wtp_sim.doorkey import SIZE
+
+        return obs[: SIZE * SIZE], obs[SIZE * SIZE :]
+    return obs[0], obs[1:]
 
 
 def execute(env: MovingWorld, actions) -> int:
@@ -185,3 +195,40 @@ def test_a_moving_state_vector_with_bad_movers_is_refused_naming_what_is_wrong()
         env.decode_state_vector([*vector[:7], 0.0])
     with pytest.raises(ValueError, match="state vector entry 2"):  # the static env's own checks on the agent
         env.decode_state_vector([vector[0], vector[1], 0.5, *vector[3:]])
+
+
+def test_doorkey_movers_block_as_walls_would_in_minigrid():
+    """The moving DoorKey's model against MiniGrid itself: every step of random play, MiniGrid stepped with
+    walls on the movers' cells gives the state the mixin's step writes (blocked forwards and drops included)."""
+    import numpy as np
+
+    env = moving("doorkey")
+    rng = np.random.default_rng(0)
+    blocked = 0
+    for seed in range(60):
+        env.reset(seed=seed)
+        task, variant = env.task_index, env.variant_index
+        for _ in range(60):
+            action, (agent, movers) = int(rng.integers(6)), env.state
+            obstacles = env.obstacles(task, variant, movers)
+            real = env.minigrid_step_among(action, obstacles)
+            env.put_agent(agent)
+            assert env.state == (agent, movers)
+            _, _, terminated, _, info = env.step(action)
+            assert env.agent_state == real, (seed, agent, action, obstacles)
+            blocked += info["collision"]
+            if terminated:
+                break
+    assert blocked > 0
+
+
+def test_doorkey_routes_leave_every_task_solvable_around_them():
+    """A DoorKey mover never walls the agent in: with both routes walled up, an optimal plan still exists."""
+    from wtp_planner import PlanStatus, plan
+    from wtp_sim.doorkey import BlockedDoorKeyModel
+
+    env = moving("doorkey")
+    for task in range(len(env.tasks)):
+        walled = frozenset(cell for route in env.routes(task, 0) for cell in route)
+        result = plan(BlockedDoorKeyModel(env.tasks[task], walled), env.tasks[task].start_state, env.max_steps)
+        assert result.status is PlanStatus.GOAL, task

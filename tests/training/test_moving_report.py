@@ -23,7 +23,7 @@ def write_eval(out, cfg, seed, methods):
 
 def test_the_report_puts_whole_and_interruptible_plans_side_by_side(tmp_path):
     experiment = EXPERIMENTS["moving"]
-    assert experiment.env_list() == ["maze", "navigation"]
+    assert experiment.env_list() == ["doorkey", "maze", "navigation"]  # the envs with moving_supported
     for seed in range(2):
         paper = {"meta": method(-20.0 - seed), **{o: method(-30.0) for o in ("reactive", "short", "medium", "long")}}
         interrupting = {

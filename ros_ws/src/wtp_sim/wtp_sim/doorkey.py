@@ -39,20 +39,35 @@ Spec
   from there to L and toggle: ``(|agent - key| - 1) + 1 + max(|key - L| - 1, 0) + 1 + 1 +
   |door - goal|``. A bound that ignores the key leads depth-limited plans to the locked door,
   where they stop (docs/doorkey_baselines.md).
+* Moving world (``EnvConfig(dynamics="moving")``, :mod:`wtp_sim.moving`): ``NUM_MOVERS`` = 2
+  blocks per task, each patrolling a straight run of 3-4 free cells, first runs that cross a
+  shortest path start -> key -> door -> goal, then others. A run is used only if the task stays
+  solvable with the whole run walled up (start, a cell next to the key, the door and the goal
+  still connected), so the agent can always go around a mover and never has to follow one down
+  a corridor; runs are disjoint and avoid the start, the key, the door and the goal. A mover acts
+  like a wall on its cell: forward into it and a drop onto it do nothing (MiniGrid's rules for a
+  wall there), and it turns back before the agent and before the key lying on the floor. The
+  observation keeps its shape: the movers are drawn in the wall channel. The agent's state is
+  written back into the MiniGrid env after each step (:meth:`DoorKeyEnv.put_agent`); a test holds
+  the model to MiniGrid stepping with walls placed on the movers' cells. State
+  ``((x, y, dir, carrying, key, door), movers)``.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
-from minigrid.core.world_object import Door, Key
+from minigrid.core.world_object import Door, Key, Wall
 from minigrid.envs import DoorKeyEnv as MiniGridDoorKey
 
 from wtp_sim.base import TaskEnv
 from wtp_sim.env_config import EnvConfig
+from wtp_sim.moving import choose_routes
+from wtp_sim.planning_problem import PlanningProblem
 
 SIZE = 8
 MINIGRID_MAX_STEPS = 2**30  # never reached: TaskEnv truncates at max_steps
@@ -61,6 +76,11 @@ NUM_ACTIONS = 6
 DOOR_OPEN, DOOR_CLOSED, DOOR_LOCKED = 0, 1, 2  # MiniGrid's door-state encoding
 DIR_DX = (1, 0, -1, 0)  # MiniGrid's DIR_TO_VEC: right, down, left, up
 DIR_DY = (0, 1, 0, -1)
+NUM_MOVERS = 2
+"""Moving blocks per task in a moving world."""
+ROUTE_CELLS = (3, 4)
+"""Shortest and longest patrol route of a mover (cells)."""
+STEPS = ((1, 0), (0, 1), (-1, 0), (0, -1))
 
 # Observation layout (see the module docstring).
 CHANNELS = ("wall", "key", "goal", "door_locked", "door_closed", "door_open", "agent")
@@ -167,6 +187,19 @@ class DoorKeyModel:
         return float(to_door + (0 if door == DOOR_OPEN else 1) + to_goal)
 
 
+class BlockedDoorKeyModel(DoorKeyModel):
+    """A DoorKey layout with extra blocked cells (movers frozen where they are: the snapshot model).
+
+    A blocked cell is a wall to forward and to drop; the heuristic ignores it (it only blocks), so
+    it stays admissible and consistent.
+    """
+
+    def __init__(self, task: DoorKeyTask, blocked: frozenset[Cell]) -> None:
+        super().__init__(task)
+        self.walls = self.walls | blocked
+        self.no_drop = self.no_drop | blocked
+
+
 class DoorKeyEnv(TaskEnv[DoorKeyState]):
     __doc__ = __doc__
 
@@ -178,6 +211,7 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
     default_timesteps: ClassVar[int] = 60_000
     distance_scale: ClassVar[float] = 12.0  # mean distance at the 20 default starts (optimal plan: 17.9)
     task_fingerprint: ClassVar[str] = "cf6739de927866f5"
+    moving_supported: ClassVar[bool] = True
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         super().__init__(config, render_mode)
@@ -210,7 +244,7 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
         key, door = self._minigrid.grid.get(*spec.key), self._minigrid.grid.get(*spec.door)
         assert isinstance(key, Key) and isinstance(door, Door), f"doorkey: task {task} has no key or door"
         self._key, self._door = key, door
-        assert self.state == spec.start_state, (
+        assert self._minigrid_state() == spec.start_state, (
             f"doorkey: MiniGrid seed {spec.layout_seed} no longer generates task {task}'s layout; "
             "the task set was built with minigrid 3.2.0"
         )
@@ -220,6 +254,10 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
 
     @property
     def state(self) -> DoorKeyState:
+        return self._minigrid_state()
+
+    def _minigrid_state(self) -> DoorKeyState:
+        """The agent's state as the MiniGrid env holds it (a moving world adds its movers to ``state``)."""
         env = self._minigrid
         key, door = self._key, self._door
         assert key is not None and door is not None, "doorkey: call reset() first"
@@ -242,7 +280,7 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
 
     def distance_to_goal(self) -> float:
         """The world model's staged heuristic (module docstring) at the current state."""
-        return self.world_model().heuristic(self.state)
+        return self.world_model().heuristic(self._minigrid_state())
 
     def observation_for(self, task: int, variant: int, state: DoorKeyState) -> np.ndarray:
         x, y, d, carrying, key, door = state
@@ -298,6 +336,81 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
         frame = minigrid.get_frame(highlight=False, tile_size=16)
         points = np.array([[s[0] * 16 + 8, s[1] * 16 + 8] for s in states], dtype=np.float64).reshape(-1, 2)
         return frame, points
+
+    # -- moving world hooks (wtp_sim.moving.MovingHooks) -----------------------------------------
+
+    def mover_routes(self, task: int, variant: int, rng: np.random.Generator) -> tuple[tuple[Cell, ...], ...]:
+        """Straight runs of free cells that leave the task solvable when walled up, preferably crossing a
+        shortest start -> key -> door -> goal path (module docstring)."""
+        spec = self.tasks[task]
+        walls = self.model_for(task, variant).walls
+        free = {(x, y) for x in range(1, SIZE - 1) for y in range(1, SIZE - 1) if (x, y) not in walls}
+        reserved = {spec.agent_start, spec.key, spec.door, spec.goal}
+        path = _waypoint_path(free, spec)
+        runs = []
+        for x, y in sorted(free - reserved):
+            for dx, dy in ((1, 0), (0, 1)):
+                for length in range(ROUTE_CELLS[0], ROUTE_CELLS[1] + 1):
+                    run = tuple((x + i * dx, y + i * dy) for i in range(length))
+                    if all(cell in free and cell not in reserved for cell in run) and _solvable(free - set(run), spec):
+                        runs.append(run)
+        return choose_routes(runs, path, rng, NUM_MOVERS, lambda used, run: _solvable(free - used - set(run), spec))
+
+    def transition_among(self, task: int, variant: int, agent: DoorKeyState, action: int, obstacles) -> DoorKeyState:
+        x, y, d = agent[0], agent[1], agent[2]
+        if action in (FORWARD, DROP) and (x + DIR_DX[d], y + DIR_DY[d]) in obstacles:
+            return agent  # a wall there: forward and drop do nothing
+        return self.model_for(task, variant).transition(agent, action)
+
+    def mover_overlaps(self, agent: DoorKeyState, position: Cell) -> bool:
+        return position == (agent[0], agent[1]) or position == agent[4]  # the agent, or the key on the floor
+
+    def observation_among(self, task: int, variant: int, agent: DoorKeyState, obstacles) -> np.ndarray:
+        obs = DoorKeyEnv.observation_for(self, task, variant, agent)
+        for x, y in obstacles:
+            obs[WALL_CH * SIZE * SIZE + y * SIZE + x] = 1.0
+        return obs
+
+    def problem_among(self, task: int, variant: int, agent: DoorKeyState, obstacles) -> PlanningProblem:
+        if not obstacles:
+            return PlanningProblem(self.model_for(task, variant), agent)
+        return PlanningProblem(BlockedDoorKeyModel(self.tasks[task], frozenset(obstacles)), agent)
+
+    def put_agent(self, agent: DoorKeyState) -> None:
+        """Write the agent's state into the MiniGrid env: its cell and direction, the key (carried or on
+        its cell) and the door's state."""
+        env, key, door = self._minigrid, self._key, self._door
+        assert key is not None and door is not None, "doorkey: call reset() first"
+        x, y, d, carrying, key_pos, door_state = agent
+        env.agent_pos, env.agent_dir = (x, y), d
+        if key.cur_pos is not None and tuple(key.cur_pos) != (-1, -1):  # MiniGrid's position of a carried key
+            kx, ky = int(key.cur_pos[0]), int(key.cur_pos[1])
+            if env.grid.get(kx, ky) is key:
+                env.grid.set(kx, ky, None)
+        if carrying:
+            env.carrying = key  # type: ignore[assignment]  # minigrid annotates it as always None
+            key.cur_pos = (-1, -1)
+        else:
+            assert key_pos is not None
+            env.carrying = None
+            env.grid.set(key_pos[0], key_pos[1], key)
+            key.cur_pos = key_pos
+        door.is_open, door.is_locked = door_state == DOOR_OPEN, door_state == DOOR_LOCKED
+
+    def minigrid_step_among(self, action: int, obstacles) -> DoorKeyState:
+        """MiniGrid's own step of the current agent state with walls on the ``obstacles`` cells (taken away
+        again after the step); the agent's state after it. What :meth:`transition_among` must equal."""
+        grid = self._minigrid.grid
+        cells: list[Cell] = [(int(x), int(y)) for x, y in obstacles]
+        for x, y in cells:
+            assert grid.get(x, y) is None, f"doorkey: a mover on occupied cell {(x, y)}"
+            grid.set(x, y, Wall())
+        try:
+            self._minigrid.step(action)
+        finally:
+            for x, y in cells:
+                grid.set(x, y, None)
+        return self._minigrid_state()
 
 
 class _BlindMiniGridDoorKey(MiniGridDoorKey):
@@ -356,3 +469,54 @@ def _static_observation(task: DoorKeyTask) -> np.ndarray:
     image[WALL_CH] = np.array(task.walls, dtype=np.float32)
     image[GOAL_CH, task.goal[1], task.goal[0]] = 1.0
     return obs
+
+
+def _reachable(free: set[Cell], source: Cell) -> set[Cell]:
+    """Cells of ``free`` 4-connected to ``source`` (``source`` itself even if not in ``free``)."""
+    seen, queue = {source}, deque([source])
+    while queue:
+        x, y = queue.popleft()
+        for dx, dy in STEPS:
+            nxt = (x + dx, y + dy)
+            if nxt in free and nxt not in seen:
+                seen.add(nxt)
+                queue.append(nxt)
+    return seen
+
+
+def _solvable(free: set[Cell], task: DoorKeyTask) -> bool:
+    """Whether the agent can still reach a cell next to the key, the door and the goal over ``free``
+    (the door passable), ignoring directions: the task stays solvable."""
+    cells = free | {task.door}
+    seen = _reachable(cells, task.agent_start)
+    kx, ky = task.key
+    return task.door in seen and task.goal in seen and any((kx + dx, ky + dy) in seen for dx, dy in STEPS)
+
+
+def _waypoint_path(free: set[Cell], task: DoorKeyTask) -> set[Cell]:
+    """Cells of one shortest path start -> (a cell next to) the key -> the door -> the goal, over ``free``."""
+    cells = free | {task.door}
+    kx, ky = task.key
+    beside_key = {(kx + dx, ky + dy) for dx, dy in STEPS} & cells
+    path: set[Cell] = set()
+    at = task.agent_start
+    for targets in (beside_key, {task.door}, {task.goal}):
+        parents: dict[Cell, Cell | None] = {at: None}
+        queue, end = deque([at]), None
+        while queue:
+            cell = queue.popleft()
+            if cell in targets:
+                end = cell
+                break
+            for dx, dy in STEPS:
+                nxt = (cell[0] + dx, cell[1] + dy)
+                if nxt in cells and nxt not in parents:
+                    parents[nxt] = cell
+                    queue.append(nxt)
+        assert end is not None, f"doorkey: layout {task.layout_seed} has no path to {sorted(targets)}"
+        node: Cell | None = end
+        while node is not None:
+            path.add(node)
+            node = parents[node]
+        at = end
+    return path

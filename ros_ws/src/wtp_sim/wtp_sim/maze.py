@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from wtp_sim.base import TaskEnv
+from wtp_sim.moving import choose_routes
 from wtp_sim.planning_problem import PlanningProblem
 from wtp_sim.render import cell_centres, grid_image
 
@@ -231,19 +232,7 @@ class MazeEnv(TaskEnv[Cell]):
                     run = tuple((r + i * dr, c + i * dc) for i in range(length))
                     if all(cell in to_goal for cell in run) and start not in run and goal not in run:
                         runs.append(run)
-        crossing = [run for run in runs if path.intersection(run)]
-        others = [run for run in runs if not path.intersection(run)]
-        pool = [crossing[int(i)] for i in rng.permutation(len(crossing))]
-        pool += [others[int(i)] for i in rng.permutation(len(others))]  # where too few runs cross the path
-        chosen: list[tuple[Cell, ...]] = []
-        used: set[Cell] = set()
-        for run in pool:
-            if used.isdisjoint(run):
-                chosen.append(run)
-                used.update(run)
-                if len(chosen) == NUM_MOVERS:
-                    break
-        return tuple(chosen)
+        return choose_routes(runs, path, rng, NUM_MOVERS)
 
     def transition_among(self, task: int, variant: int, agent: Cell, action: int, obstacles) -> Cell:
         target = self.model_for(task, variant).transition(agent, action)

@@ -87,6 +87,30 @@ class MovingHooks(Protocol):
         ...
 
 
+def choose_routes(
+    runs: Sequence[Route],
+    path: set[Any],
+    rng: np.random.Generator,
+    count: int,
+    fits: Callable[[set[Any], Route], bool] = lambda used, run: True,
+) -> tuple[Route, ...]:
+    """Up to ``count`` disjoint ``runs``: in a random order those that cross ``path`` first, then the
+    others (where too few cross it); a run is taken if ``fits(positions already taken, run)``."""
+    crossing = [run for run in runs if path.intersection(run)]
+    others = [run for run in runs if not path.intersection(run)]
+    pool = [crossing[int(i)] for i in rng.permutation(len(crossing))]
+    pool += [others[int(i)] for i in rng.permutation(len(others))]
+    chosen: list[Route] = []
+    used: set[Any] = set()
+    for run in pool:
+        if used.isdisjoint(run) and fits(used, run):
+            chosen.append(run)
+            used.update(run)
+            if len(chosen) == count:
+                break
+    return tuple(chosen)
+
+
 def step_movers(routes: Sequence[Route], movers: Movers, blocked: Callable[[Any], bool]) -> Movers:
     """Every mover one position on (module docstring): turn at a route's end, or before ``blocked`` positions."""
     moved = []
