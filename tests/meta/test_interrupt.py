@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from training.config import ConfigError, ExperimentConfig
-from wtp_meta.arbiter import Arbiter, ArbiterError
-from wtp_meta.mdp import CONTINUE, MetaConfig, MetaConfigError, MetaEnv, OptionError
+from wtp_meta.arbiter import Arbiter, MetaPolicyFileError
+from wtp_meta.mdp import CONTINUE, MetaConfig, MetaConfigError, MetaEnv, MetaObservationBuilder, OptionError
 from wtp_sim import EnvConfig, make_env
 from wtp_sim.interface.records import REACTIVE, ReactiveOutput
 
@@ -112,13 +114,17 @@ def test_continue_is_a_meta_action_only_with_interruptible_plans():
         env.step(5)
 
 
-def test_bad_interrupt_values_and_the_graph_are_refused_with_a_reason():
+def test_bad_interrupt_values_and_a_policy_without_the_monitor_are_refused_with_a_reason():
     with pytest.raises(MetaConfigError, match="interrupt must be true or false, got 'yes'"):
         MetaConfig(interrupt="yes")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="interrupt must be true or false"):
         ExperimentConfig(env="maze", interrupt=1)  # type: ignore[arg-type]
-    with pytest.raises(ArbiterError, match="interruptible plans .* run offline only so far"):
-        Arbiter("maze", policy=None, config=MetaConfig(interrupt=True), uncertainty_scale=1.0, distance_scale=1.0)  # type: ignore[arg-type]
+    # the graph runs interruptible plans, but only with a policy trained with them (the monitor's features)
+    paper_policy = SimpleNamespace(
+        observation_space=SimpleNamespace(shape=(MetaObservationBuilder(MetaConfig.for_env("maze"), 1.0, 1.0).size,))
+    )
+    with pytest.raises(MetaPolicyFileError, match=r"interrupt=True gives \(\d+,\)"):
+        Arbiter("maze", paper_policy, MetaConfig(interrupt=True), uncertainty_scale=1.0, distance_scale=1.0)  # type: ignore[arg-type]
 
 
 def test_the_default_config_and_its_records_do_not_change():

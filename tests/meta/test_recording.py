@@ -263,7 +263,7 @@ def state(step):
     header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=step), frame_id="")
     return T["wtp_msgs/msg/WorldState"](
         header=header, env="maze", episode=0, task=1, step=step, state=np.zeros(512), distance_to_goal=1.0,
-        reward=-1.0, terminated=False, truncated=False, in_distribution=True, collision=False,
+        reward=-1.0, terminated=False, truncated=False, in_distribution=True, collision=False, deviated=False,
     )
 
 

@@ -15,12 +15,20 @@ from wtp_sim.interface.records import Action, EpisodeRecord
 
 
 def offline_episode(
-    env_name: str, ensemble, policy, task: int | None, seed: int, config: MetaConfig, dynamics: str = "static"
+    env_name: str,
+    ensemble,
+    policy,
+    task: int | None,
+    seed: int,
+    config: MetaConfig,
+    dynamics: str = "static",
+    records: list | None = None,
 ) -> tuple[list[Action], EpisodeRecord, list[int]]:
     """Episode 0 of a run with seed ``seed`` through the gym bridge (deterministic options).
 
     Returns the world actions, the episode record and the options. The env seed is
-    ``episode_seed(seed, 0)``, the one the arbiter uses for its first episode.
+    ``episode_seed(seed, 0)``, the one the arbiter uses for its first episode. ``records``, if
+    given, gets every decision record.
     """
     meta = MetaEnv(make_env(env_name, EnvConfig(dynamics=dynamics)), ensemble, config)
     options = {"episode": 0} if task is None else {"episode": 0, "task": task}
@@ -32,6 +40,8 @@ def offline_episode(
         obs, _, terminated, truncated, info = meta.step(option)
         chosen.append(option)
         actions += list(info["decision"].actions)
+        if records is not None:
+            records.append(info["decision"])
         if terminated or truncated:
             return actions, info["episode_summary"], chosen
 

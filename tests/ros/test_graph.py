@@ -12,7 +12,7 @@ import threading
 import time
 
 import pytest
-from conftest import GRAPH_TIMEOUT_S
+from conftest import GRAPH_TIMEOUT_S, POLICY_SEED
 
 pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready", "graph_key")]  # authenticated, as bringup runs it
 
@@ -102,8 +102,11 @@ def check_messages_add_up(listener: Listener) -> None:
         decisions = [d for d in listener.decisions if d.episode == summary.episode]
         assert sum(d.cost for d in decisions) == summary.episode_return
         assert summary.meta_steps == len(decisions) and summary.steps == sum(d.steps_executed for d in decisions)
-        assert list(summary.option_counts) == [sum(d.option == o for d in decisions) for o in range(4)]
-        for d in decisions:
+        chosen = [d for d in decisions if not d.continued]  # a continued plan's step chose no option
+        assert list(summary.option_counts) == [sum(d.option == o for d in chosen) for o in range(4)]
+        assert summary.continues == len(decisions) - len(chosen)
+        assert summary.interruptions == sum(d.interrupted for d in decisions)
+        for d in chosen:
             if d.option != MetaDecision.REACTIVE:
                 assert seconds(d.planning_time) > 0, d
                 assert d.horizon > 0
@@ -186,6 +189,47 @@ def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, artefacts,
     assert recorded.custom_data["wtp.dynamics"] == "moving"
     stats = recompute(recorded)
     assert stats["collisions"] == offline.collisions and check_recorded(recorded, stats) == []
+
+
+def test_an_interrupting_meta_policy_runs_in_the_graph_as_in_the_gym_bridge(ros_context, tmp_path, tmp_path_factory):
+    """Interruptible plans in a moving Maze: every world step of a plan is a meta-step whose decision the
+    arbiter takes from the plan monitor's features (running, progress, steps left, and the deviation the
+    simulator reports in WorldState.deviated); the policy continues or interrupts, as in the gym bridge:
+    same decisions (continued, interrupted), same actions, same return, counted in the summary and bag."""
+    from wtp_meta.bringup.artefacts import untrained_artefacts
+    from wtp_meta.recording import episode_bag_path
+    from wtp_meta.replay.check import check as check_recorded
+    from wtp_meta.replay.check import read_episode, recompute
+
+    meta = MetaConfig.for_env("maze", interrupt=True)
+    files = untrained_artefacts(tmp_path_factory.mktemp("interrupting"), "maze", seed=POLICY_SEED, meta=meta)
+    ensemble, policy = load_ensemble(files.ensemble)[0], load_meta_policy(files.meta_policy)
+    for task, seed in CANDIDATES:  # an episode that continues plans and interrupts one (on a deviation)
+        records: list = []
+        actions, offline, _ = offline_episode("maze", ensemble, policy, task, seed, meta, "moving", records)
+        if offline.continues and offline.interruptions and offline.steps < 60:
+            break
+    else:
+        pytest.fail("no candidate episode continues and interrupts a plan")
+    extra = {"record_dir": str(tmp_path / "bags"), "interrupt": True}
+    run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
+    (episode,) = run.episodes
+    assert [(d.option, d.continued, d.interrupted, d.actions) for d in run.decisions] == [
+        (d.option, d.continued, d.interrupted, d.actions) for d in records
+    ]
+    assert [a for d in run.decisions for a in d.actions] == actions
+    assert (episode.episode_return, episode.continues, episode.interruptions, episode.collisions) == (
+        offline.episode_return,
+        offline.continues,
+        offline.interruptions,
+        offline.collisions,
+    )
+    (summary,) = listener.summaries
+    assert (summary.continues, summary.interruptions) == (offline.continues, offline.interruptions)
+    check_messages_add_up(listener)
+    recorded = read_episode(episode_bag_path(tmp_path / "bags", "maze", episode.episode))
+    stats = recompute(recorded)
+    assert stats["continues"] == offline.continues and check_recorded(recorded, stats) == []
 
 
 def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artefacts, ros_context, monkeypatch):

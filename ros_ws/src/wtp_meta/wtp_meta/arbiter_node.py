@@ -268,7 +268,10 @@ class ArbiterNode(Node):
             raise _LostError("the simulator answered a step without any state")
         self._world = snapshots[-1]
         last = snapshots[-1]
-        return Execution(tuple(s.reward for s in snapshots), last.terminated, last.truncated, tuple(snapshots))
+        deviations = tuple(s.deviated for s in snapshots)  # what an interruptible plan's monitor reads
+        return Execution(
+            tuple(s.reward for s in snapshots), last.terminated, last.truncated, tuple(snapshots), (), deviations
+        )
 
     async def _act_reactively(self, ticks: int) -> Execution:
         """Asynchronous planning: one reactive step per tick while the planner searches (as the gym bridge)."""

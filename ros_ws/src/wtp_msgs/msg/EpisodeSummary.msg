@@ -18,6 +18,10 @@ uint32 collisions
 # Plan searches the arbiter cancelled (asynchronous planning's action goals: timed out, or the
 # episode ended while the plan was made).
 uint32 cancellations
+# Interruptible plans (interrupt true): meta-steps that continued a running plan (not in
+# option_counts), and decisions that interrupted one.
+uint32 continues
+uint32 interruptions
 
 # False when the episode was cut short because a node of the graph was lost.
 bool complete

@@ -32,3 +32,8 @@ uint32 action_dim
 # True when the chosen option could not be carried out and a fallback was used.
 bool fallback
 string fallback_reason
+
+# Interruptible plans (interrupt true): this meta-step ran the next action of a running plan
+# (CONTINUE; option is the plan's), or its option interrupted a running plan.
+bool continued
+bool interrupted

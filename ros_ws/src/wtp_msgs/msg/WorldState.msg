@@ -21,3 +21,6 @@ bool in_distribution
 # A moving obstacle blocked (or shortened) the step that led here (dynamics "moving"; always false
 # in a static world and after a reset).
 bool collision
+# The world did other than the action asked in the step that led here: action noise changed it or
+# a moving obstacle blocked it (an interruptible plan's monitor reads it; false after a reset).
+bool deviated

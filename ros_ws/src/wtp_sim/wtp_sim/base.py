@@ -247,10 +247,17 @@ class TaskEnv(ActionRules, Generic[S]):
         return task, variant, state
 
     def snapshot(
-        self, episode: int, reward: float, terminated: bool, truncated: bool, collision: bool = False
+        self,
+        episode: int,
+        reward: float,
+        terminated: bool,
+        truncated: bool,
+        collision: bool = False,
+        deviated: bool = False,
     ) -> WorldSnapshot:
         """The current world as a :class:`~wtp_sim.interface.records.WorldSnapshot` (a ``WorldState`` message);
-        ``collision``: the step that led here was blocked by a moving obstacle (its ``info``)."""
+        ``collision``: the step that led here was blocked by a moving obstacle (its ``info``);
+        ``deviated``: that step did other than its action asked (:meth:`deviated`)."""
         return WorldSnapshot(
             env=self.name,
             episode=episode,
@@ -263,7 +270,13 @@ class TaskEnv(ActionRules, Generic[S]):
             truncated=bool(truncated),
             in_distribution=self.in_distribution,
             collision=bool(collision),
+            deviated=bool(deviated),
         )
+
+    def deviated(self, action: Any, info: dict[str, Any]) -> bool:
+        """Whether the step that gave ``info`` did other than ``action`` asked: action noise changed the
+        action, or a moving obstacle blocked it (what an interruptible plan's monitor sees)."""
+        return bool(info.get("collision")) or info["executed_action"] != self.validate_action(action)
 
     # -- observations ----------------------------------------------------------------------
 

@@ -181,7 +181,8 @@ class SimNode(ManagedNode):
         states = []
         for action in actions:
             reward, terminated, truncated, info = self.env.advance(action)
-            states.append(self._publish_state(reward, terminated, truncated, bool(info.get("collision"))))
+            deviated = self.env.deviated(action, info)
+            states.append(self._publish_state(reward, terminated, truncated, bool(info.get("collision")), deviated))
             if terminated or truncated:
                 self.done = True
                 break
@@ -190,9 +191,11 @@ class SimNode(ManagedNode):
         response.success, response.executed, response.states, response.state = True, len(states), states, states[-1]
         return response
 
-    def _publish_state(self, reward: float, terminated: bool, truncated: bool, collision: bool = False) -> WorldState:
+    def _publish_state(
+        self, reward: float, terminated: bool, truncated: bool, collision: bool = False, deviated: bool = False
+    ) -> WorldState:
         assert self.episode is not None
-        snapshot = self.env.snapshot(self.episode, reward, terminated, truncated, collision)
+        snapshot = self.env.snapshot(self.episode, reward, terminated, truncated, collision, deviated)
         msg = messages.fill(WorldState(), messages.world_state(snapshot, self.get_clock().now().nanoseconds))
         self._unsent.append(msg)
         if self.state_pub.get_subscription_count() > 0:  # else it waits: publishing costs (docs/ros.md "Third pass")

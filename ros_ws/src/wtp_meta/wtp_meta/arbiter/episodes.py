@@ -32,7 +32,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from wtp_meta.arbiter.policy_file import MetaPolicyFileError
-from wtp_meta.mdp import EpisodeAccount, MetaConfig, MetaObservationBuilder, OptionError, check_option, run_option
+from wtp_meta.mdp import EpisodeAccount, MetaConfig, MetaObservationBuilder, OptionError, check_option
+from wtp_meta.mdp.interrupt import PlanRunner
 from wtp_meta.mdp.option import OptionAnswer, OptionRequest
 from wtp_sim.interface.records import DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
 
@@ -124,26 +125,24 @@ class Arbiter:
                 "asynchronous planning with planning_cost latency runs offline only (the gym bridge): its ticks are "
                 "the measured planning time; the graph runs asynchronous planning with planning_cost alpha"
             )
-        if self.config.interrupt:
-            raise ArbiterError(
-                "interruptible plans (interrupt true) run offline only so far (the gym bridge); the graph runs "
-                "whole plans"
-            )
         self.config = self.config.resolved(self.env)
+        self.runner = PlanRunner(self.config)
+        """Runs the meta-steps; with interruptible plans it holds the running plan (the gym bridge's rule)."""
         self.builder = MetaObservationBuilder(self.config, self.uncertainty_scale, self.distance_scale)
         shape = getattr(getattr(self.policy, "observation_space", None), "shape", None)
         if shape is not None and tuple(shape) != (self.builder.size,):
             raise MetaPolicyFileError(
                 f"the meta-policy expects meta-observations of shape {tuple(shape)}, but history="
-                f"{self.config.history} ablation={self.config.ablation} gives ({self.builder.size},); "
+                f"{self.config.history} ablation={self.config.ablation} interrupt={self.config.interrupt} gives "
+                f"({self.builder.size},); "
                 "use the settings the policy was trained with"
             )
 
     def choose(self, observation: np.ndarray) -> int:
-        """The meta-policy's deterministic option for one meta-observation."""
+        """The meta-policy's deterministic option for one meta-observation (or CONTINUE, interruptible plans)."""
         option = np.asarray(self.policy.predict(observation, deterministic=True)[0]).reshape(())
         try:
-            return check_option(option.item())
+            return check_option(option.item(), self.config.interrupt)
         except OptionError as exc:
             raise ArbiterError(f"the meta-policy returned an invalid option: {exc}") from None
 
@@ -151,6 +150,7 @@ class Arbiter:
         """One episode; yields requests, receives their answers, returns the :class:`EpisodeRecord`."""
         started = time.perf_counter()
         self.builder.reset()
+        self.runner.reset()
         account = EpisodeAccount()
         previous: int | None = None
         invalid = lost = ""
@@ -166,11 +166,13 @@ class Arbiter:
             while not world.done and not invalid:
                 reactive = yield AwaitReactive(world.episode, world.step)
                 assert isinstance(reactive, ReactiveOutput), f"AwaitReactive needs a ReactiveOutput, got {reactive!r}"
-                observation = self.builder.push(reactive.uncertainty, world.distance_to_goal, previous)
+                observation = self.builder.push(
+                    reactive.uncertainty, world.distance_to_goal, previous, self.runner.monitor()
+                )
                 option = self.choose(observation)
                 step_before = world.step
-                record, execution = yield from run_option(
-                    option, reactive, world.distance_to_goal, episode, account.meta_steps, self.config
+                record, execution = yield from self.runner.step(
+                    option, reactive, world.distance_to_goal, episode, account.meta_steps
                 )
                 if len(execution.snapshots) != len(execution.rewards) or not execution.snapshots:
                     raise ArbiterError(
@@ -184,7 +186,7 @@ class Arbiter:
                 if self.keep_decisions:
                     self.decisions.append(record)
                 yield Publish(record)
-                previous = option
+                previous = record.option  # as the gym bridge: a continued plan's step counts as its option
         except NodeLostError as exc:
             lost = str(exc) or "a node of the graph was lost"
         summary = account.record(

@@ -7,10 +7,19 @@ from dataclasses import dataclass
 from wtp_meta.mdp import MetaConfig
 from wtp_sim.env_config import EnvConfig
 
-GRAPH_META_FIELDS = ("alpha", "horizons", "history", "ablation", "planning_cost", "control_period", "planning")
+GRAPH_META_FIELDS = (
+    "alpha",
+    "horizons",
+    "history",
+    "ablation",
+    "planning_cost",
+    "control_period",
+    "planning",
+    "interrupt",
+)
 """The ``MetaConfig`` settings the graph runs, declared below under the same names and defaults (ROS
 parameters are flat) and validated by ``MetaConfig`` alone (:meth:`ArbiterNodeConfig.meta_config`);
-the graph refuses the others (``planner_model``, ``interrupt``) at their non-default values."""
+the graph refuses the other (``planner_model``) at its non-default value."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +49,9 @@ class ArbiterNodeConfig:
     planning: str = MetaConfig.planning
     """blocking (the agent waits for the plan: the Plan service) or async (it acts reactively while the
     planner searches: the Plan action; planning_cost alpha only)."""
+    interrupt: bool = MetaConfig.interrupt
+    """Interruptible plans: a plan runs one world step per meta-step, and the meta-policy continues or
+    interrupts it (a policy trained with interrupt true; its file has the fifth option, CONTINUE)."""
     episodes: int = 1
     """Episodes to run before the node exits."""
     task: int = -1

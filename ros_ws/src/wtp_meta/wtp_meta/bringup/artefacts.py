@@ -18,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 
 from wtp_meta.mdp import MetaConfig
+from wtp_meta.mdp.option import CONTINUE
 from wtp_sim import EnvConfig, env_class
 
 MANIFEST = "artefacts.json"
@@ -257,11 +258,13 @@ def check_models(env_name: str, artefacts: Artefacts, meta: MetaConfig) -> None:
         )
 
 
-def untrained_artefacts(folder: Path, env_name: str, seed: int = 0) -> Artefacts:
+def untrained_artefacts(folder: Path, env_name: str, seed: int = 0, meta: MetaConfig | None = None) -> Artefacts:
     """Seeded, untrained model files for ``env_name`` (tests, benchmarks, smoke runs): fast to make.
 
     The ensemble is a freshly initialised network and the meta-policy is SB3's freshly initialised
-    PPO policy; both are still fixed deterministic functions, which is all the graph needs.
+    PPO policy for the meta-MDP ``meta`` (default: the env's; with ``interrupt`` its five options
+    and the plan monitor's features); both are still fixed deterministic functions, which is all
+    the graph needs.
     """
     import torch
     from stable_baselines3 import PPO
@@ -277,8 +280,37 @@ def untrained_artefacts(folder: Path, env_name: str, seed: int = 0) -> Artefacts
     net = EnsembleNet(spec_for(world.observation_shapes(), world.action_space))
     ensemble_path = folder / f"{env_name}_ensemble_seed{seed}.pt"
     save_ensemble(net, ensemble_path, metadata={"env": env_name, "seed": seed, "untrained": True})
-    meta = MetaConfig.for_env(env_name)
+    meta = MetaConfig.for_env(env_name) if meta is None else meta.resolved(env_name)
     model = PPO("MlpPolicy", MetaEnv(world, ReactiveEnsemble(net), meta), seed=seed, device="cpu")
-    policy_path = folder / f"{env_name}_meta_policy_seed{seed}.pt"
+    if meta.interrupt:
+        _continue_unless_deviated(model.policy)
+    policy_path = folder / f"{env_name}_meta_policy_seed{seed}{'_interrupt' if meta.interrupt else ''}.pt"
     save_meta_policy(model.policy, policy_path, {"env": env_name, "seed": seed, "untrained": True})
     return Artefacts(ensemble_path, policy_path, meta, EnvConfig(), "untrained test artefacts")
+
+
+def _continue_unless_deviated(policy: Any) -> None:
+    """Wire an untrained interrupting meta-policy to CONTINUE a running plan unless its last step deviated.
+
+    A freshly initialised policy almost never prefers CONTINUE, so the graph's tests would not see a
+    plan run on or be interrupted. Two hidden units of each layer copy the plan monitor's "running"
+    and "deviated" features (the meta-observation's last four: running, progress, steps left,
+    deviated), and CONTINUE's logit is +20 while a plan runs and -20 after a deviation; the other
+    options keep their random weights. Still a fixed deterministic function of the observation.
+    """
+    import torch
+
+    first, second = policy.mlp_extractor.policy_net[0], policy.mlp_extractor.policy_net[2]
+    running, deviated = first.in_features - 4, first.in_features - 1
+    with torch.no_grad():
+        for unit, feature in ((0, running), (1, deviated)):
+            first.weight[unit].zero_()
+            first.weight[unit, feature] = 3.0
+            first.bias[unit] = 0.0
+            second.weight[unit].zero_()
+            second.weight[unit, unit] = 3.0
+            second.bias[unit] = 0.0
+        policy.action_net.weight[CONTINUE].zero_()
+        policy.action_net.weight[CONTINUE, 0] = 20.0
+        policy.action_net.weight[CONTINUE, 1] = -40.0
+        policy.action_net.bias[CONTINUE] = 0.0

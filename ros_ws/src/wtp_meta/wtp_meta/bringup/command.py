@@ -193,8 +193,10 @@ def episode_status(episode: dict[str, Any]) -> str:
 def summary_table(episodes: list[dict[str, Any]]) -> str:
     """A Markdown table: one row per episode with its status, and the mean over the complete, valid
     episodes (the others are counted beside it, never averaged in)."""
-    # a column only where a moving obstacle blocked a step, or the arbiter cancelled a search
-    extra = [key for key in ("collisions", "cancellations") if any(e.get(key, 0) for e in episodes)]
+    # a column only where a moving obstacle blocked a step, the arbiter cancelled a search, or a plan
+    # was continued or interrupted (interruptible plans)
+    optional = ("collisions", "cancellations", "continues", "interruptions")
+    extra = [key for key in optional if any(e.get(key, 0) for e in episodes)]
     header = ["episode", "task", "return", "steps", "success", *OPTIONS, "fallbacks", *extra, "status"]
     rows = []
     for e in episodes:

@@ -199,8 +199,7 @@ class MetaEnv(gym.Env):
             rewards.append(reward)
             self._collisions += world_info.get("collision", False)
             if self.config.interrupt:  # the plan monitor's deviation: noise changed the action, or a mover blocked it
-                asked = self.world.validate_action(action)
-                deviations.append(bool(world_info.get("collision")) or world_info["executed_action"] != asked)
+                deviations.append(self.world.deviated(action, world_info))
             if terminated or truncated:
                 break
         return Execution(tuple(rewards), terminated, truncated, deviations=tuple(deviations))

@@ -124,7 +124,8 @@ class Execution:
         snapshots: the world after each executed action, when the executor has them (the ROS graph).
         actions: the actions the executor chose itself (the reactive steps of :class:`PassTime`).
         deviations: per executed action, whether the world did other than the action asked (action noise
-            changed it, or a moving obstacle blocked it), when the executor knows (the gym bridge).
+            changed it, or a moving obstacle blocked it; ``TaskEnv.deviated``): the gym bridge's with
+            interruptible plans, the graph's from ``WorldState.deviated``.
     """
 
     rewards: tuple[float, ...]

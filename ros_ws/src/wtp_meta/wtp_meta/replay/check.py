@@ -184,8 +184,9 @@ def recompute(episode: RecordedEpisode) -> dict[str, Any]:
         episode_return += decision.cost
     counts = [0] * len(OPTIONS)
     for decision in decisions:
-        counts[decision.option] += 1
-    plans = [d for d in decisions if d.option != 0]
+        if not _continued(decision):  # a running plan's next step (interruptible plans): no choice of an option
+            counts[decision.option] += 1
+    plans = [d for d in decisions if d.option != 0 and not _continued(d)]
     times_ms = np.array([seconds(d.planning_time) * 1e3 for d in plans], dtype=np.float64)
     return {
         "episode_return": episode_return,
@@ -195,6 +196,8 @@ def recompute(episode: RecordedEpisode) -> dict[str, Any]:
         "fallbacks": int(sum(bool(d.fallback) for d in decisions)),
         "collisions": _collisions(episode.world_states),
         "cancellations": int(sum(str(d.plan_status) == "cancelled" for d in decisions)),
+        "continues": int(sum(_continued(d) for d in decisions)),
+        "interruptions": int(sum(bool(getattr(d, "interrupted", False)) for d in decisions)),
         "planning_time_ms": {
             "plans": len(plans),
             "mean": float(times_ms.mean()) if len(plans) else None,
@@ -215,9 +218,11 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
             f"sum of MetaDecision.cost is {stats['episode_return']:.6f} but "
             f"EpisodeSummary.episode_return is {summary.episode_return:.6f}"
         )
-    for name in ("steps", "meta_steps", "fallbacks"):
-        if stats[name] != int(getattr(summary, name)):
-            problems.append(f"{name}: decisions give {stats[name]}, EpisodeSummary says {int(getattr(summary, name))}")
+    for name in ("steps", "meta_steps", "fallbacks", "continues", "interruptions"):
+        if stats[name] != int(getattr(summary, name, 0)):
+            problems.append(
+                f"{name}: decisions give {stats[name]}, EpisodeSummary says {int(getattr(summary, name, 0))}"
+            )
     recorded_counts = [int(c) for c in summary.option_counts]
     if stats["option_counts"] != recorded_counts:
         problems.append(
@@ -230,7 +235,7 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
     unmeasured = [
         int(d.meta_step)
         for d in episode.decisions
-        if d.option != 0 and not d.fallback and seconds(d.planning_time) <= 0.0
+        if d.option != 0 and not d.fallback and not _continued(d) and seconds(d.planning_time) <= 0.0
     ]
     if unmeasured:
         problems.append(f"planning decisions without a positive planning_time at meta-steps {unmeasured[:10]}")
@@ -257,6 +262,11 @@ def check(episode: RecordedEpisode, stats: dict[str, Any]) -> list[str]:
             f"the last WorldState is step {int(episode.world_states[-1].step)}, EpisodeSummary says {int(summary.steps)}"
         )
     return problems
+
+
+def _continued(decision: Any) -> bool:
+    """Whether a MetaDecision continued a running plan (bags from before interruptible plans have no field)."""
+    return bool(getattr(decision, "continued", False))
 
 
 def _collisions(world_states: list[Any]) -> int:

@@ -178,6 +178,7 @@ def world_state(snapshot: WorldSnapshot, stamp: int) -> Fields:
         "truncated": bool(snapshot.truncated),
         "in_distribution": bool(snapshot.in_distribution),
         "collision": bool(snapshot.collision),
+        "deviated": bool(snapshot.deviated),
     }
 
 
@@ -195,6 +196,7 @@ def snapshot(message: Any) -> WorldSnapshot:
         truncated=bool(message.truncated),
         in_distribution=bool(message.in_distribution),
         collision=bool(message.collision),
+        deviated=bool(message.deviated),
     )
 
 
@@ -267,6 +269,8 @@ def meta_decision(record: DecisionRecord, stamp: int, dim: int) -> Fields:
         "action_dim": dim,
         "fallback": bool(record.fallback),
         "fallback_reason": record.fallback_reason,
+        "continued": bool(record.continued),
+        "interrupted": bool(record.interrupted),
     }
 
 
@@ -290,6 +294,8 @@ def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
         "fallbacks": record.fallbacks,
         "collisions": int(record.collisions),
         "cancellations": int(record.cancellations),
+        "continues": int(record.continues),
+        "interruptions": int(record.interruptions),
         "complete": bool(record.complete),
         "invalid_reason": record.invalid_reason,
     }

@@ -66,6 +66,8 @@ class WorldSnapshot(Immutable):
     in_distribution: bool
     collision: bool = False
     """A moving obstacle blocked (or shortened) the step that led here (``info["collision"]``)."""
+    deviated: bool = False
+    """The step that led here did other than its action asked (``TaskEnv.deviated``: noise or a mover)."""
 
     @property
     def done(self) -> bool:
