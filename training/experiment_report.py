@@ -19,6 +19,16 @@ if TYPE_CHECKING:
     from training.experiments import Experiment
 
 
+def index_key(name: str, overrides: dict[str, Any] | None) -> str:
+    """The index entry of a report: the experiment's name, and its settings when it has any.
+
+    Reports of one experiment with other settings are other entries (``moving`` and ``moving
+    (planning async)`` write different files), so each stays in the index and in the records check.
+    """
+    settings = ", ".join(f"{k} {v}" for k, v in sorted((overrides or {}).items()))
+    return f"{name} ({settings})" if settings else name
+
+
 def command_of(experiment: Experiment, seeds: int, overrides: dict[str, Any]) -> str:
     """The command that makes (and resumes) the experiment with these settings."""
     flags = [f"--seeds {seeds}"] + [
@@ -52,7 +62,8 @@ def report(
     made = experiment.outputs(context)
     if experiment.indexed:
         arguments = {"envs": names, "seeds": seeds, "overrides": overrides}
-        update_index(out, experiment.name, made, seeds, context.episodes, command, context.machine, arguments)
+        key = index_key(experiment.name, overrides)
+        update_index(out, key, made, seeds, context.episodes, command, context.machine, arguments, experiment.name)
     return f"{experiment.name}: wrote {', '.join(str(p) for p in made) or 'nothing (no finished run yet)'}"
 
 
@@ -65,11 +76,14 @@ def update_index(
     command: str,
     machine: str,
     arguments: dict[str, Any] | None = None,
+    experiment: str | None = None,
 ) -> None:
-    """Keep ``results/README.md``'s index of what was made by which command (one entry per experiment)."""
+    """Keep ``results/README.md``'s index of what was made by which command (one entry per report:
+    :func:`index_key`; ``experiment`` is the registry's name when ``name`` adds settings to it)."""
     path = out / "index.json"
     index = json.loads(path.read_text()) if path.exists() else {}
     index[name] = {
+        **({"experiment": experiment} if experiment not in (None, name) else {}),
         "command": command,
         "files": [str(Path(f).relative_to(out)) for f in files],
         "seeds": seeds,

@@ -20,7 +20,7 @@ from typing import Any
 
 from training.artefacts import finished_run, machine_description, run_reads
 from training.config import ExperimentConfig
-from training.experiment_report import report
+from training.experiment_report import index_key, report
 from training.experiments import EXPERIMENTS, Experiment
 from training.pipeline import ensure_demonstrations, run_seed
 from training.ppo import set_single_thread
@@ -68,7 +68,7 @@ def run_experiment(
         units = ("step", sum(cfg.timesteps or 0 for cfg, _ in runs)) if executor == "local" else None
         run_jobs(jobs, workers, executor, address, progress, experiment.name, units=units, bulk=bulk)
     if runs and experiment.indexed:
-        _record_wall_time(out, experiment, time.perf_counter() - t0, len(runs))
+        _record_wall_time(out, index_key(experiment.name, overrides), time.perf_counter() - t0, len(runs))
     names, report_seeds = experiment.report_scope(out, envs, seeds, overrides)
     return report(experiment, out, names, report_seeds, overrides)
 
@@ -147,8 +147,9 @@ def _seed_job(out: str, cfg: ExperimentConfig, seed: int, queue=None) -> dict[st
     return run_seed(Path(out), cfg, seed, progress)
 
 
-def _record_wall_time(out: Path, experiment: Experiment, seconds: float, runs: int) -> None:
+def _record_wall_time(out: Path, key: str, seconds: float, runs: int) -> None:
+    """The wall time of a ``run`` under its report's index entry (``experiment_report.index_key``)."""
     path = out / "experiments.json"
     data = json.loads(path.read_text()) if path.exists() else {}
-    data[experiment.name] = {"wall_time_s": seconds, "runs": runs, "machine": machine_description()}
+    data[key] = {"wall_time_s": seconds, "runs": runs, "machine": machine_description()}
     write_json(path, data)

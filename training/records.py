@@ -136,12 +136,13 @@ def _check_reports(out: Path) -> list[str]:
             target = copy / path.relative_to(out)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
-        for name, entry in index.items():
+        for key, entry in index.items():
+            name = entry.get("experiment", key)
             if name not in EXPERIMENTS:
                 continue
             args = entry.get("args")
             if args is None:
-                problems.append(f"{index_path}: entry {name} has no report arguments (rerun its report)")
+                problems.append(f"{index_path}: entry {key} has no report arguments (rerun its report)")
                 continue
             report(EXPERIMENTS[name], copy, args["envs"], args["seeds"], args["overrides"])
             for file in entry["files"]:

@@ -45,3 +45,35 @@ def test_the_report_puts_whole_and_interruptible_plans_side_by_side(tmp_path):
     text = (tmp_path / "moving" / "blocking.md").read_text()
     assert "| meta-policy, interruptible plans | -18.5 [" in text and "footer: maze: 2 seeds" in text
     assert moving_table({"planning": "async", "envs": {"maze": {}}}) == "No finished run yet."
+
+
+def test_the_two_planning_modes_are_two_index_entries_both_rebuilt_by_the_records_check(tmp_path):
+    """``experiment report moving`` and ``... --planning async`` write different files: each keeps its own
+    entry in index.json and results/README.md (one did overwrite the other), and the records check
+    rebuilds both from the records (a hand edit of either table is caught)."""
+    from training.experiment_report import report
+    from training.records import check_derived
+
+    experiment = EXPERIMENTS["moving"]
+    for planning in ("blocking", "async"):
+        overrides = {} if planning == "blocking" else {"planning": "async"}
+        for interrupt in (False, True):
+            methods = {
+                "meta": method(-20.0 - interrupt),
+                **{o: method(-30.0) for o in ("reactive", "short", "medium", "long")},
+            }
+            write_eval(tmp_path, experiment.config("maze", interrupt, overrides), 0, methods)
+        report(experiment, tmp_path, ["maze"], 5, overrides)
+    index = json.loads((tmp_path / "index.json").read_text())
+    assert index["moving"]["files"][0] == "moving/blocking.json"
+    assert index["moving (planning async)"]["files"][0] == "moving/async.json"
+    assert index["moving (planning async)"]["experiment"] == "moving" and "experiment" not in index["moving"]
+    readme = (tmp_path / "README.md").read_text()
+    assert "| moving | `python -m training experiment run moving --seeds 5 --envs maze`" in readme
+    assert (
+        "| moving (planning async) | `python -m training experiment run moving --seeds 5 --envs maze --planning async`"
+        in readme
+    )
+    assert not [p for p in check_derived(tmp_path) if "moving" in p]
+    (tmp_path / "moving" / "async.md").write_text("edited by hand\n")
+    assert any("async.md differs" in p for p in check_derived(tmp_path))
