@@ -471,24 +471,25 @@ def _static_observation(task: DoorKeyTask) -> np.ndarray:
     return obs
 
 
-def _reachable(free: set[Cell], source: Cell) -> set[Cell]:
-    """Cells of ``free`` 4-connected to ``source`` (``source`` itself even if not in ``free``)."""
-    seen, queue = {source}, deque([source])
+def _search(cells: set[Cell], source: Cell) -> dict[Cell, Cell | None]:
+    """Breadth-first search over the 4-connected ``cells`` from ``source``: each reached cell's parent,
+    in the order reached (so the first of a set of targets in it is a nearest one)."""
+    parents: dict[Cell, Cell | None] = {source: None}
+    queue = deque([source])
     while queue:
         x, y = queue.popleft()
         for dx, dy in STEPS:
             nxt = (x + dx, y + dy)
-            if nxt in free and nxt not in seen:
-                seen.add(nxt)
+            if nxt in cells and nxt not in parents:
+                parents[nxt] = (x, y)
                 queue.append(nxt)
-    return seen
+    return parents
 
 
 def _solvable(free: set[Cell], task: DoorKeyTask) -> bool:
     """Whether the agent can still reach a cell next to the key, the door and the goal over ``free``
     (the door passable), ignoring directions: the task stays solvable."""
-    cells = free | {task.door}
-    seen = _reachable(cells, task.agent_start)
+    seen = _search(free | {task.door}, task.agent_start)
     kx, ky = task.key
     return task.door in seen and task.goal in seen and any((kx + dx, ky + dy) in seen for dx, dy in STEPS)
 
@@ -501,18 +502,8 @@ def _waypoint_path(free: set[Cell], task: DoorKeyTask) -> set[Cell]:
     path: set[Cell] = set()
     at = task.agent_start
     for targets in (beside_key, {task.door}, {task.goal}):
-        parents: dict[Cell, Cell | None] = {at: None}
-        queue, end = deque([at]), None
-        while queue:
-            cell = queue.popleft()
-            if cell in targets:
-                end = cell
-                break
-            for dx, dy in STEPS:
-                nxt = (cell[0] + dx, cell[1] + dy)
-                if nxt in cells and nxt not in parents:
-                    parents[nxt] = cell
-                    queue.append(nxt)
+        parents = _search(cells, at)
+        end = next((cell for cell in parents if cell in targets), None)
         assert end is not None, f"doorkey: layout {task.layout_seed} has no path to {sorted(targets)}"
         node: Cell | None = end
         while node is not None:
