@@ -21,8 +21,8 @@ class ConfigError(ValueError):
     """An experiment setting outside its valid range."""
 
 
-WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "bootstrap")
-"""Settings added after the committed records (issue 24, docs/moving.md): ``config.json`` and the summaries
+WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "stall", "bootstrap")
+"""Settings added after the committed records (issues 22 and 24): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
 
@@ -65,6 +65,8 @@ class ExperimentConfig:
     """The planner's model of moving obstacles: snapshot or predictive (docs/moving.md)."""
     interrupt: bool = MetaConfig.interrupt
     """Interruptible plans: the meta-policy may continue or interrupt a plan at every world step (docs/moving.md)."""
+    stall: bool = MetaConfig.stall
+    """The meta-observation gains the world steps since the distance last fell to a new low (not the paper's method; docs/oracle_gap.md)."""
     demo_steps: int | None = None
     """Planner-labelled states collected from ID tasks for behaviour cloning; none: the env's demo_steps."""
     demo_deviation: float = 0.25
@@ -180,6 +182,8 @@ class ExperimentConfig:
             parts.append(self.planner_model)
         if self.interrupt:
             parts.append("interrupt")
+        if self.stall:
+            parts.append("stall")
         if self.ent_coef != 0.0:
             parts.append(f"ent{self.ent_coef:g}")
         if self.gamma != 0.99:

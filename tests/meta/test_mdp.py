@@ -22,6 +22,7 @@ from wtp_meta.mdp import (
     check_option,
     drive,
     run_option,
+    stall_feature,
     uncertainty_feature,
 )
 from wtp_planner import plan
@@ -268,6 +269,7 @@ def test_without_caches_every_call_is_computed():
         ({"planning_cost": "flops"}, "planning_cost must be one of alpha, latency"),
         ({"history": 0}, "history must be a positive integer"),
         ({"control_period": 0.0}, "control_period must be a positive number"),
+        ({"stall": "yes"}, "stall must be true or false, got 'yes'"),
     ],
 )
 def test_bad_meta_config_is_refused(kwargs, message):
@@ -294,3 +296,48 @@ def test_uncertainty_feature_is_log_scaled_into_unit_interval():
     assert uncertainty_feature(0.0, top) == pytest.approx(0.0)
     assert uncertainty_feature(top * 1e-3, top) == pytest.approx(0.5)
     assert uncertainty_feature(10 * top, top) == pytest.approx(1.0)
+
+
+def test_the_stall_feature_is_log_scaled_and_saturates():
+    assert stall_feature(0) == 0.0
+    assert stall_feature(1) == pytest.approx(1 / 8)
+    assert stall_feature(15) == pytest.approx(0.5)
+    assert stall_feature(255) == pytest.approx(1.0) and stall_feature(10_000) == 1.0
+    values = [stall_feature(s) for s in range(300)]
+    assert values == sorted(values)
+
+
+@pytest.mark.parametrize("action", [0, 1, 2, 3])
+def test_the_stall_feature_counts_world_steps_since_the_distance_last_fell_to_a_new_low(action):
+    """Recomputed from the decision states' distances and step counts alone; plans (several world steps per
+    decision) and a reactive action that walks into a wall both occur."""
+    world = make_env("maze", EnvConfig(max_steps=80))
+    env = MetaEnv(world, FixedReactive(action=action), MetaConfig.for_env("maze", stall=True))
+    plain = MetaEnv(make_env("maze", EnvConfig(max_steps=80)), FixedReactive(action=action), MetaConfig.for_env("maze"))
+    obs, _ = env.reset(seed=3, options={"task": 4, "variant": 0})
+    plain_obs, _ = plain.reset(seed=3, options={"task": 4, "variant": 0})
+    assert obs.shape == (25,) == env.observation_space.shape and plain_obs.shape == (24,)
+    lowest, lowest_at, seen = math.inf, 0, []
+    options = [0] * 20 + [1, 0, 0, 3] + [0] * 40
+    for option in options:
+        distance, steps = world.distance_to_goal(), world.steps
+        if distance < lowest - 1e-9:
+            lowest, lowest_at = distance, steps
+        assert obs[-1] == pytest.approx(stall_feature(steps - lowest_at))
+        np.testing.assert_array_equal(obs[:-1], plain_obs)  # the paper's meta-observation, then the feature
+        seen.append(steps - lowest_at)
+        obs, _, terminated, truncated, _ = env.step(option)
+        plain_obs, *_ = plain.step(option)
+        if terminated or truncated:
+            break
+    assert max(seen) > 0
+
+
+def test_the_stall_feature_starts_again_at_zero_in_every_episode():
+    env = MetaEnv(make_env("maze"), FixedReactive(action=0), MetaConfig.for_env("maze", stall=True))
+    env.reset(seed=0, options={"task": 0, "variant": 0})
+    for _ in range(30):
+        obs, *_ = env.step(0)
+    assert obs[-1] > 0
+    obs, _ = env.reset(seed=0, options={"task": 0, "variant": 0})
+    assert obs[-1] == 0.0

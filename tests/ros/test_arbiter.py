@@ -102,6 +102,35 @@ class ScriptedPolicy:
         return (self.options.pop(0) if self.options else 0), None
 
 
+@dataclass
+class StallPolicy:
+    """Reacts until the stall feature (the meta-observation's last entry) reaches ``limit``, then plans medium;
+    keeps every meta-observation it is shown."""
+
+    limit: float = 0.5
+    seen: list = dataclasses.field(default_factory=list)
+
+    def predict(self, observation, deterministic=False):
+        self.seen.append(observation.copy())
+        return (2 if observation[-1] >= self.limit else 0), None
+
+
+@pytest.mark.parametrize("env_name", ENVS)
+def test_arbiter_with_the_stall_feature_sees_and_does_what_the_gym_bridge_does(env_name, artefacts):
+    ensemble, _ = load_ensemble(artefacts(env_name).ensemble)
+    config = MetaConfig.for_env(env_name, stall=True)
+    offline, graph = StallPolicy(), StallPolicy()
+    actions, summary, chosen = offline_episode(env_name, ensemble, offline, 1, 5, config)
+    arbiter = make_arbiter(env_name, graph, config, ensemble)
+    record = drive(arbiter.run_episode(0, 1, episode_seed(5, 0)), LocalWorld(env_name, ensemble))
+    assert len(graph.seen) == len(offline.seen) and all(
+        (a == b).all() for a, b in zip(graph.seen, offline.seen, strict=True)
+    )
+    assert [a for d in arbiter.decisions for a in d.actions] == actions
+    assert record.episode_return == summary.episode_return
+    assert 2 in chosen  # the untrained ensemble stalls somewhere in every env, and the feature makes it plan
+
+
 def test_planner_unavailable_falls_back_and_charges_the_planning_cost(artefacts):
     ensemble, _ = load_ensemble(artefacts("maze").ensemble)
     config = MetaConfig.for_env("maze", alpha=0.5)

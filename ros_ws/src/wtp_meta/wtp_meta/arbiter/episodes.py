@@ -167,7 +167,7 @@ class Arbiter:
                 reactive = yield AwaitReactive(world.episode, world.step)
                 assert isinstance(reactive, ReactiveOutput), f"AwaitReactive needs a ReactiveOutput, got {reactive!r}"
                 observation = self.builder.push(
-                    reactive.uncertainty, world.distance_to_goal, previous, self.runner.monitor()
+                    reactive.uncertainty, world.distance_to_goal, previous, self.runner.monitor(), world.step
                 )
                 option = self.choose(observation)
                 step_before = world.step

@@ -16,6 +16,7 @@ GRAPH_META_FIELDS = (
     "control_period",
     "planning",
     "interrupt",
+    "stall",
 )
 """The ``MetaConfig`` settings the graph runs, declared below under the same names and defaults (ROS
 parameters are flat) and validated by ``MetaConfig`` alone (:meth:`ArbiterNodeConfig.meta_config`);
@@ -52,6 +53,8 @@ class ArbiterNodeConfig:
     interrupt: bool = MetaConfig.interrupt
     """Interruptible plans: a plan runs one world step per meta-step, and the meta-policy continues or
     interrupts it (a policy trained with interrupt true; its file has the fifth option, CONTINUE)."""
+    stall: bool = MetaConfig.stall
+    """The stall feature ends the meta-observation (a policy trained with stall true)."""
     episodes: int = 1
     """Episodes to run before the node exits."""
     task: int = -1

@@ -4,7 +4,7 @@ from wtp_meta.mdp.bridge import MetaEnv
 from wtp_meta.mdp.caches import NoPlanCache, PlanCache, ReactiveCache, plan_outcome
 from wtp_meta.mdp.config import ABLATIONS, PLANNING_COST_MODES, PLANNING_MODES, MetaConfig, MetaConfigError
 from wtp_meta.mdp.interrupt import PlanRunner, RunningPlan
-from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, uncertainty_feature
+from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, stall_feature, uncertainty_feature
 from wtp_meta.mdp.option import (
     CONTINUE,
     AwaitPlan,
@@ -49,5 +49,6 @@ __all__ = [
     "fallback_reason",
     "plan_outcome",
     "run_option",
+    "stall_feature",
     "uncertainty_feature",
 ]

@@ -133,7 +133,11 @@ class MetaEnv(gym.Env):
         self.reactive_output = self.reactive.act_in(self.world)
         self.distance = self.world.distance_to_goal()
         return self.builder.push(
-            self.reactive_output.uncertainty, self.distance, self._previous_option, self.runner.monitor()
+            self.reactive_output.uncertainty,
+            self.distance,
+            self._previous_option,
+            self.runner.monitor(),
+            self.world.steps,
         )
 
     # -- gymnasium API ---------------------------------------------------------------------

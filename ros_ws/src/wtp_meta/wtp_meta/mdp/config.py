@@ -23,6 +23,12 @@ paper); ``async``, it keeps acting reactively and the plan's remaining actions r
 
 MONITOR_FEATURES = 4
 """With interruptible plans: [a plan is running, its progress, its steps left / horizon, its last step deviated]."""
+STALL_FEATURES = 1
+"""With the stall feature: [world steps since the episode's distance last reached a new low, log-scaled]."""
+
+
+WRITTEN_WHEN_SET = ("planning", "planner_model", "interrupt", "stall")
+"""Settings added after the committed runs (issue 24, issue 22): run manifests hold them only when not the default."""
 
 
 class MetaConfigError(ValueError):
@@ -52,6 +58,10 @@ class MetaConfig:
     interrupt: bool = False
     """Interruptible plans: a plan runs one world step per meta-step, and at each the meta-policy continues it or
     chooses again (meta-action CONTINUE; the meta-observation gains the plan monitor's features)."""
+    stall: bool = False
+    """Not the paper's method (issue 22): the meta-observation gains one stall feature, the world steps since the
+    episode's distance feature last reached a new low (log-scaled), so a stalled episode's meta-state changes while
+    it stalls (wtp_meta.mdp.observation)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.alpha, (int, float)) and math.isfinite(self.alpha) and self.alpha >= 0):
@@ -83,6 +93,8 @@ class MetaConfig:
             )
         if not isinstance(self.interrupt, bool):
             raise MetaConfigError(f"interrupt must be true or false, got {self.interrupt!r}")
+        if not isinstance(self.stall, bool):
+            raise MetaConfigError(f"stall must be true or false, got {self.stall!r}")
         if self.planner_model == "predictive" and self.planning_cost == "latency":
             raise MetaConfigError(
                 "planner_model predictive needs planning_cost alpha: a predictive plan must know how many ticks its "
@@ -90,14 +102,14 @@ class MetaConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """The settings as JSON data (run manifests); ``planning``, ``planner_model`` and ``interrupt`` only when
-        not the default.
+        """The settings as JSON data (run manifests); the settings of :data:`WRITTEN_WHEN_SET` only when not the
+        default.
 
         Those came after the committed runs (issue 24): left out at their defaults, the manifests
         saved before them stay unchanged and still match a request for the default settings.
         """
         data = dataclasses.asdict(self)
-        for name in ("planning", "planner_model", "interrupt"):
+        for name in WRITTEN_WHEN_SET:
             if data[name] == getattr(MetaConfig, name):
                 del data[name]
         return data
@@ -136,9 +148,14 @@ class MetaConfig:
         return MONITOR_FEATURES if self.interrupt else 0
 
     @property
+    def stall_features(self) -> int:
+        """Stall entries at the very end of the meta-observation (``stall`` only)."""
+        return STALL_FEATURES if self.stall else 0
+
+    @property
     def observation_size(self) -> int:
         """Length of the meta-observation."""
-        return self.effective_history * self.features_per_step + self.monitor_features
+        return self.effective_history * self.features_per_step + self.monitor_features + self.stall_features
 
     @property
     def num_actions(self) -> int:
