@@ -13,7 +13,8 @@ from minigrid.envs import DoorKeyEnv as MiniGridDoorKey
 
 from wtp_planner.astar import PlanStatus, plan
 from wtp_sim import EnvConfig, make_env
-from wtp_sim.doorkey import DOOR_CLOSED, DOOR_LOCKED, DOOR_OPEN, OBS_SIZE, DoorKeyEnv, DoorKeyTask
+from wtp_sim.doorkey import OBS_SIZE, DoorKeyEnv
+from wtp_sim.doorkey_model import DOOR_CLOSED, DOOR_LOCKED, DOOR_OPEN, DoorKeyTask
 
 ACTIONS = range(6)
 # Random-walk action distribution (left, right, forward, pickup, drop, toggle). Uniform random

@@ -225,7 +225,7 @@ def test_doorkey_movers_block_as_walls_would_in_minigrid():
 def test_doorkey_routes_leave_every_task_solvable_around_them():
     """A DoorKey mover never walls the agent in: with both routes walled up, an optimal plan still exists."""
     from wtp_planner import PlanStatus, plan
-    from wtp_sim.doorkey import BlockedDoorKeyModel
+    from wtp_sim.doorkey_model import BlockedDoorKeyModel
 
     env = moving("doorkey")
     for task in range(len(env.tasks)):

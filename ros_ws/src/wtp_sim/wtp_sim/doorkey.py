@@ -39,7 +39,8 @@ Spec
   from there to L and toggle: ``(|agent - key| - 1) + 1 + max(|key - L| - 1, 0) + 1 + 1 +
   |door - goal|``. A bound that ignores the key leads depth-limited plans to the locked door,
   where they stop (docs/doorkey_baselines.md).
-* Moving world (``EnvConfig(dynamics="moving")``, :mod:`wtp_sim.moving`): ``NUM_MOVERS`` = 2
+* Moving world (``EnvConfig(dynamics="moving")``, :mod:`wtp_sim.moving`, the routes' choice in
+  :mod:`wtp_sim.doorkey_routes`): ``NUM_MOVERS`` = 2
   blocks per task, each patrolling a straight run of 3-4 free cells, first runs that cross a
   shortest path start -> key -> door -> goal, then others. A run is used only if the task stays
   solvable with the whole run walled up (start, a cell next to the key, the door and the goal
@@ -55,8 +56,6 @@ Spec
 
 from __future__ import annotations
 
-from collections import deque
-from dataclasses import dataclass
 from typing import ClassVar
 
 import gymnasium as gym
@@ -65,23 +64,27 @@ from minigrid.core.world_object import Door, Key, Wall
 from minigrid.envs import DoorKeyEnv as MiniGridDoorKey
 
 from wtp_sim.base import TaskEnv
+from wtp_sim.doorkey_model import (
+    DIR_DX,
+    DIR_DY,
+    DOOR_CLOSED,
+    DOOR_LOCKED,
+    DOOR_OPEN,
+    DROP,
+    FORWARD,
+    NUM_ACTIONS,
+    BlockedDoorKeyModel,
+    Cell,
+    DoorKeyModel,
+    DoorKeyState,
+    DoorKeyTask,
+)
+from wtp_sim.doorkey_routes import mover_routes
 from wtp_sim.env_config import EnvConfig
-from wtp_sim.moving import choose_routes
 from wtp_sim.planning_problem import PlanningProblem
 
 SIZE = 8
 MINIGRID_MAX_STEPS = 2**30  # never reached: TaskEnv truncates at max_steps
-LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE = range(6)
-NUM_ACTIONS = 6
-DOOR_OPEN, DOOR_CLOSED, DOOR_LOCKED = 0, 1, 2  # MiniGrid's door-state encoding
-DIR_DX = (1, 0, -1, 0)  # MiniGrid's DIR_TO_VEC: right, down, left, up
-DIR_DY = (0, 1, 0, -1)
-NUM_MOVERS = 2
-"""Moving blocks per task in a moving world."""
-ROUTE_CELLS = (3, 4)
-"""Shortest and longest patrol route of a mover (cells)."""
-STEPS = ((1, 0), (0, 1), (-1, 0), (0, -1))
-
 # Observation layout (see the module docstring).
 CHANNELS = ("wall", "key", "goal", "door_locked", "door_closed", "door_open", "agent")
 WALL_CH, KEY_CH, GOAL_CH, DOOR_LOCKED_CH, DOOR_CLOSED_CH, DOOR_OPEN_CH, AGENT_CH = range(len(CHANNELS))
@@ -90,114 +93,6 @@ GRID_OBS = len(CHANNELS) * SIZE * SIZE
 DIR_OFFSET = GRID_OBS
 CARRYING_OFFSET = GRID_OBS + 4
 OBS_SIZE = GRID_OBS + 5
-
-Cell = tuple[int, int]
-DoorKeyState = tuple[int, int, int, bool, Cell | None, int]
-"""``(agent_x, agent_y, agent_dir, carrying_key, key_pos or None, door_state)``."""
-
-
-@dataclass(frozen=True)
-class DoorKeyTask:
-    """One DoorKey layout: the MiniGrid seed and the static layout it generates."""
-
-    layout_seed: int
-    walls: tuple[tuple[bool, ...], ...]  # walls[y][x]; the door cell is not a wall
-    door: Cell
-    door_color: str
-    key: Cell  # where the key starts
-    goal: Cell
-    agent_start: Cell
-    agent_start_dir: int
-
-    @property
-    def start_state(self) -> DoorKeyState:
-        """The world-model state right after ``reset(seed=layout_seed)``."""
-        return (*self.agent_start, self.agent_start_dir, False, self.key, DOOR_LOCKED)
-
-
-class DoorKeyModel:
-    """Exact world model of one DoorKey layout over :data:`DoorKeyState` (unit step costs)."""
-
-    def __init__(self, task: DoorKeyTask) -> None:
-        self.task = task
-        self.walls = frozenset((x, y) for y, row in enumerate(task.walls) for x, wall in enumerate(row) if wall)
-        self.door = task.door
-        self.goal = task.goal
-        # Cells the key cannot be dropped on: MiniGrid drops only onto an empty cell.
-        self.no_drop = self.walls | {task.door, task.goal}
-        self._door_to_goal = abs(task.door[0] - task.goal[0]) + abs(task.door[1] - task.goal[1])
-        self._door_left = (task.door[0] - 1, task.door[1])
-
-    def transition(self, state: DoorKeyState, action: int) -> DoorKeyState:
-        """The state after ``action`` (any of the 6, no-ops included), as MiniGrid 3.2.0 steps."""
-        x, y, d, carrying, key, door = state
-        if action == LEFT:
-            return (x, y, (d + 3) % 4, carrying, key, door)
-        if action == RIGHT:
-            return (x, y, (d + 1) % 4, carrying, key, door)
-        front = (x + DIR_DX[d], y + DIR_DY[d])
-        if action == FORWARD:
-            if front in self.walls or front == key or (front == self.door and door != DOOR_OPEN):
-                return state
-            return (front[0], front[1], d, carrying, key, door)
-        if action == PICKUP:
-            if front == key:  # key is None while carried
-                return (x, y, d, True, None, door)
-            return state
-        if action == DROP:
-            if carrying and front not in self.no_drop:
-                return (x, y, d, False, front, door)
-            return state
-        if action == TOGGLE:
-            if front != self.door:
-                return state
-            if door == DOOR_LOCKED:
-                return (x, y, d, carrying, key, DOOR_OPEN) if carrying else state
-            return (x, y, d, carrying, key, DOOR_CLOSED if door == DOOR_OPEN else DOOR_OPEN)
-        raise ValueError(f"doorkey: action must be an integer in [0, {NUM_ACTIONS - 1}], got {action!r}")
-
-    def successors(self, state: DoorKeyState) -> list[tuple[int, DoorKeyState]]:
-        """``(action, next_state)`` for the actions that change the state, in action order."""
-        out = []
-        for action in range(NUM_ACTIONS):
-            child = self.transition(state, action)
-            if child != state:
-                out.append((action, child))
-        return out
-
-    def is_goal(self, state: DoorKeyState) -> bool:
-        return (state[0], state[1]) == self.goal
-
-    def heuristic(self, state: DoorKeyState) -> float:
-        """Staged lower bound on the steps to the goal, key included (module docstring)."""
-        x, y, _, carrying, key, door = state
-        gx, gy = self.goal
-        if x >= self.door[0]:
-            return float(abs(x - gx) + abs(y - gy))
-        # Left of the wall every path ends: at the door's left neighbour L, (toggle,) forward into
-        # the doorway, then to the goal; a locked door first needs the key, picked up from a cell
-        # next to it.
-        lx, ly = self._door_left
-        to_goal = 1 + self._door_to_goal
-        if door == DOOR_LOCKED and not carrying and key is not None:
-            to_key = abs(x - key[0]) + abs(y - key[1]) - 1  # to a cell next to the key (never on it)
-            key_to_door = max(abs(key[0] - lx) + abs(key[1] - ly) - 1, 0)
-            return float(max(to_key, 0) + 1 + key_to_door + 1 + to_goal)
-        to_door = abs(x - lx) + abs(y - ly)
-        return float(to_door + (0 if door == DOOR_OPEN else 1) + to_goal)
-
-
-class BlockedDoorKeyModel(DoorKeyModel):
-    """A DoorKey layout with extra blocked cells (movers frozen where they are: the snapshot model).
-
-    A blocked cell is a wall to forward and to drop; the heuristic ignores it (it only blocks), so
-    it stays admissible and consistent.
-    """
-
-    def __init__(self, task: DoorKeyTask, blocked: frozenset[Cell]) -> None:
-        super().__init__(task)
-        self.walls = self.walls | blocked
-        self.no_drop = self.no_drop | blocked
 
 
 class DoorKeyEnv(TaskEnv[DoorKeyState]):
@@ -341,20 +236,10 @@ class DoorKeyEnv(TaskEnv[DoorKeyState]):
 
     def mover_routes(self, task: int, variant: int, rng: np.random.Generator) -> tuple[tuple[Cell, ...], ...]:
         """Straight runs of free cells that leave the task solvable when walled up, preferably crossing a
-        shortest start -> key -> door -> goal path (module docstring)."""
-        spec = self.tasks[task]
+        shortest start -> key -> door -> goal path (module docstring; :mod:`wtp_sim.doorkey_routes`)."""
         walls = self.model_for(task, variant).walls
         free = {(x, y) for x in range(1, SIZE - 1) for y in range(1, SIZE - 1) if (x, y) not in walls}
-        reserved = {spec.agent_start, spec.key, spec.door, spec.goal}
-        path = _waypoint_path(free, spec)
-        runs = []
-        for x, y in sorted(free - reserved):
-            for dx, dy in ((1, 0), (0, 1)):
-                for length in range(ROUTE_CELLS[0], ROUTE_CELLS[1] + 1):
-                    run = tuple((x + i * dx, y + i * dy) for i in range(length))
-                    if all(cell in free and cell not in reserved for cell in run) and _solvable(free - set(run), spec):
-                        runs.append(run)
-        return choose_routes(runs, path, rng, NUM_MOVERS, lambda used, run: _solvable(free - used - set(run), spec))
+        return mover_routes(self.tasks[task], free, rng)
 
     def transition_among(self, task: int, variant: int, agent: DoorKeyState, action: int, obstacles) -> DoorKeyState:
         x, y, d = agent[0], agent[1], agent[2]
@@ -469,45 +354,3 @@ def _static_observation(task: DoorKeyTask) -> np.ndarray:
     image[WALL_CH] = np.array(task.walls, dtype=np.float32)
     image[GOAL_CH, task.goal[1], task.goal[0]] = 1.0
     return obs
-
-
-def _search(cells: set[Cell], source: Cell) -> dict[Cell, Cell | None]:
-    """Breadth-first search over the 4-connected ``cells`` from ``source``: each reached cell's parent,
-    in the order reached (so the first of a set of targets in it is a nearest one)."""
-    parents: dict[Cell, Cell | None] = {source: None}
-    queue = deque([source])
-    while queue:
-        x, y = queue.popleft()
-        for dx, dy in STEPS:
-            nxt = (x + dx, y + dy)
-            if nxt in cells and nxt not in parents:
-                parents[nxt] = (x, y)
-                queue.append(nxt)
-    return parents
-
-
-def _solvable(free: set[Cell], task: DoorKeyTask) -> bool:
-    """Whether the agent can still reach a cell next to the key, the door and the goal over ``free``
-    (the door passable), ignoring directions: the task stays solvable."""
-    seen = _search(free | {task.door}, task.agent_start)
-    kx, ky = task.key
-    return task.door in seen and task.goal in seen and any((kx + dx, ky + dy) in seen for dx, dy in STEPS)
-
-
-def _waypoint_path(free: set[Cell], task: DoorKeyTask) -> set[Cell]:
-    """Cells of one shortest path start -> (a cell next to) the key -> the door -> the goal, over ``free``."""
-    cells = free | {task.door}
-    kx, ky = task.key
-    beside_key = {(kx + dx, ky + dy) for dx, dy in STEPS} & cells
-    path: set[Cell] = set()
-    at = task.agent_start
-    for targets in (beside_key, {task.door}, {task.goal}):
-        parents = _search(cells, at)
-        end = next((cell for cell in parents if cell in targets), None)
-        assert end is not None, f"doorkey: layout {task.layout_seed} has no path to {sorted(targets)}"
-        node: Cell | None = end
-        while node is not None:
-            path.add(node)
-            node = parents[node]
-        at = end
-    return path
