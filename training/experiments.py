@@ -22,6 +22,9 @@ Outputs (under ``--out``, default ``results``; each says how many seeds every nu
   mean uncertainty against PPO steps, 95% CI bands across seeds), ``figures/joint_training.png``;
 * ``worsening``: ``worsening/<env>.json`` and ``figures/worsening.png`` (a converged meta-policy
   meets a degraded ensemble: option shares before and after fine-tuning on it);
+* ``improvements``: ``improvements.json`` and ``improvements.md`` (the paper's method against each
+  improvement kept apart from it, with gain shares and the ensembles' uncertainty quality;
+  :mod:`training.improvements_report`);
 * ``moving``: ``moving/<planning>.json``, ``.md`` and ``figures/moving_<planning>.png`` (moving worlds:
   whole plans against interruptible ones, the fixed options with and without replanning;
   :mod:`training.moving_report`; ``--planning async`` for the asynchronous mode);
@@ -51,6 +54,7 @@ from training.aggregate import (
 from training.artefacts import run_dir
 from training.config import ExperimentConfig
 from training.figures import joint_figure, sweep_figure, worsening_figure
+from training.improvements_report import VARIANTS, improvement_outputs
 from training.moving_report import moving_outputs
 from training.reproduce import write_summary, write_tables
 from wtp_meta.atomic import write_json, write_text
@@ -69,7 +73,8 @@ class Experiment:
     ``cumulative``, whether the report after a ``run`` also covers what earlier runs made
     (:meth:`report_scope`); ``indexed``, whether the report enters the results index
     (``index.json``, ``README.md``, ``experiments.json``). An entry with no ``parameter`` sweeps
-    nothing: one config per env (its ``values`` are ``(None,)``).
+    nothing: one config per env (its ``values`` are ``(None,)``), or one per variant when its ``values``
+    are dicts of settings (``improvements``).
     """
 
     name: str
@@ -94,6 +99,8 @@ class Experiment:
         settings = {**self.fixed, **(overrides or {})}
         if self.parameter is not None:
             settings[self.parameter] = value
+        elif isinstance(value, dict):  # a variant: a set of settings
+            settings.update(value)
         return ExperimentConfig(env=env, **settings)
 
     def report_scope(
@@ -105,7 +112,8 @@ class Experiment:
         Cumulative: the requested envs and every env run before, at the experiment's seeds or more,
         so that a sweep run in parts (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3``
         tomorrow) keeps all of it. An env counts as run when a value other than the default
-        finished there (every env has Table 1's default run, which alone is not a sweep).
+        finished there (every env has Table 1's default run, which alone is not a sweep; for an
+        entry of variants, a variant other than the default configuration).
         """
         requested = self.env_list(envs)
         if not self.cumulative:
@@ -113,10 +121,14 @@ class Experiment:
         seeds = max(seeds or self.seeds, self.seeds)
         defaults = {f.name: f.default for f in dataclasses.fields(ExperimentConfig)}
 
+        def varied(cfg: ExperimentConfig) -> bool:
+            if self.parameter is None:
+                return not cfg.is_default()
+            return bool(getattr(cfg, self.parameter) != defaults[self.parameter])
+
         def ran(env: str) -> bool:
-            return self.parameter is not None and any(
-                getattr(cfg, self.parameter) != defaults[self.parameter]
-                and (run_dir(out, cfg, seed) / "eval.json").exists()
+            return any(
+                varied(cfg) and (run_dir(out, cfg, seed) / "eval.json").exists()
                 for cfg, seed in self.grid([env], seeds, overrides)
             )
 
@@ -124,7 +136,14 @@ class Experiment:
 
     def grid_text(self) -> str:
         """What the grid sweeps, in words (``experiment list``)."""
-        swept = "no swept setting" if self.parameter is None else f"{self.parameter} in {list(self.values)}"
+        if self.parameter is not None:
+            swept = f"{self.parameter} in {list(self.values)}"
+        elif any(isinstance(value, dict) for value in self.values):
+            swept = "variants " + "; ".join(
+                ", ".join(f"{k} {v}" for k, v in value.items()) or "default" for value in self.values
+            )
+        else:
+            swept = "no swept setting"
         return f"{swept}; envs {', '.join(self.env_list())}"
 
     def grid(
@@ -269,6 +288,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         worsening_outputs,
         envs=discrete,
         fixed={"timesteps": 20_000},
+    ),
+    "improvements": Experiment(
+        "improvements",
+        "Beyond the paper (issue 22): the paper's method against each improvement kept apart from it "
+        "(bootstrapped ensembles, the stall feature)",
+        None,
+        tuple(settings for _, settings in VARIANTS),
+        improvement_outputs,
     ),
     "moving": Experiment(
         "moving",
