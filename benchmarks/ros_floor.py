@@ -2,7 +2,7 @@
 
 Usage (the ROS environment is needed)::
 
-    scripts/ros_env.sh .venv/bin/python benchmarks/ros_floor.py [--envs boxpush,doorkey,maze] [--episodes 60] [--repeats 3]
+    scripts/ros_env.sh .venv/bin/python benchmarks/ros_floor.py [--envs ENV,...] [--episodes 60] [--repeats 3]
 
 For each env it plays the episodes of ``bench_ros.py`` (untrained fixed models, seed 3, the first
 episode a warm-up) through the gym bridge without caches (the offline time per meta-step) and
@@ -51,7 +51,7 @@ from wtp_meta.bringup.processes import die_with_parent
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState
 from wtp_msgs.srv import Plan, ResetSim, StepSim
 from wtp_reactive import load_ensemble
-from wtp_sim import make_env
+from wtp_sim import env_class, env_names, make_env
 from wtp_sim.interface import messages, topics
 from wtp_sim.ros_coroutine import run_done_callbacks_inline
 
@@ -326,7 +326,10 @@ def null_run(env_name: str, episodes: list[list[MetaStep]], processes: bool, sma
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", default="boxpush,doorkey,maze")
+    discrete = ",".join(name for name in env_names() if env_class(name).integer_state)
+    parser.add_argument(
+        "--envs", default=discrete, help=f"comma-separated (default: the integer-state envs, {discrete})"
+    )
     parser.add_argument("--episodes", type=int, default=60, help="timed episodes per env (one more warms up)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--serve", choices=ROLES, help=argparse.SUPPRESS)

@@ -165,7 +165,7 @@ def table_outputs(report: Report) -> list[Path]:
     made = [path for cfg in configs for path in write_summary(report.out, cfg, list(range(report.seeds)))]
     if any(cfg.is_default() for cfg in configs):
         write_tables(report.out)
-        made += [report.out / "table1.md", report.out / "table2.md"]
+        made += [report.out / "table1.md", report.out / "table2.md", report.out / "figures" / "table1.png"]
     return made
 
 

@@ -167,3 +167,42 @@ def environments_figure(out: Path, envs: Sequence[str] | None = None) -> Path:
         ax.axis("off")
         env.close()
     return finish_figure(fig, out, "environments")
+
+
+TABLE1_METHODS = ("reactive", "short", "medium", "long", "meta", "oracle")
+"""Table 1's rows in its figure, bottom to top as read: the fixed options, the meta-policy, the optimum."""
+
+
+def table1_figure(summaries: Sequence[dict[str, Any]], out: Path) -> Path:
+    """Table 1 as a figure: per env, each method's episode cost (minus the mean return) with its 95% CI,
+    on a log scale so that always-reactive's long episodes and the planners' short ones share an axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    fig, axes = plt.subplots(1, len(summaries), figsize=(3.0 * len(summaries), 2.8), squeeze=False)
+    colours = {**COLOURS, "meta": "#000000", "oracle": "#999999"}
+    for ax, summary in zip(axes[0], summaries, strict=True):
+        methods = [m for m in TABLE1_METHODS if m in summary["methods"]]
+        costs = [-summary["methods"][m]["mean"] for m in methods]
+        lows = [cost - -summary["methods"][m]["ci95"][1] for m, cost in zip(methods, costs, strict=True)]
+        highs = [-summary["methods"][m]["ci95"][0] - cost for m, cost in zip(methods, costs, strict=True)]
+        ax.barh(range(len(methods)), costs, xerr=[lows, highs], color=[colours[m] for m in methods], capsize=2)
+        ax.set_yticks(range(len(methods)), methods)
+        ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        low, high = min(costs) / 1.5, max(costs) * 1.5
+        ax.set_xlim(low, high)
+        ax.set_xticks([t for t in (3, 10, 30, 100, 300, 1000) if low <= t <= high])
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.set_xlabel("episode cost (-return), log")
+        seeds = len(summary["seeds"])
+        ax.set_title(f"{title(summary['env'])} ({seeds} seeds)", fontsize=10)
+    footer = (
+        "Table 1 (results/table1.md): mean over seeds of each seed's mean over "
+        f"{summaries[0]['episodes_per_seed']} evaluation episodes, 95% bootstrap CI; lower is better. "
+        f"Machine: {', '.join(sorted({s['machine'] for s in summaries}))}. Command: python -m training reproduce"
+    )
+    return finish_figure(fig, out, "table1", footer)

@@ -8,8 +8,8 @@ ensemble members are behaviour-cloned on the whole buffer for 3 epochs, batch 64
 the meta-env's reactive memo holds only within one rollout: the trainer empties it at every
 update. Plans do not depend on the ensemble, so the plan memo stays as in every other run. Both
 are exact: the same policy and ensemble weights with the memos as without
-(``tests/training/test_experiments.py``); without the memos Box Push would search again the 97%
-of its plan calls that are repeats (``train.json: plan_cache``; docs/benchmarks.md).
+(``tests/training/test_experiments.py``); without the memos Box Push would search again the
+plan calls that are repeats, most of them (``train.json: plan_cache``; docs/benchmarks.md).
 
 Worsening (beyond the paper): :func:`degrade` adds Gaussian noise to every weight of the
 ensemble, of ``level`` times that tensor's standard deviation (seeded), to model a reactive policy

@@ -33,11 +33,11 @@ def fast_ppo_update():
 
     - torch distributions do not check their arguments. SB3 builds a ``Categorical`` for every
       PPO step and minibatch, and torch checks its logits and every sampled action against their
-      constraints by default: about 5% of a Box Push training step (cProfile of 20k steps). The
+      constraints by default (docs/benchmarks.md, "Figures behind the code's choices"). The
       checks only raise on invalid input; a NaN logit still fails in the sampling.
     - ``torch.nn.utils.clip_grad_norm_``, which SB3's update calls after every minibatch, is
       :func:`_clip_grad_norm`: the same foreach kernels torch runs on CPU, without its grouping
-      of the tensors by device and dtype (5% of a Maze training step).
+      of the tensors by device and dtype.
 
     The trained weights are bit for bit those of SB3 without the block
     (``tests/training/test_pipeline.py``).

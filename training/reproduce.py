@@ -14,6 +14,7 @@ from typing import Any
 
 from training.artefacts import ArtefactError, machine_description, run_dir, seed_record
 from training.config import ExperimentConfig
+from training.figures import table1_figure
 from training.stats import gain_share, outlier_seeds, summarise_methods, table1, table2
 from wtp_meta.atomic import write_json, write_text
 from wtp_sim import env_names
@@ -78,10 +79,13 @@ def tables_text(out: Path, envs: list[str] | None = None) -> tuple[str, str]:
 
 
 def write_tables(out: Path, envs: list[str] | None = None) -> str:
-    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out`` (:func:`tables_text`)."""
+    """Rebuild ``table1.md``/``table2.md`` from the ``<env>/summary.json`` files in ``out`` (:func:`tables_text`),
+    and Table 1's figure, ``figures/table1.png``."""
     first, second = tables_text(out, envs)
     write_text(out / "table1.md", first)
     write_text(out / "table2.md", second)
+    names = envs or [name for name in env_names() if (out / name / "summary.json").is_file()]
+    table1_figure([json.loads((out / name / "summary.json").read_text()) for name in names], out)
     return first + "\n" + second
 
 

@@ -11,7 +11,7 @@ layer, the value head, the logits normalised by ``logsumexp`` as ``Categorical``
 normalised logits), so the actions, values and log-probabilities, and the random numbers drawn,
 are the same bit for bit; PPO's update step, ``evaluate_actions``, takes the same short cut (``tests/training/test_rollout_policy.py``), and so are the trained
 weights (``tests/training/test_pipeline.py``). ``benchmarks/bench_training.py`` measures the gain
-(docs/benchmarks.md: about 10-18% more training steps per second).
+(docs/benchmarks.md).
 
 Only the sampling step of the default architecture takes this path: a greedy call, another
 action space, a separate feature extractor or layers other than ``Linear``/``Tanh`` go to SB3's

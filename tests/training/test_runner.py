@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from training.runner import Job, ray_runtime_env, run_jobs
+from training.runner import Job, progress_bar, ray_runtime_env, run_jobs
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -24,6 +24,30 @@ def square(x: int) -> int:
 
 def fail(x: int) -> int:
     raise ValueError(f"bad value {x}")
+
+
+def test_a_progress_bar_into_a_log_file_writes_a_few_lines_not_one_per_update(monkeypatch):
+    """With stderr not a terminal (a batch job's log) the bar redraws at most every 10 s: a second of updates
+    gives its first and last state, where a terminal's 0.1 s interval gives about ten."""
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    def frames(stream: io.StringIO) -> list[str]:
+        monkeypatch.setattr(sys, "stderr", stream)
+        bar = progress_bar(total=400, desc="jobs", unit="job")
+        for _ in range(400):  # about a second
+            bar.update(1)
+            time.sleep(0.0025)
+        bar.close()
+        return [frame for frame in stream.getvalue().replace("\r", "\n").split("\n") if frame.strip()]
+
+    logged = frames(io.StringIO())
+    assert 1 <= len(logged) <= 3, logged
+    assert "jobs" in logged[-1] and "400/400" in logged[-1]
+    assert len(frames(Terminal())) >= 5  # the same updates on a terminal
 
 
 def test_jobs_run_in_workers_and_return_by_label():
@@ -48,7 +72,7 @@ RUNNER_SCRIPT = textwrap.dedent(
     import os, sys, time
     from pathlib import Path
     sys.path.insert(0, {root!r})
-    from training.runner import Job, ray_runtime_env, run_jobs, StoppedError
+    from training.runner import Job, progress_bar, ray_runtime_env, run_jobs, StoppedError
 
     def work(folder, i, seconds, ticks=None):
         Path(folder, f"started_{{i}}_{{os.getpid()}}").write_text("")

@@ -12,19 +12,11 @@ The episodes run as one coroutine on the node's executor (``wtp_sim.ros_coroutin
 every service call is ``call_async`` awaited with a deadline, so no callback ever blocks and the
 subscriptions keep being served while a plan is computed.
 
-Faults: a planner that does not answer (unavailable, timed out) makes plan decisions fall back to
-the reactive action; the loss is logged once, later requests wait only ``lost_planner_timeout``
-until the planner answers again, and the recovery is logged. A simulator or reactive node that
-stops answering ends the episode at once, marked incomplete (its bag is closed, its summary
-published); the run then waits up to ``startup_timeout`` for the node to be back (bringup respawns
-it) and continues, or stops with an error. Every incoming ReactiveAction is validated (running
-episode, action in the action space, finite uncertainty); an invalid or foreign one is counted,
-logged once and ignored. One for an earlier episode of the run is the reactive node's late answer
-for a state nobody decided in (after asynchronous planning's last tick the episode can end inside
-the plan): dropped, not counted. Requests are signed and answers and ReactiveActions checked
-(:mod:`wtp_sim.interface.auth`): a forged or replayed ReactiveAction is refused; a forged answer counts as
-no answer (a step or reset: the episode ends incomplete; a plan: the fallback). The run's
-``refused`` counts come from every node's latest authenticated report.
+Faults (docs/ros.md, "Faults and hostile input"): a planner that does not answer makes plan
+decisions fall back to the reactive action; a simulator or reactive node that stops answering ends
+the episode incomplete, and the run waits up to ``startup_timeout`` for it to be back (bringup
+respawns it). Every ReactiveAction is validated and its signature checked
+(:mod:`wtp_sim.interface.auth`); an invalid, foreign, forged or replayed one is counted and ignored.
 
 Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`; the run's counts and the
 ``/diagnostics`` status: :class:`wtp_meta.arbiter.node_status.ArbiterStatus`.

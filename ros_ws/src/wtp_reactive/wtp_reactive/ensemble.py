@@ -13,8 +13,8 @@ a = length of a continuous action):
 The members share no parameters: each fully-connected layer holds an ``(M, in, out)`` weight
 stack, so all members run in the same kernels; the ``image`` convolution is grouped by member.
 The ``image_cont`` convolutions are one small CNN per member, run in turn in the channels-last
-memory layout: on this CPU that trains 2.7 times faster than the grouped convolution
-(benchmarks/bench_offline.py; a grouped convolution's backward pass is slow on CPU).
+memory layout: on CPU that trains faster than the grouped convolution, whose backward pass is
+slow there (benchmarks/bench_offline.py; docs/benchmarks.md, "Figures behind the code's choices").
 
 Heads and uncertainty (the paper's two definitions):
 

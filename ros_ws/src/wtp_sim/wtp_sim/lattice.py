@@ -44,8 +44,8 @@ class BoxWorld:
 
     :meth:`fraction` (one move, the env's step) runs in plain Python: with a handful of boxes it
     is faster than numpy's per-call overhead. :meth:`whole_moves` (a lattice node's neighbours,
-    the planner) is the same test vectorised over moves and boxes: about 5x faster than 26 calls
-    of :meth:`fraction` in 3-D, the same in 2-D.
+    the planner) is the same test vectorised over moves and boxes, faster than one call of
+    :meth:`fraction` per move in 3-D (docs/benchmarks.md, "Figures behind the code's choices").
     """
 
     def __init__(

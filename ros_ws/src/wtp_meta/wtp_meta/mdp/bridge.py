@@ -61,7 +61,8 @@ class StepInfo(dict):
     """A step's ``info``: a dict whose deep copy shares its immutable values instead of copying them.
 
     SB3's ``DummyVecEnv`` deep-copies every step's ``info``; through ``copy.deepcopy``'s general
-    machinery its numbers and records cost 7% of a Maze training step (cProfile of 10k PPO steps).
+    machinery its numbers and records were a notable share of a training step (docs/benchmarks.md,
+    "Figures behind the code's choices").
     A value SB3 or a wrapper adds (``terminal_observation``, Monitor's ``episode``) is still deep-copied.
     """
 

@@ -28,8 +28,8 @@ class Immutable:
     """A record is immutable all the way down (frozen, with tuples, numbers and strings), so a copy is itself.
 
     SB3's ``DummyVecEnv`` deep-copies every step's ``info``, which holds a :class:`DecisionRecord`
-    (and its :class:`PlanOutcome`): field by field that was 7% of a Box Push training step
-    (cProfile of 20k PPO steps; ``benchmarks/bench_training.py`` measures the whole).
+    (and its :class:`PlanOutcome`): field by field, a notable share of a training step
+    (docs/benchmarks.md, "Figures behind the code's choices"; ``benchmarks/bench_training.py``).
     """
 
     __slots__ = ()
