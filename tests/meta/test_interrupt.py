@@ -35,17 +35,31 @@ def run(env: MetaEnv, seed: int, choose) -> tuple[float, list, dict]:
     return total, actions, info["episode_summary"]
 
 
-def interruptible(name: str, noise: float = 0.0, **meta) -> MetaEnv:
-    return MetaEnv(make_env(name, EnvConfig(noise=noise)), Wandering(), MetaConfig(interrupt=True, **meta))
+def interruptible(name: str, noise: float = 0.0, dynamics: str = "static", **meta) -> MetaEnv:
+    world = make_env(name, EnvConfig(noise=noise, dynamics=dynamics))
+    return MetaEnv(world, Wandering(), MetaConfig(interrupt=True, **meta))
 
 
-@pytest.mark.parametrize("name", ["maze", "doorkey", "boxpush"])
+@pytest.mark.parametrize(
+    "name, planning, dynamics",
+    [
+        ("maze", "blocking", "static"),
+        ("doorkey", "blocking", "static"),
+        ("boxpush", "blocking", "static"),
+        ("maze", "async", "static"),
+        ("boxpush", "async", "static"),
+        ("maze", "async", "moving"),
+        ("doorkey", "async", "moving"),
+    ],
+)
 @pytest.mark.parametrize("option", [1, 2, 3])
-def test_always_continuing_a_fixed_option_gives_the_papers_episode(name, option):
+def test_always_continuing_a_fixed_option_gives_the_papers_episode(name, planning, dynamics, option):
     """A plan option, then CONTINUE while it runs: the same world actions, return and option count as the paper's
-    fixed option (one plan per meta-step), with one meta-step per executed plan step."""
-    paper = MetaEnv(make_env(name), Wandering(), MetaConfig())
-    env = interruptible(name)
+    fixed option (one plan per meta-step), with one meta-step per executed plan step. With asynchronous
+    planning the plan runs after the reactive steps of its planning ticks, which are not plan steps: the
+    plan continues from its first action after them."""
+    paper = MetaEnv(make_env(name, EnvConfig(dynamics=dynamics)), Wandering(), MetaConfig(planning=planning))
+    env = interruptible(name, dynamics=dynamics, planning=planning)
     for seed in range(3):
         expected = run(paper, seed, lambda obs, step: option)
         got = run(env, seed, lambda obs, step: CONTINUE if obs[-4] == 1.0 else option)

@@ -83,16 +83,17 @@ class PlanRunner:
         plan = self.running
         if action == CONTINUE and plan is not None:
             record, execution = yield from _continue(plan, reactive, distance, episode, meta_step)
+            plan_steps = len(execution.rewards)
         else:
             option = REACTIVE if action == CONTINUE else action
-            record, execution, pending = yield from run_option_with_rest(
+            record, execution, pending, plan_steps = yield from run_option_with_rest(
                 option, reactive, distance, episode, meta_step, config, True
             )
             if plan is not None:
                 record = dataclasses.replace(record, interrupted=True)
             plan = RunningPlan(option, record.horizon, pending) if pending else None
         if plan is not None:
-            plan.executed += len(execution.rewards)
+            plan.executed += plan_steps  # not the reactive steps of asynchronous planning's ticks
             plan.deviated = bool(execution.deviations) and execution.deviations[-1]
         self.running = plan if plan is not None and plan.left > 0 and not execution.done else None
         return record, execution

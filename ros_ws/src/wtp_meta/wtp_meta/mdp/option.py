@@ -193,7 +193,7 @@ def run_option(
         meta_step: index of this decision in its episode.
         config: the meta-MDP (resolved horizons).
     """
-    record, execution, _ = yield from run_option_with_rest(
+    record, execution, _, _ = yield from run_option_with_rest(
         option, reactive, distance, episode, meta_step, config, False
     )
     return record, execution
@@ -207,9 +207,11 @@ def run_option_with_rest(
     meta_step: int,
     config: MetaConfig,
     first_step_only: bool,
-) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution, tuple[Action, ...]]]:
-    """:func:`run_option`; with ``first_step_only`` a plan runs its first action only, and the plan's
-    actions from the decision on (what :class:`wtp_meta.mdp.interrupt.PlanRunner` continues) come back as the third value."""
+) -> Generator[OptionRequest, OptionAnswer, tuple[DecisionRecord, Execution, tuple[Action, ...], int]]:
+    """:func:`run_option`; with ``first_step_only`` a plan runs its first action only. Also returned: the
+    plan's actions from the first one the agent runs (after asynchronous planning's ticks), which
+    :class:`wtp_meta.mdp.interrupt.PlanRunner` continues, and how many of them this meta-step ran (the
+    execution's steps without the reactive steps taken while planning)."""
     cost = 0.0
     horizon = nodes = 0
     planning_time_s = round_trip_s = 0.0
@@ -255,6 +257,7 @@ def run_option_with_rest(
             f"ExecuteActions must be answered with an Execution, got {executed_answer!r}"
         )
         execution = executed_answer
+    plan_steps = len(execution.rewards) if planned else 0
     for reward in (*meanwhile.rewards, *execution.rewards):
         cost += reward
     if meanwhile.rewards:
@@ -284,7 +287,7 @@ def run_option_with_rest(
         round_trip_s=round_trip_s,
         plan=outcome,
     )
-    return record, execution, pending
+    return record, execution, pending, plan_steps
 
 
 def _pass_time(ticks: int) -> Generator[OptionRequest, OptionAnswer, Execution]:
