@@ -1,7 +1,8 @@
 """The optimal meta-policy's certified interval for the runs of a continuous env (Navigation, Fetch).
 
-``python -m training.oracle_bound RESULTS --env navigation [--seeds 0,1] [--budget 1000]``
-computes, for every run of the env's default configuration below ``RESULTS`` that has an
+``python -m training.oracle_bound RESULTS --env navigation [--seeds 0,1] [--budget 1000] [--run TAG]``
+computes, for every run of the env's default configuration (or of the run folder ``TAG``, an
+improvement's run: its ensemble or meta-observation differ, so its optimum is its own) below ``RESULTS`` that has an
 ``eval.json`` (only the seeds given), the A* interval on the optimal meta-policy's return from
 each task start its evaluation episodes use (:meth:`training.oracle.OracleSearch.bounded`: at
 noise 0 world, planner and ensemble are deterministic; ``budget`` expansions per task start), and
@@ -124,13 +125,16 @@ def above_upper(methods: dict[str, Any], record: dict[str, Any]) -> int:
     return int(sum(np.sum(np.asarray(m["returns"]) > upper) for name, m in methods.items() if name != "oracle"))
 
 
-def runs_of(results: Path, env: str, seeds: list[int] | None) -> list[tuple[Path, ExperimentConfig, int]]:
-    """``(folder, config, seed)`` of the evaluated default-configuration runs of ``env`` below ``results``."""
+def runs_of(
+    results: Path, env: str, seeds: list[int] | None, run: str | None = None
+) -> list[tuple[Path, ExperimentConfig, int]]:
+    """``(folder, config, seed)`` of the evaluated runs of ``env`` below ``results``: of the run folder
+    named ``run`` (``<env>/runs/<run>``), or of the env's default configuration."""
     found = []
-    for config_path in sorted(results.glob(f"{env}/runs/*/seed_*/config.json")):
+    for config_path in sorted(results.glob(f"{env}/runs/{run or '*'}/seed_*/config.json")):
         saved = json.loads(config_path.read_text())
         cfg, seed = ExperimentConfig.from_dict(saved["config"]), int(saved["seed"])
-        if not cfg.is_default() or (seeds is not None and seed not in seeds):
+        if (run is None and not cfg.is_default()) or (seeds is not None and seed not in seeds):
             continue
         if (config_path.parent / "eval.json").exists():
             found.append((config_path.parent, cfg, seed))
@@ -138,9 +142,9 @@ def runs_of(results: Path, env: str, seeds: list[int] | None) -> list[tuple[Path
 
 
 def resummarise(results: Path, cfg: ExperimentConfig, folder: Path) -> bool:
-    """Rewrite the config's ``summary.json`` (and the env's and the tables) if every seed of it has
-    its interval; whether it did."""
-    from training.reproduce import summarise, write_tables
+    """Rewrite the config's ``summary.json`` and tables (and, for the env's default configuration, the env's
+    ``summary.json`` and Table 1/2) if every seed of it has its interval; whether it did."""
+    from training.reproduce import write_summary, write_tables
 
     path = folder.parent / "summary.json"
     if not path.exists():
@@ -149,10 +153,8 @@ def resummarise(results: Path, cfg: ExperimentConfig, folder: Path) -> bool:
     evaluations = [json.loads((folder.parent / f"seed_{s}" / "eval.json").read_text()) for s in seeds]
     if not all("oracle" in e["methods"] for e in evaluations):
         return False
-    summary = summarise(results, cfg, seeds)
-    write_json(path, summary)
-    if (results / cfg.env / "summary.json").exists():
-        write_json(results / cfg.env / "summary.json", summary)
+    write_summary(results, cfg, seeds)
+    if cfg.is_default():
         write_tables(results)
     return True
 
@@ -163,6 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", required=True, help=f"one of {', '.join(SUPPORTED)}")
     parser.add_argument("--seeds", default=None, help="comma-separated seeds (default: every evaluated seed)")
     parser.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help="A* expansions per task start")
+    parser.add_argument(
+        "--run",
+        default=None,
+        help="a run folder's name under <env>/runs/ (an improvement's run, e.g. ..._boot); default: the env's "
+        "default configuration",
+    )
     args = parser.parse_args(argv)
     if args.env not in SUPPORTED:
         print(
@@ -179,10 +187,17 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         print(f"error: --seeds {args.seeds!r}: comma-separated integers, e.g. 0,1", file=sys.stderr)
         return 2
-    runs = runs_of(args.results, args.env, seeds)
-    if not runs:
+    if args.run is not None and ("/" in args.run or not (args.results / args.env / "runs" / args.run).is_dir()):
+        found = sorted(p.name for p in (args.results / args.env / "runs").glob("*") if p.is_dir())
         print(
-            f"error: no evaluated run of {args.env}'s default configuration in {args.results / args.env / 'runs'}"
+            f"error: --run {args.run!r}: no such run folder of {args.env}; found: {', '.join(found)}", file=sys.stderr
+        )
+        return 2
+    runs = runs_of(args.results, args.env, seeds, args.run)
+    if not runs:
+        what = f"run {args.run}" if args.run else "default configuration"
+        print(
+            f"error: no evaluated run of {args.env}'s {what} in {args.results / args.env / 'runs'}"
             f"{'' if seeds is None else f' for seeds {seeds}'}",
             file=sys.stderr,
         )

@@ -137,3 +137,41 @@ def test_only_deterministic_continuous_runs_with_the_pretrained_ensemble_get_an_
     assert not has_oracle_bound(ExperimentConfig(env="navigation", noise=0.1))
     assert not has_oracle_bound(ExperimentConfig(env="navigation", joint_training=True))
     assert not has_oracle_bound(ExperimentConfig(env="navigation", dynamics="moving"))
+
+
+def test_an_improvement_s_run_gets_its_own_interval_and_leaves_table_1_alone(tmp_path, monkeypatch, capsys):
+    """``--run TAG`` bounds that run folder (here a bootstrapped ensemble's) and rewrites its own summary; the
+    env's ``summary.json`` (Table 1's row) is the default configuration's and stays as it is."""
+    from training.artefacts import ensemble_path
+    from training.oracle import OracleBound
+
+    cfg = ExperimentConfig(env="navigation", episodes=3, bootstrap=True)
+    folder = run_dir(tmp_path, cfg, 0)
+    folder.mkdir(parents=True)
+    methods = {name: method([-50.0, -40.0, -50.0], [[3, 0], [5, 0], [3, 0]]) for name in ("meta", *OPTIONS)}
+    write_json(folder / "eval.json", {"seed": 0, "episodes": 3, "methods": methods})
+    write_json(folder / "config.json", {"seed": 0, "config": cfg.to_dict()})
+    write_json(folder / "train.json", {"seed": 0, "wall_time_s": 1.0})
+    ensemble_path(tmp_path, cfg, 0).parent.mkdir(parents=True)
+    write_json(ensemble_path(tmp_path, cfg, 0).with_suffix(".json"), {})
+    write_json(folder.parent / "summary.json", {"seeds": [0]})
+    write_json(tmp_path / "navigation" / "summary.json", {"table 1": "untouched"})
+
+    class Search:
+        def __init__(self, *args):
+            pass
+
+        def bounded(self, budget):
+            return OracleBound(-36.0, -36.0, True, 26, (26, 0, 0, 0), 100)
+
+    monkeypatch.setattr(oracle_bound, "OracleSearch", Search)
+    monkeypatch.setattr(oracle_bound, "ensure_ensemble", lambda out, cfg, seed: (None, {}))
+    assert oracle_bound.main([str(tmp_path), "--env", "navigation"]) == 2  # the default configuration has no run
+    assert "default configuration" in capsys.readouterr().err
+    assert oracle_bound.main([str(tmp_path), "--env", "navigation", "--run", "nope"]) == 2
+    assert folder.parent.name in capsys.readouterr().err  # names the run folders there are
+    assert oracle_bound.main([str(tmp_path), "--env", "navigation", "--run", folder.parent.name]) == 0
+    summary = json.loads((folder.parent / "summary.json").read_text())
+    assert summary["methods"]["oracle"]["mean"] == -36.0 and summary["gain_share"]["share"] is not None
+    assert (folder.parent / "table1.md").exists()
+    assert json.loads((tmp_path / "navigation" / "summary.json").read_text()) == {"table 1": "untouched"}
