@@ -114,12 +114,14 @@ def check_messages_add_up(listener: Listener) -> None:
                 assert seconds(d.planning_time) == 0 and not d.fallback
 
 
-def pick_episode(env: str, files, dynamics: str = "static", planning: str = "blocking"):
+def pick_episode(
+    env: str, files, dynamics: str = "static", planning: str = "blocking", planner_model: str = "snapshot"
+):
     """A (task, seed) whose offline episode uses more than one option (and, in a moving world, has a
     step a mover blocked), with that episode."""
     ensemble, _ = load_ensemble(files.ensemble)
     policy = load_meta_policy(files.meta_policy)
-    config = MetaConfig.for_env(env, planning=planning)
+    config = MetaConfig.for_env(env, planning=planning, planner_model=planner_model)
     first = None
     for task, seed in CANDIDATES:
         actions, summary, options = offline_episode(env, ensemble, policy, task, seed, config, dynamics)
@@ -156,20 +158,23 @@ def test_graph_episode_equals_the_gym_bridge(env, executor, artefacts, ros_conte
     check_bag(tmp_path / "bags", env, episode, run.decisions)
 
 
-@pytest.mark.parametrize("planning", ["blocking", "async"])
-def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, artefacts, ros_context, tmp_path):
+@pytest.mark.parametrize(
+    ("planning", "planner_model"), [("blocking", "snapshot"), ("async", "snapshot"), ("blocking", "predictive")]
+)
+def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, planner_model, artefacts, ros_context, tmp_path):
     """Maze with movers: the planner plans among the movers where the state vector says they are, the
     blocked steps are counted in the summary, the messages and the bag, all as the gym bridge does.
     Blocking: the plans' idle ticks pass in the simulator (StepSim.idle_ticks). Async: the plan is an
-    action goal the planner searches while the arbiter takes the ticks' reactive steps."""
+    action goal the planner searches while the arbiter takes the ticks' reactive steps. Predictive: the
+    plan request says so, and with blocking planning carries the ticks the agent waits (its delay)."""
     from wtp_meta.recording import episode_bag_path
     from wtp_meta.replay.check import check as check_recorded
     from wtp_meta.replay.check import read_episode, recompute
 
     files = artefacts("maze")
-    task, seed, actions, offline, options = pick_episode("maze", files, "moving", planning)
+    task, seed, actions, offline, options = pick_episode("maze", files, "moving", planning, planner_model)
     assert offline.collisions > 0 and len(set(options)) > 1, "no candidate episode plans and meets a mover"
-    extra = {"record_dir": str(tmp_path / "bags"), "planning": planning}
+    extra = {"record_dir": str(tmp_path / "bags"), "planning": planning, "planner_model": planner_model}
     run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
     (episode,) = run.episodes
     assert episode.fallbacks == offline.fallbacks, [d.fallback_reason for d in run.decisions if d.fallback]
@@ -221,6 +226,7 @@ def test_an_interrupting_meta_policy_runs_in_the_graph_as_in_the_gym_bridge(
     extra = {"record_dir": str(tmp_path / "bags"), "interrupt": True, "planning": planning}
     run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
     (episode,) = run.episodes
+    assert episode.fallbacks == offline.fallbacks, [d.fallback_reason for d in run.decisions if d.fallback]
     assert [(d.option, d.continued, d.interrupted, d.actions) for d in run.decisions] == [
         (d.option, d.continued, d.interrupted, d.actions) for d in records
     ]

@@ -24,7 +24,7 @@ from wtp_planner import plan  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
 from wtp_reactive import load_ensemble  # noqa: E402
 from wtp_reactive.reactive_node import ReactiveNode  # noqa: E402
-from wtp_sim import make_env  # noqa: E402
+from wtp_sim import EnvConfig, make_env  # noqa: E402
 from wtp_sim.interface import messages, topics  # noqa: E402
 from wtp_sim.ros_runtime import parameters_from  # noqa: E402
 from wtp_sim.sim_node import SimNode  # noqa: E402
@@ -179,6 +179,12 @@ def test_planner_rejects_bad_requests_and_keeps_serving(graph, ros_context):
         assert not answer.success, name
         assert expected in answer.message, (name, answer.message)
         assert not answer.actions and answer.status == ""
+    psychic = call(executor, client, Plan.Request(env="maze", state=good_state, horizon=4, model="psychic"))
+    assert (
+        not psychic.success and "model must be one of snapshot, predictive (or empty), got 'psychic'" in psychic.message
+    )
+    late = call(executor, client, Plan.Request(env="maze", state=good_state, horizon=4, delay=11))
+    assert not late.success and "delay must be in [0, 10] ticks, got 11" in late.message
     other_env = call(executor, client, Plan.Request(env="boxpush", state=good_state, horizon=4))
     assert not other_env.success and "serves env 'maze'" in other_env.message
 
@@ -188,6 +194,29 @@ def test_planner_rejects_bad_requests_and_keeps_serving(graph, ros_context):
     assert answer.planning_time.sec * 10**9 + answer.planning_time.nanosec > 0
     expected = tuple(float(a) for a in plan(env.world_model(), env.state, 4).actions)
     assert tuple(answer.actions) == expected
+
+
+def test_the_planner_plans_with_the_requested_model_of_the_movers(graph, ros_context):
+    """A moving Maze: ``model`` predictive searches with the movers' schedule and ``delay`` d plans from the
+    state after d ticks of standing still, as the offline bridge's planner does (``PlanCache.plan``)."""
+    from wtp_meta.mdp import NoPlanCache
+
+    executor, client_node, add = graph
+    moving = {"env": "maze", "dynamics": "moving"}
+    add(PlannerNode(context=ros_context, parameter_overrides=parameters_from(moving)))
+    client = client_node.create_client(Plan, topics.PLAN.name)
+    env = make_env("maze", EnvConfig(dynamics="moving"))
+    offline = NoPlanCache()
+    differs = False
+    for task in range(6):
+        env.reset(seed=task, options={"task": task, "variant": 0})
+        for model, delay in (("snapshot", 0), ("predictive", 0), ("predictive", 3)):
+            request = Plan.Request(env="maze", state=env.state_vector(), horizon=6, model=model, delay=delay)
+            answer = call(executor, client, request)
+            expected = offline.plan(env, 6, model, delay)
+            assert answer.success and tuple(answer.actions) == tuple(float(a) for a in expected.actions), (task, model)
+        differs |= offline.plan(env, 6, "predictive", 3).actions != offline.plan(env, 6, "snapshot", 0).actions
+    assert differs  # the models do plan differently on some of these tasks
 
 
 def maze_reactive_node(graph, ros_context, artefacts):

@@ -198,12 +198,15 @@ class ArbiterNode(Node):
             return await self._await_reactive(request.step)
         if isinstance(request, ExecuteActions):
             return await self._execute(request)
+        meta = self.arbiter.config
         if isinstance(request, RequestPlan):
             assert self._world is not None
-            return await self._planner.plan(self._call, self.config.env, self._world.state, request.horizon)
+            delay = meta.planning_delay(request.horizon)
+            state, env = self._world.state, self.config.env
+            return await self._planner.plan(self._call, env, state, request.horizon, meta.planner_model, delay)
         if isinstance(request, StartPlan):
             assert self._world is not None
-            self._planner.start(self.config.env, self._world.state, request.horizon)
+            self._planner.start(self.config.env, self._world.state, request.horizon, meta.planner_model)
             return None
         if isinstance(request, AwaitPlan):
             return await self._planner.outcome(self._await, request.cancel)

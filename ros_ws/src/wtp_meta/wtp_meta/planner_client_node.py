@@ -34,7 +34,7 @@ from wtp_msgs.srv import Plan
 from wtp_sim.interface import auth, messages, topics
 from wtp_sim.interface.records import Action, PlanOutcome
 
-PLAN_FIELDS = ("env", "state", "horizon", "sequence", "mac")
+PLAN_FIELDS = ("env", "state", "horizon", "model", "delay", "sequence", "mac")
 """Fields a goal shares with ``srv/Plan``'s request (bags record goals as requests: one plan topic type)."""
 RESULT_FIELDS = (
     "success",
@@ -81,7 +81,14 @@ class PlannerClient:
         self._goal: _Goal | None = None
 
     def ready(self) -> bool:
-        """Whether the planner's service and action are both up (discovered apart, so checked apart)."""
+        """Whether the planner's service and action are both up (discovered apart, so checked apart).
+
+        A plan falls back at once only while the planner is known to be lost (not there at start, or a
+        request unanswered since its last answer) and still not ready. Otherwise the request is sent even
+        when the readiness check reads false: under load Fast DDS's check (matched endpoints against the
+        graph's count) reads false for a while although the planner serves, and a request to a planner
+        that is really gone costs one ``plan_timeout`` before the planner counts as lost.
+        """
         return bool(self._service.service_is_ready() and self._action.server_is_ready())
 
     def _timeout(self) -> float:
@@ -92,15 +99,19 @@ class PlannerClient:
 
     # -- blocking planning: the service ------------------------------------------------------------
 
-    async def plan(self, call: Callable[..., Any], env: str, state: Any, horizon: int) -> PlanOutcome:
-        """One plan from the service; ``call(client, request, timeout_s)`` is the driver's awaited call."""
+    async def plan(
+        self, call: Callable[..., Any], env: str, state: Any, horizon: int, model: str = "snapshot", delay: int = 0
+    ) -> PlanOutcome:
+        """One plan from the service; ``call(client, request, timeout_s)`` is the driver's awaited call
+        (``model``, ``delay``: :func:`wtp_sim.interface.messages.plan_request`)."""
         t0, timeout_s = time.perf_counter(), self._timeout()
-        if not self._service.service_is_ready():
-            self._status.planner_gone(f"no {topics.PLAN.name} server")
+        if not self._service.service_is_ready() and self._status.planner_lost:
             return PlanOutcome.unanswered(
                 f"planner unavailable: no {topics.PLAN.name} server", time.perf_counter() - t0
             )
-        request = self._auth.sign(messages.fill(Plan.Request(), messages.plan_request(env, state, horizon)))
+        request = self._auth.sign(
+            messages.fill(Plan.Request(), messages.plan_request(env, state, horizon, model, delay))
+        )
         self._record(topics.PLAN_REQUEST, request)
         response = await call(self._service, request, timeout_s)
         waited = time.perf_counter() - t0
@@ -111,16 +122,18 @@ class PlannerClient:
 
     # -- asynchronous planning: the action ---------------------------------------------------------
 
-    def start(self, env: str, state: Any, horizon: int) -> None:
-        """Send the goal of a search from ``state`` (a state vector) with ``horizon``."""
+    def start(self, env: str, state: Any, horizon: int, model: str = "snapshot") -> None:
+        """Send the goal of a search from ``state`` (a state vector) with ``horizon`` and the planner ``model``
+        (an asynchronous plan starts at the decision: no delay)."""
         self._goal = goal = _Goal(time.perf_counter())
-        if not self._action.server_is_ready():
-            self._status.planner_gone(f"no {topics.PLAN_ACTION.name} server")
+        if not self._action.server_is_ready() and self._status.planner_lost:
             goal.result.set_result(
                 PlanOutcome.unanswered(f"planner unavailable: no {topics.PLAN_ACTION.name} server", 0.0)
             )
             return
-        goal.request = self._auth.sign(messages.fill(PlanAction.Goal(), messages.plan_request(env, state, horizon)))
+        goal.request = self._auth.sign(
+            messages.fill(PlanAction.Goal(), messages.plan_request(env, state, horizon, model))
+        )
         self._record(topics.PLAN_REQUEST, _copy(goal.request, Plan.Request(), PLAN_FIELDS))
         self._action.send_goal_async(goal.request).add_done_callback(lambda sent: self._on_sent(goal, sent))
 

@@ -8,11 +8,13 @@ problem and travels as env actions, flattened with the env's ``action_dim``.
 
 Parameters: :class:`wtp_planner.node_config.PlannerNodeConfig` (``env``, ``dynamics``,
 ``max_horizon``, ``max_expansions``). In a moving world the state vector carries the movers, and the
-planner plans among them frozen where they are (the ``snapshot`` model of :mod:`wtp_sim.moving`).
+request's ``model`` says how the planner sees them (:mod:`wtp_sim.moving`): ``snapshot`` (or empty),
+frozen where they are; ``predictive``, their schedule known. A ``delay`` of d ticks plans from the
+state after the agent stood still d ticks (predictive blocking planning: ``MetaConfig.planning_delay``).
 
 Every request is answered and the node keeps serving. ``success=false`` with a message for a
 state of the wrong length, a NaN or out-of-range entry, an invalid state, another env, a horizon
-of 0 or above ``max_horizon``; also (with ``status`` "failed") for a search that found no action.
+of 0 or above ``max_horizon``, an unknown model or a delay above ``max_horizon``; also (with ``status`` "failed") for a search that found no action.
 ``planning_time`` is the server's steady-clock time for decoding the state and searching.
 Requests and answers are authenticated (:mod:`wtp_sim.interface.auth`): a forged or replayed request is
 refused (``success=false``, "refused: ..."), and every answer carries the count of refused ones.
@@ -40,7 +42,7 @@ from wtp_msgs.srv import Plan as PlanSrv
 from wtp_planner import PlannerConfig, PlannerInputError, finish, plan_from_in_slices
 from wtp_planner.astar import Plan as SearchResult
 from wtp_planner.node_config import PlannerNodeConfig
-from wtp_sim import EnvConfig, make_env
+from wtp_sim import PLANNER_MODELS, EnvConfig, make_env
 from wtp_sim.base import TaskEnv
 from wtp_sim.interface import auth, messages, options, topics
 from wtp_sim.interface.records import PlanOutcome
@@ -139,14 +141,19 @@ class PlannerNode(ManagedNode):
             raise _RefusedError(f"this planner serves env {env.name!r}, not {request.env!r}")
         if not 1 <= request.horizon <= self.max_horizon:
             raise _RefusedError(f"horizon must be in [1, {self.max_horizon}], got {request.horizon}")
+        model = request.model or "snapshot"
+        if model not in PLANNER_MODELS:
+            raise _RefusedError(f"model must be one of {', '.join(PLANNER_MODELS)} (or empty), got {model!r}")
+        if request.delay > self.max_horizon:
+            raise _RefusedError(f"delay must be in [0, {self.max_horizon}] ticks, got {request.delay}")
         try:
             task, variant, state = env.decode_state_vector(request.state)
         except ValueError as exc:
             raise _RefusedError(str(exc)) from None
+        if request.delay:  # predictive blocking planning: the plan starts after the agent stood still so long
+            state = env.idle_state(task, variant, state, int(request.delay))
         return self._safely(
-            plan_from_in_slices(
-                env, task, variant, state, int(request.horizon), self.planner, "snapshot", slice_expansions
-            ),
+            plan_from_in_slices(env, task, variant, state, int(request.horizon), self.planner, model, slice_expansions),
             request,
         )
 

@@ -15,12 +15,13 @@ GRAPH_META_FIELDS = (
     "planning_cost",
     "control_period",
     "planning",
+    "planner_model",
     "interrupt",
     "stall",
 )
 """The ``MetaConfig`` settings the graph runs, declared below under the same names and defaults (ROS
-parameters are flat) and validated by ``MetaConfig`` alone (:meth:`ArbiterNodeConfig.meta_config`);
-the graph refuses the other (``planner_model``) at its non-default value."""
+parameters are flat) and validated by ``MetaConfig`` alone (:meth:`ArbiterNodeConfig.meta_config`).
+That is every ``MetaConfig`` setting."""
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,9 @@ class ArbiterNodeConfig:
     planning: str = MetaConfig.planning
     """blocking (the agent waits for the plan: the Plan service) or async (it acts reactively while the
     planner searches: the Plan action; planning_cost alpha only)."""
+    planner_model: str = MetaConfig.planner_model
+    """snapshot (plans among the movers frozen where they are) or predictive (their schedule known): sent with
+    every plan request; the planner answers with that model."""
     interrupt: bool = MetaConfig.interrupt
     """Interruptible plans: a plan runs one world step per meta-step, and the meta-policy continues or
     interrupts it (a policy trained with interrupt true; its file has the fifth option, CONTINUE)."""

@@ -189,7 +189,14 @@ class EpisodeRecorder(gym.Wrapper):
     def _write_plan(self, record: DecisionRecord) -> None:
         assert self._bag is not None and record.plan is not None
         stamp = self._decision_step * self._control_period_ns + _PLAN_REQUEST * EVENT_SPACING_NS
-        request = messages.plan_request(self.meta.world.name, self._decision_state, record.horizon)
+        meta = self.meta.config
+        request = messages.plan_request(
+            self.meta.world.name,
+            self._decision_state,
+            record.horizon,
+            meta.planner_model,
+            meta.planning_delay(record.horizon),
+        )
         self._bag.write_fields(topics.PLAN_REQUEST.name, request, stamp)
         response = messages.plan_response(record.plan, self.meta.world.action_dim)
         self._bag.write_fields(topics.PLAN_RESPONSE.name, response, stamp + EVENT_SPACING_NS)

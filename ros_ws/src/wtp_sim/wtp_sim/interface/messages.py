@@ -301,9 +301,17 @@ def episode_summary(record: EpisodeRecord, stamp: int) -> Fields:
     }
 
 
-def plan_request(env: str, state: Sequence[float], horizon: int) -> Fields:
-    """``wtp_msgs/srv/Plan_Request`` fields."""
-    return {"env": env, "state": [float(v) for v in state], "horizon": int(horizon), **UNSIGNED}
+def plan_request(env: str, state: Sequence[float], horizon: int, model: str = "snapshot", delay: int = 0) -> Fields:
+    """``wtp_msgs/srv/Plan_Request`` fields (``model`` and ``delay``: the planner's model of moving obstacles and
+    the ticks the agent stands still before the plan starts, ``MetaConfig.planning_delay``)."""
+    return {
+        "env": env,
+        "state": [float(v) for v in state],
+        "horizon": int(horizon),
+        "model": model,
+        "delay": int(delay),
+        **UNSIGNED,
+    }
 
 
 def plan_outcome(message: Any, decode_actions: Callable[[Any, int], Sequence[Action]], waited_s: float) -> PlanOutcome:
