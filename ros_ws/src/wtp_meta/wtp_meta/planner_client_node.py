@@ -83,11 +83,14 @@ class PlannerClient:
     def ready(self) -> bool:
         """Whether the planner's service and action are both up (discovered apart, so checked apart).
 
-        A plan falls back at once only while the planner is known to be lost (not there at start, or a
-        request unanswered since its last answer) and still not ready. Otherwise the request is sent even
-        when the readiness check reads false: under load Fast DDS's check (matched endpoints against the
-        graph's count) reads false for a while although the planner serves, and a request to a planner
-        that is really gone costs one ``plan_timeout`` before the planner counts as lost.
+        A service call falls back at once while the service reads not ready (and the planner counts as
+        lost). An action goal falls back at once only while the planner is known to be lost (not there at
+        start, or a request unanswered since its last answer); otherwise it is sent even when the
+        action's readiness reads false: under load Fast DDS's check (matched endpoints against the
+        graph's count) reads false for a while although the planner serves (a test of asynchronous
+        planning fell back 2 times in 9 so), and a goal to a planner that is really gone costs one
+        ``plan_timeout`` before the planner counts as lost. The service keeps the immediate fallback:
+        with it a killed planner costs nothing while bringup respawns it (the respawn tests' budget).
         """
         return bool(self._service.service_is_ready() and self._action.server_is_ready())
 
@@ -105,7 +108,8 @@ class PlannerClient:
         """One plan from the service; ``call(client, request, timeout_s)`` is the driver's awaited call
         (``model``, ``delay``: :func:`wtp_sim.interface.messages.plan_request`)."""
         t0, timeout_s = time.perf_counter(), self._timeout()
-        if not self._service.service_is_ready() and self._status.planner_lost:
+        if not self._service.service_is_ready():
+            self._status.planner_gone(f"no {topics.PLAN.name} server")
             return PlanOutcome.unanswered(
                 f"planner unavailable: no {topics.PLAN.name} server", time.perf_counter() - t0
             )
