@@ -346,10 +346,12 @@ class ArbiterNode(Node):
         if self.recorder is not None:
             await self.recorder.wait_for_sources(deadline, self._sleep)
         planner_deadline = time.monotonic() + self.config.planner_wait
-        while not self._planner.ready() and time.monotonic() < planner_deadline:
+        asynchronous = self.arbiter.config.planning == "async"
+        while not self._planner.ready(asynchronous) and time.monotonic() < planner_deadline:
             await self._sleep(0.05)
-        if not self._planner.ready():
-            self.status.planner_gone(f"no {topics.PLAN.name} server {when}")
+        if not self._planner.ready(asynchronous):
+            served = topics.PLAN_ACTION.name if asynchronous else topics.PLAN.name
+            self.status.planner_gone(f"no {served} server {when}")
 
     # -- subscriptions -----------------------------------------------------------------------------
 

@@ -80,8 +80,10 @@ class PlannerClient:
         self._auth, self._status, self._decode, self._record = authenticator, status, decode_actions, record
         self._goal: _Goal | None = None
 
-    def ready(self) -> bool:
-        """Whether the planner's service and action are both up (discovered apart, so checked apart).
+    def ready(self, asynchronous: bool) -> bool:
+        """Whether the planner's side the run uses is up: the action for asynchronous planning, else the
+        service (discovered apart, so checked apart; waiting for both would let a late discovery of the
+        unused one mark the planner lost at start).
 
         A service call falls back at once while the service reads not ready (and the planner counts as
         lost). An action goal falls back at once only while the planner is known to be lost (not there at
@@ -92,7 +94,7 @@ class PlannerClient:
         ``plan_timeout`` before the planner counts as lost. The service keeps the immediate fallback:
         with it a killed planner costs nothing while bringup respawns it (the respawn tests' budget).
         """
-        return bool(self._service.service_is_ready() and self._action.server_is_ready())
+        return bool(self._action.server_is_ready() if asynchronous else self._service.service_is_ready())
 
     def _timeout(self) -> float:
         return self._timeouts[1] if self._status.planner_lost else self._timeouts[0]
