@@ -379,15 +379,28 @@ def test_a_planner_timeout_falls_back_then_planning_resumes(artefacts, ros_conte
 
 
 def test_an_arbiter_waiting_for_a_plan_leaves_its_core_idle(artefacts, ros_context, monkeypatch):
-    """The episodes' coroutine sleeps while it waits (rclpy 7.1.6's own ``await future`` polls a core)."""
-    monkeypatch.setattr(SlowFirstPlanner, "delay_s", 3.0)  # long beside the episode's own 0.2-0.5 s of CPU
+    """The episodes' coroutine sleeps while it waits (rclpy 7.1.6's own ``await future`` polls a core).
+
+    The same episode is run twice, with a prompt planner and with one whose first answer takes 3 s:
+    polling through the wait would add about 3 s of CPU to the second run, sleeping adds nothing.
+    The difference is compared, not the run's own CPU, which is start-up (nodes, models) and the
+    episode's steps and grows with the machine's load (0.7 s alone here, 1.06 s on a clean-clone
+    CI run of f51b1bc, which failed a fixed 1 s bound).
+    """
     files = artefacts("maze")
     task, seed, *_ = pick_episode("maze", files)
+    monkeypatch.setattr(SlowFirstPlanner, "delay_s", 0.0)  # first, so one-off warm-up costs land here
+    prompt, _, cpu_prompt = run_with_slow_first_plan(ros_context, files, task, seed, plan_timeout=5.0)
+    delay = 3.0
+    monkeypatch.setattr(SlowFirstPlanner, "delay_s", delay)
     run, listener, cpu = run_with_slow_first_plan(ros_context, files, task, seed, plan_timeout=5.0)
     first = next(d for d in run.decisions if d.option != 0)
-    assert not first.fallback and first.round_trip_s >= SlowFirstPlanner.delay_s
-    # The whole episode costs 0.2-0.5 s of CPU; polling through the 3 s wait would add about 3 s.
-    assert cpu < SlowFirstPlanner.delay_s / 3, f"the graph's thread used {cpu:.2f} s of CPU during the run"
+    assert not first.fallback and first.round_trip_s >= delay
+    assert [d.option for d in run.decisions] == [d.option for d in prompt.decisions]
+    waiting = cpu - cpu_prompt
+    assert waiting < delay / 3, (
+        f"waiting {delay} s for a plan cost {waiting:.2f} s of CPU ({cpu:.2f} against {cpu_prompt:.2f})"
+    )
     check_messages_add_up(listener)
 
 
