@@ -21,7 +21,7 @@ class ConfigError(ValueError):
     """An experiment setting outside its valid range."""
 
 
-WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "stall", "bootstrap")
+WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "stall", "bootstrap", "prior")
 """Settings added after the committed records (issues 22 and 24): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
@@ -79,6 +79,8 @@ class ExperimentConfig:
     """Ensemble size M."""
     bootstrap: bool = False
     """Bootstrapped ensemble: each member behaviour-cloned on its own resample of the demonstrations (not the paper's method; docs/oracle_gap.md)."""
+    prior: float = 0.0
+    """Randomized prior functions: each ensemble member adds this many times the output of its own fixed random network (0: off, the paper; not the paper's method; docs/oracle_gap.md)."""
     episodes: int = 300
     """Evaluation episodes per seed and method."""
     ent_coef: float = 0.0
@@ -119,6 +121,8 @@ class ExperimentConfig:
             raise ConfigError(f"worsen must be a number in [0, 10] (weight standard deviations), got {self.worsen!r}")
         if not isinstance(self.bootstrap, bool):
             raise ConfigError(f"bootstrap must be true or false, got {self.bootstrap!r}")
+        if isinstance(self.prior, bool) or not (isinstance(self.prior, (int, float)) and 0.0 <= self.prior <= 100.0):
+            raise ConfigError(f"prior must be a number in [0, 100] (0: no prior functions), got {self.prior!r}")
         if self.worsen > 0.0 and self.joint_training:
             raise ConfigError("worsen and joint_training are separate experiments: set one of them")
         for name in ("n_steps", "net_width"):
@@ -160,7 +164,8 @@ class ExperimentConfig:
     def ensemble_tag(self, seed: int) -> str:
         """Names a pretrained ensemble (demonstrations, BC settings, seed)."""
         boot = "_boot" if self.bootstrap else ""
-        return f"{self.demo_tag()}_e{self.bc_epochs}_b{self.bc_batch_size}_m{self.members}{boot}_seed{seed}"
+        prior = f"_prior{self.prior:g}" if self.prior else ""
+        return f"{self.demo_tag()}_e{self.bc_epochs}_b{self.bc_batch_size}_m{self.members}{boot}{prior}_seed{seed}"
 
     def run_tag(self) -> str:
         """Names the meta-policy run folder: every setting that changes training."""

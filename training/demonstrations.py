@@ -156,13 +156,18 @@ def collect_demonstrations(
 
 
 def pretrain_ensemble(
-    env: TaskEnv, demos: Demonstrations, seed: int, bc: BCConfig | None = None, members: int = 4
+    env: TaskEnv,
+    demos: Demonstrations,
+    seed: int,
+    bc: BCConfig | None = None,
+    members: int = 4,
+    prior_scale: float = 0.0,
 ) -> tuple[EnsembleNet, list[float]]:
-    """A freshly initialised ensemble (seeded) behaviour-cloned on ``demos``."""
+    """A freshly initialised ensemble (seeded) behaviour-cloned on ``demos`` (``prior_scale``: its random priors)."""
     import torch
 
     torch.manual_seed(seed)
-    net = EnsembleNet(spec_for(env.observation_shapes(), env.action_space, members))
+    net = EnsembleNet(spec_for(env.observation_shapes(), env.action_space, members, prior_scale))
     losses = train_behaviour_cloning(net, demos.observations, demos.actions, bc or BCConfig(), seed=seed)
     return net, losses
 

@@ -2,8 +2,9 @@
 improvement kept apart from it, on the same seeds' tasks and episodes.
 
 The rows are the experiment's variants (:data:`VARIANTS`): the paper's configuration (Table 1's
-runs themselves), the bootstrapped ensemble (``--bootstrap true``) and the stall feature
-(``--stall true``). Each row: the meta-policy's mean return with its 95% CI over seeds, the best
+runs themselves), the bootstrapped ensemble (``--bootstrap true``), the stall feature
+(``--stall true``) and randomized prior functions (``--prior 3``: beta = 3, chosen once before any
+run, in the range Osband et al. 2018 use; not tuned). Each row: the meta-policy's mean return with its 95% CI over seeds, the best
 fixed option and the oracle of the same runs, the gain share ``(meta - best fixed) / (oracle - best
 fixed)`` (with its range where the oracle is a certified interval) and per seed, the reactive share,
 and the ensemble's uncertainty quality (AUROC of unseen in-distribution against out-of-distribution
@@ -27,6 +28,7 @@ VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("the paper's method", {}),
     ("bootstrapped ensemble", {"bootstrap": True}),
     ("stall feature", {"stall": True}),
+    ("randomized prior functions", {"prior": 3.0}),
 )
 """(label, the settings that make the variant); the experiment's values are the settings."""
 

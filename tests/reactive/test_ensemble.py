@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -181,6 +182,66 @@ def test_a_bootstrapped_member_learns_only_its_own_resample():
         from training.config import ExperimentConfig
 
         ExperimentConfig(env="maze", bootstrap="yes")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.architecture)
+def test_randomized_priors_are_fixed_added_to_each_member_and_kept_in_the_model_file(spec, tmp_path):
+    """``prior_scale`` (randomized prior functions): ``member_i(x) = f_i(x) + beta * p_i(x)`` before the head's squashing.
+
+    The prior ``p`` never trains; the trainable part starts as the prior-free ensemble's of the same
+    seed; the model file keeps both (and a prior-free spec's dict is as before the field existed).
+    """
+    beta = 3.0
+    with_prior = dataclasses.replace(spec, prior_scale=beta)
+    torch.manual_seed(1)
+    plain = EnsembleNet(spec)
+    torch.manual_seed(1)
+    net = EnsembleNet(with_prior)
+    assert net.prior is not None and plain.prior is None
+    own = {k: v for k, v in net.state_dict().items() if not k.startswith("prior.")}
+    assert own.keys() == plain.state_dict().keys()
+    assert all(torch.equal(v, plain.state_dict()[k]) for k, v in own.items())
+    assert not torch.equal(net.prior.fc[0].weight, net.fc[0].weight)  # a prior of its own draw
+    obs = sample(spec, 6)
+    with torch.no_grad():
+        body = net.body(obs) + beta * net.prior.body(obs)
+        expected = torch.tanh(body) * net.get_buffer("bound") if spec.head == "regression" else body
+        torch.testing.assert_close(net(obs), expected)
+    # BC moves the members' own weights and not the prior's.
+    prior_before = {k: v.clone() for k, v in net.prior.state_dict().items()}
+    numpy_obs = (
+        {k: v.numpy() for k, v in sample(spec, 64).items()} if not spec.single_input else sample(spec, 64).numpy()
+    )
+    if spec.head == "categorical":
+        targets = np.random.default_rng(0).integers(0, spec.action_dim, 64)
+    else:
+        targets = np.random.default_rng(0).uniform(-0.2, 0.2, (64, spec.action_dim)).astype(np.float32)
+    train_behaviour_cloning(net, numpy_obs, targets, BCConfig(epochs=2, batch_size=16), seed=0)
+    assert all(torch.equal(v, prior_before[k]) for k, v in net.prior.state_dict().items())
+    assert not torch.equal(net.fc[0].weight, plain.fc[0].weight)
+    # The model file carries the prior and its scale.
+    save_ensemble(net, tmp_path / "prior.pt")
+    loaded, _ = load_ensemble(tmp_path / "prior.pt")
+    assert loaded.spec.prior_scale == beta and loaded.spec.to_dict()["prior_scale"] == beta
+    assert "prior_scale" not in spec.to_dict()
+    batch = {k: v.numpy() for k, v in obs.items()} if not spec.single_input else obs.numpy()
+    for a, b in zip(loaded.predict(batch), ReactiveEnsemble(net).predict(batch), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_bad_prior_settings_are_refused_with_the_valid_range():
+    with pytest.raises(ValueError, match="prior_scale must be a finite number >= 0"):
+        EnsembleSpec("vector", (("vector", (3,)),), 4, prior_scale=-1.0)
+    with pytest.raises(ValueError, match="prior_scale must be a finite number >= 0"):
+        EnsembleSpec("vector", (("vector", (3,)),), 4, prior_scale=float("nan"))
+    from training.config import ConfigError, ExperimentConfig
+
+    for bad in (-0.5, 1000.0, True, "3"):
+        with pytest.raises(ConfigError, match=r"prior must be a number in \[0, 100\]"):
+            ExperimentConfig(env="maze", prior=bad)  # type: ignore[arg-type]
+    cfg = ExperimentConfig(env="maze", prior=3.0)
+    assert cfg.ensemble_tag(2).endswith("_m4_prior3_seed2") and "prior3" in cfg.run_tag()
+    assert "prior" not in ExperimentConfig(env="maze").to_dict() and cfg.to_dict()["prior"] == 3.0
 
 
 def test_regression_cloning_fits_with_mse_and_disagrees_off_distribution():

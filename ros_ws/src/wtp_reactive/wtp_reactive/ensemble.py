@@ -31,6 +31,7 @@ file: the meta-observation normalises by it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -73,6 +74,12 @@ class EnsembleSpec:
     """``image_cont``: output channels of the three convolutions."""
     uncertainty_scale: float = field(default=0.0)
     """The largest possible uncertainty (``log d`` or ``sum bound^2``); 0 means: computed from the spec."""
+    prior_scale: float = 0.0
+    """Randomized prior functions (Osband et al. 2018; issue 22's improvement rows, not the paper's
+    method): each member's pre-head output gains ``prior_scale`` times that of its own fixed, randomly
+    initialised copy of the architecture, which no training changes, so members keep disagreeing
+    where the data do not pull them together. 0: no prior (the paper), and the spec's dict and the
+    model file are as before."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inputs", tuple((str(n), tuple(int(s) for s in shape)) for n, shape in self.inputs))
@@ -103,6 +110,8 @@ class EnsembleSpec:
                 raise ValueError(f"a regression head needs {self.action_dim} positive action bounds")
         if self.architecture == "image_cont" and len(self.conv_channels) != 3:
             raise ValueError(f"image_cont has three convolutions, got conv_channels {self.conv_channels}")
+        if not (math.isfinite(self.prior_scale) and self.prior_scale >= 0.0):
+            raise ValueError(f"prior_scale must be a finite number >= 0, got {self.prior_scale!r}")
         if self.uncertainty_scale <= 0.0:
             scale = math.log(self.action_dim) if self.head == "categorical" else sum(b * b for b in self.action_bound)
             object.__setattr__(self, "uncertainty_scale", float(scale) if scale > 0 else 1.0)
@@ -118,6 +127,8 @@ class EnsembleSpec:
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["inputs"] = [[name, list(shape)] for name, shape in self.inputs]
+        if not self.prior_scale:  # files without a prior stay byte for byte as before the field existed
+            del data["prior_scale"]
         return data
 
     @classmethod
@@ -180,12 +191,26 @@ class EnsembleNet(nn.Module):
         self.fc = nn.ModuleList(BatchedLinear(m, a, b) for a, b in zip(widths, widths[1:], strict=False))
         if spec.head == "regression":
             self.register_buffer("bound", torch.tensor(spec.action_bound, dtype=torch.float32))
+        self.prior: EnsembleNet | None = None
+        """The fixed random prior (``spec.prior_scale > 0``), made after the members' own layers, so
+        those start as the prior-free ensemble's of the same seed; its parameters never train."""
+        if spec.prior_scale:
+            self.prior = EnsembleNet(dataclasses.replace(spec, prior_scale=0.0)).requires_grad_(False)
 
     def forward(self, obs: torch.Tensor | Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Outputs ``(M, B, action_dim)`` for a shared batch ``(B, ...)`` or per-member batches ``(M, B, ...)``.
 
         ``obs`` is a tensor for a single-input ensemble, else a mapping from input names to tensors.
         """
+        out = self.body(obs)
+        if self.prior is not None:
+            out = out + self.spec.prior_scale * self.prior.body(obs)
+        if self.spec.head == "regression":
+            out = torch.tanh(out) * self.get_buffer("bound")
+        return out
+
+    def body(self, obs: torch.Tensor | Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The members' outputs before the head's squashing: logits, or the pre-tanh action means."""
         spec = self.spec
         parts = {spec.inputs[0][0]: obs} if isinstance(obs, torch.Tensor) else dict(obs)
         first_name, first_shape = spec.inputs[0]
@@ -200,10 +225,7 @@ class EnsembleNet(nn.Module):
                 x = torch.cat([x, vector], dim=-1)
         for layer in self.fc[:-1]:
             x = torch.relu(layer(x))
-        out = self.fc[-1](x)
-        if spec.head == "regression":
-            out = torch.tanh(out) * self.get_buffer("bound")
-        return out
+        return self.fc[-1](x)
 
     def _cnn(self, images: torch.Tensor, per_member: bool) -> torch.Tensor:
         m = self.spec.members
@@ -312,6 +334,7 @@ def spec_for(
     observation_parts: Mapping[str, tuple[int, ...]],
     action_space: Any,
     members: int = 4,
+    prior_scale: float = 0.0,
 ) -> EnsembleSpec:
     """The paper's architecture for an env's observation parts and action space.
 
@@ -322,6 +345,14 @@ def spec_for(
     has_camera = any(name != VECTOR for name in observation_parts)
     if hasattr(action_space, "n"):
         architecture = "image" if has_camera else "vector"
-        return EnsembleSpec(architecture, inputs, int(action_space.n), members=members)
+        return EnsembleSpec(architecture, inputs, int(action_space.n), members=members, prior_scale=prior_scale)
     bound = tuple(float(b) for b in np.maximum(np.abs(action_space.low), np.abs(action_space.high)))
-    return EnsembleSpec("image_cont", inputs, len(bound), head="regression", action_bound=bound, members=members)
+    return EnsembleSpec(
+        "image_cont",
+        inputs,
+        len(bound),
+        head="regression",
+        action_bound=bound,
+        members=members,
+        prior_scale=prior_scale,
+    )
