@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 pytestmark = [pytest.mark.ros, pytest.mark.usefixtures("ros_ready")]
 
@@ -22,7 +25,7 @@ from wtp_msgs.msg import Observation, ReactiveAction, WorldState  # noqa: E402
 from wtp_msgs.srv import Plan, ResetSim, StepSim  # noqa: E402
 from wtp_planner import plan  # noqa: E402
 from wtp_planner.planner_node import PlannerNode  # noqa: E402
-from wtp_reactive import load_ensemble  # noqa: E402
+from wtp_reactive import EnsembleNet, load_ensemble, save_ensemble  # noqa: E402
 from wtp_reactive.reactive_node import ReactiveNode  # noqa: E402
 from wtp_sim import EnvConfig, make_env  # noqa: E402
 from wtp_sim.interface import messages, topics  # noqa: E402
@@ -219,13 +222,16 @@ def test_the_planner_plans_with_the_requested_model_of_the_movers(graph, ros_con
     assert differs  # the models do plan differently on some of these tasks
 
 
-def maze_reactive_node(graph, ros_context, artefacts):
-    """A Maze reactive node under test, the actions it publishes, and publishers of its inputs."""
+def maze_reactive_node(graph, ros_context, artefacts, ensemble_file=None):
+    """A Maze reactive node under test, the actions it publishes, and publishers of its inputs.
+
+    ``ensemble_file``: the model file the node loads (default: the Maze artefacts' ensemble).
+    """
     executor, client_node, add = graph
-    files = artefacts("maze")
+    ensemble_file = ensemble_file or artefacts("maze").ensemble
     node = add(
         ReactiveNode(
-            context=ros_context, parameter_overrides=parameters_from({"env": "maze", "ensemble": str(files.ensemble)})
+            context=ros_context, parameter_overrides=parameters_from({"env": "maze", "ensemble": str(ensemble_file)})
         )
     )
     received: list[ReactiveAction] = []
@@ -237,11 +243,32 @@ def maze_reactive_node(graph, ros_context, artefacts):
     return executor, node, received, observation_pub, camera_pub
 
 
-def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(graph, ros_context, artefacts):
-    executor, node, received, observation_pub, camera_pub = maze_reactive_node(graph, ros_context, artefacts)
+def with_random_priors(path: Path, out: Path, scale: float = 3.0) -> Path:
+    """The ensemble at ``path`` given randomized prior functions (``EnsembleSpec.prior_scale``), written to ``out``."""
+    ensemble, metadata = load_ensemble(path)
+    torch.manual_seed(0)
+    net = EnsembleNet(dataclasses.replace(ensemble.spec, prior_scale=scale))
+    net.load_state_dict({**net.state_dict(), **ensemble.net.state_dict()})  # its own weights, a fresh prior
+    save_ensemble(net, out, metadata)
+    return out
+
+
+@pytest.mark.parametrize("prior", [False, True], ids=["paper", "random-priors"])
+def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(
+    graph, ros_context, artefacts, tmp_path, prior
+):
+    """Also with an ensemble of randomized prior functions (issue 22): the node runs what the file holds."""
+    ensemble_file = artefacts("maze").ensemble
+    if prior:
+        ensemble_file = with_random_priors(ensemble_file, tmp_path / "prior.pt")
+    executor, node, received, observation_pub, camera_pub = maze_reactive_node(
+        graph, ros_context, artefacts, ensemble_file
+    )
     env = make_env("maze")
-    ensemble, _ = load_ensemble(artefacts("maze").ensemble)
-    expected = []
+    ensemble, _ = load_ensemble(ensemble_file)
+    plain, _ = load_ensemble(artefacts("maze").ensemble)
+    assert (ensemble.net.prior is not None) == prior
+    expected, differs = [], False
     env.reset(seed=3, options={"task": 4})
     for step, action in enumerate([0, 1, 2, 3]):
         if step:
@@ -252,6 +279,8 @@ def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(gr
         observation_pub.publish(messages.fill(Observation(), messages.observation(2, env.steps, ["grid"], None, stamp)))
         output = ensemble.act(env.observation())
         expected.append((2, env.steps, output.action, output.uncertainty))
+        differs |= output != plain.act(env.observation())
+    assert differs == prior  # the prior changes what the ensemble says
     bad = messages.image(np.zeros((3, 5, 5), np.float32), 9_999, "grid")  # wrong shape: counted, ignored
     camera_pub.publish(messages.fill(Image(), bad))
     observation_pub.publish(messages.fill(Observation(), messages.observation(2, 99, ["grid"], None, 9_999)))
