@@ -15,17 +15,24 @@ The task set is generated before the timing. Prints a Markdown table (median and
 ``--joint-training`` times joint runs instead (the ensemble behaviour-cloned on the planner's
 pairs after every rollout, ``training.joint``). ``--profile N`` then trains once more per env under
 cProfile and prints its N functions of largest cumulative time (the shares docs/benchmarks.md
-quotes; the profiler slows Python code more than torch's kernels).
+quotes; the profiler slows Python code more than torch's kernels). ``--breakdown`` adds, per env,
+where the wall time of the repeats went, without a profiler: the meta-env's ``step`` (options,
+world, memos, reactive ensemble), PPO's update (``train``), and the rest (the policy's sampling
+step and SB3's per-step bookkeeping). The meta-env's share bounds what any change to PPO's side
+alone can gain: at most 1 / share.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import statistics
 import sys
 import tempfile
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -52,6 +59,33 @@ def steps_per_second(env_name: str, timesteps: int, joint_training: bool = False
         return float(json.loads(train.read_text())["steps_per_s"])
 
 
+@contextlib.contextmanager
+def timed_parts(totals: dict[str, float]) -> Iterator[None]:
+    """Within the block, add the wall seconds spent in ``MetaEnv.step`` and ``MetaPPO.train`` to ``totals``."""
+    from training.ppo_update import MetaPPO
+    from wtp_meta.mdp import MetaEnv
+
+    originals = {"meta-env step": (MetaEnv, MetaEnv.step), "PPO update": (MetaPPO, MetaPPO.train)}
+
+    def timing(name: str, function):
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                totals[name] = totals.get(name, 0.0) + time.perf_counter() - t0
+
+        return timed
+
+    for name, (owner, function) in originals.items():
+        setattr(owner, function.__name__, timing(name, function))
+    try:
+        yield
+    finally:
+        for owner, function in originals.values():
+            setattr(owner, function.__name__, function)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -61,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--joint-training", action="store_true", help="time joint-training runs")
     parser.add_argument("--profile", type=int, default=0, metavar="N", help="also print a cProfile top N per env")
+    parser.add_argument("--breakdown", action="store_true", help="also print where each env's wall time went")
     args = parser.parse_args(argv)
     envs = [e for e in args.envs.split(",") if e]
     unknown = [e for e in envs if e not in env_names()]
@@ -74,9 +109,24 @@ def main(argv: list[str] | None = None) -> int:
     kind = "joint training" if args.joint_training else "PPO training"
     print(f"# {kind}, {args.timesteps} steps x {args.repeats} repeats, seed 0, {platform.machine()}\n")
     print("| env | steps/s, median | min-max |\n|---|---|---|")
+    parts: dict[str, dict[str, float]] = {}
     for env_name in envs:
-        rates = [steps_per_second(env_name, args.timesteps, args.joint_training) for _ in range(args.repeats)]
+        totals = parts.setdefault(env_name, {})
+        with timed_parts(totals) if args.breakdown else contextlib.nullcontext():
+            rates = [steps_per_second(env_name, args.timesteps, args.joint_training) for _ in range(args.repeats)]
+        totals["all"] = sum(args.timesteps / rate for rate in rates)  # the training runs' own wall time
         print(f"| {env_name} | {statistics.median(rates):.0f} | {min(rates):.0f}-{max(rates):.0f} |", flush=True)
+    if args.breakdown:
+        print(
+            "\n| env | meta-env step % | PPO update % | sampling and SB3's per-step work % | bound on a PPO-side gain |"
+        )
+        print("|---|---|---|---|---|")
+        for env_name, totals in parts.items():
+            env_share = totals.get("meta-env step", 0.0) / totals["all"]
+            update_share = totals.get("PPO update", 0.0) / totals["all"]
+            rest = 1.0 - env_share - update_share
+            bound = f"{1 / env_share:.1f}x" if env_share > 0 else "n/a"
+            print(f"| {env_name} | {100 * env_share:.0f} | {100 * update_share:.0f} | {100 * rest:.0f} | {bound} |")
     for env_name in envs if args.profile > 0 else []:
         import cProfile
         import pstats

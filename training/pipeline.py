@@ -164,8 +164,6 @@ def ensure_meta_policy(
 
     ``progress(timesteps)`` is called as training advances (all at once for a reused model).
     """
-    from stable_baselines3 import PPO
-
     folder = run_dir(out, cfg, seed)
     model_path = policy_path(out, cfg, seed)
     has_record = check_saved_config(folder, cfg, seed) and (folder / "train.json").exists()
@@ -180,6 +178,7 @@ def ensure_meta_policy(
     from stable_baselines3.common.callbacks import CallbackList
 
     from training.joint import JointTrainer
+    from training.ppo_update import MetaPPO  # SB3's PPO, a cheaper update step
     from training.rollout_policy import RolloutPolicy  # SB3's MlpPolicy, a cheaper sampling step
 
     warm_start = None
@@ -192,7 +191,7 @@ def ensure_meta_policy(
     trainer = JointTrainer(ensemble, env, seed) if cfg.joint_training else None
     env.reset(seed=seed)
     curve = EpisodeLog(progress)
-    model = PPO(
+    model = MetaPPO(
         RolloutPolicy,
         training_env(env, cfg),
         seed=seed,

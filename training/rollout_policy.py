@@ -29,11 +29,14 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch.nn import functional
 
+Layers = list[torch.nn.Linear | None]
+"""An MLP and its head as :func:`_layers` reads it: a ``Linear`` as itself, a ``Tanh`` as None."""
 
-def _layers(*modules: torch.nn.Module) -> list[torch.nn.Linear | None] | None:
+
+def _layers(*modules: torch.nn.Module) -> Layers | None:
     """The layers of an MLP and its head: a ``Linear`` (with bias) as itself, a ``Tanh`` as None;
     None if there is anything else."""
-    layers: list[torch.nn.Linear | None] = []
+    layers: Layers = []
     for module in (m for part in modules for m in (part if isinstance(part, torch.nn.Sequential) else [part])):
         if type(module) is torch.nn.Linear and module.bias is not None:
             layers.append(module)
@@ -44,7 +47,7 @@ def _layers(*modules: torch.nn.Module) -> list[torch.nn.Linear | None] | None:
     return layers
 
 
-def _run(x: torch.Tensor, layers: list[torch.nn.Linear | None]) -> torch.Tensor:
+def _run(x: torch.Tensor, layers: Layers) -> torch.Tensor:
     for layer in layers:  # the weights are read at each call: loading or moving the policy replaces them
         x = torch.tanh(x) if layer is None else functional.linear(x, layer.weight, layer.bias)
     return x
@@ -57,7 +60,7 @@ class RolloutPolicy(ActorCriticPolicy):
         super().__init__(*args, **kwargs)
         pi = _layers(self.mlp_extractor.policy_net, self.action_net)  # to the action logits
         vf = _layers(self.mlp_extractor.value_net, self.value_net)  # to the value
-        self._direct = (
+        self.direct = (
             isinstance(self.action_space, gym.spaces.Discrete)
             and self.share_features_extractor
             and type(self.features_extractor) is FlattenExtractor
@@ -65,16 +68,17 @@ class RolloutPolicy(ActorCriticPolicy):
             and pi is not None
             and vf is not None
         )
-        self._pi, self._vf = pi or [], vf or []
+        self.pi_layers, self.vf_layers = pi or [], vf or []
+        """The layers to the action logits and to the value (empty when not ``direct``)."""
 
     def forward(
         self, obs: torch.Tensor, deterministic: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        if deterministic or not self._direct or obs.dim() < 2:
+        if deterministic or not self.direct or obs.dim() < 2:
             return super().forward(obs, deterministic)
         features = obs.float().flatten(1)  # preprocess_obs of a Box, then FlattenExtractor
-        values = _run(features, self._vf)
-        logits = _run(features, self._pi)
+        values = _run(features, self.vf_layers)
+        logits = _run(features, self.pi_layers)
         logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # Categorical(logits=...).logits
         probs = torch.softmax(logits, dim=-1)  # its probs
         actions = torch.multinomial(probs.reshape(-1, logits.shape[-1]), 1, True).T.reshape(logits.shape[:-1])
@@ -90,10 +94,10 @@ class RolloutPolicy(ActorCriticPolicy):
         the two MLPs and their heads, and the log-probability and entropy of torch's
         ``Categorical`` over the logits, so the losses and their gradients are SB3's bit for bit.
         """
-        if not self._direct or not isinstance(obs, torch.Tensor) or obs.dim() < 2:
+        if not self.direct or not isinstance(obs, torch.Tensor) or obs.dim() < 2:
             return super().evaluate_actions(obs, actions)
         features = obs.float().flatten(1)
-        distribution = torch.distributions.Categorical(logits=_run(features, self._pi))
+        distribution = torch.distributions.Categorical(logits=_run(features, self.pi_layers))
         log_prob = distribution.log_prob(actions)
-        values = _run(features, self._vf)
+        values = _run(features, self.vf_layers)
         return values, log_prob, distribution.entropy()

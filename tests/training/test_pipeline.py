@@ -291,14 +291,15 @@ def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(ti
 
 def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tmp_path, monkeypatch):
     """Unchecked torch distributions, the lean gradient clip, foreach Adam, the direct rollout and update
-    steps and records that copy as themselves train the same policy as SB3's own, bit for bit."""
+    steps, the update's written-out gradients and records that copy as themselves train the same policy as SB3's own, bit for bit."""
     import contextlib
     import copy
 
     import torch
+    from stable_baselines3 import PPO
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from training import pipeline, rollout_policy
+    from training import pipeline, ppo_update, rollout_policy
     from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
     from wtp_sim import make_env
 
@@ -311,6 +312,7 @@ def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tm
     monkeypatch.setattr(pipeline, "fast_ppo_update", contextlib.nullcontext)
     monkeypatch.setattr(pipeline, "ppo_policy_kwargs", lambda cfg: None)  # SB3's default MLP and Adam
     monkeypatch.setattr(rollout_policy, "RolloutPolicy", ActorCriticPolicy)  # SB3's "MlpPolicy"
+    monkeypatch.setattr(ppo_update, "MetaPPO", PPO)  # SB3's update
     checked = pipeline.ensure_meta_policy(tmp_path / "checked", cfg, 0, ensemble).policy.state_dict()
     assert fast.keys() == checked.keys() and all(torch.equal(fast[k], checked[k]) for k in fast)
     assert torch.distributions.Distribution._validate_args  # restored after training

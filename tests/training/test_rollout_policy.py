@@ -28,7 +28,7 @@ def _pair(net_arch=None, obs_size=12, options=4):
 @pytest.mark.parametrize("batch", [1, 5])
 def test_sampling_steps_equal_sb3s_bit_for_bit(net_arch, batch):
     reference, fast = _pair(net_arch)
-    assert fast._direct
+    assert fast.direct
     generator = torch.Generator().manual_seed(1)
     observations = [torch.rand(batch, 12, generator=generator) * 10 for _ in range(300)]
     observations += [torch.zeros(batch, 12), torch.full((batch, 12), 1e6)]  # saturated tanh: logits near ties
@@ -72,6 +72,6 @@ def test_the_weights_are_read_at_each_call_and_other_calls_go_to_sb3():
 def test_a_non_default_network_takes_sb3s_path():
     space = gym.spaces.Box(0.0, 1.0, shape=(3,), dtype=np.float32)
     relu = RolloutPolicy(space, gym.spaces.Discrete(2), lambda _: 3e-4, activation_fn=torch.nn.ReLU)
-    assert not relu._direct
+    assert not relu.direct
     actions, values, log_prob = relu(torch.rand(1, 3))
     assert actions.shape == (1,) and values.shape == (1, 1) and log_prob.shape == (1,)
