@@ -26,7 +26,7 @@ demo: setup
 # Ray extra, so the multi-node runner test runs too).
 test: setup-ray
 	scripts/ros_env.sh $(PY) -m mypy
-	scripts/ros_env.sh $(PY) -m pytest
+	scripts/ros_env.sh $(PY) -m pytest --durations=25
 
 # The paper's Table 1 and Table 2, every registered env unless ENVS=a,b (resumable; committed records are reused).
 reproduce: setup
