@@ -21,7 +21,7 @@ class ConfigError(ValueError):
     """An experiment setting outside its valid range."""
 
 
-WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "stall", "bootstrap", "prior")
+WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "stall", "bootstrap", "prior", "prior_unit")
 """Settings added after the committed records (issues 22 and 24): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
@@ -81,6 +81,8 @@ class ExperimentConfig:
     """Bootstrapped ensemble: each member behaviour-cloned on its own resample of the demonstrations (not the paper's method; docs/oracle_gap.md)."""
     prior: float = 0.0
     """Randomized prior functions: each ensemble member adds this many times the output of its own fixed random network (0: off, the paper; not the paper's method; docs/oracle_gap.md)."""
+    prior_unit: bool = False
+    """With ``prior``: each member's prior scaled, before training, to unit spread over the training states, so ``prior`` is in those units (not the paper's method; docs/oracle_gap.md)."""
     episodes: int = 300
     """Evaluation episodes per seed and method."""
     ent_coef: float = 0.0
@@ -123,6 +125,8 @@ class ExperimentConfig:
             raise ConfigError(f"bootstrap must be true or false, got {self.bootstrap!r}")
         if isinstance(self.prior, bool) or not (isinstance(self.prior, (int, float)) and 0.0 <= self.prior <= 100.0):
             raise ConfigError(f"prior must be a number in [0, 100] (0: no prior functions), got {self.prior!r}")
+        if not isinstance(self.prior_unit, bool) or (self.prior_unit and not self.prior):
+            raise ConfigError(f"prior_unit must be true or false, and true needs prior > 0, got {self.prior_unit!r}")
         if self.worsen > 0.0 and self.joint_training:
             raise ConfigError("worsen and joint_training are separate experiments: set one of them")
         for name in ("n_steps", "net_width"):
@@ -164,7 +168,7 @@ class ExperimentConfig:
     def ensemble_tag(self, seed: int) -> str:
         """Names a pretrained ensemble (demonstrations, BC settings, seed)."""
         boot = "_boot" if self.bootstrap else ""
-        prior = f"_prior{self.prior:g}" if self.prior else ""
+        prior = f"_prior{self.prior:g}{'u' if self.prior_unit else ''}" if self.prior else ""
         return f"{self.demo_tag()}_e{self.bc_epochs}_b{self.bc_batch_size}_m{self.members}{boot}{prior}_seed{seed}"
 
     def run_tag(self) -> str:

@@ -155,6 +155,10 @@ def collect_demonstrations(
     )
 
 
+PRIOR_CALIBRATION_STATES = 2000
+"""How many training states (the first ones) set a unit-scaled prior's gains."""
+
+
 def pretrain_ensemble(
     env: TaskEnv,
     demos: Demonstrations,
@@ -162,12 +166,20 @@ def pretrain_ensemble(
     bc: BCConfig | None = None,
     members: int = 4,
     prior_scale: float = 0.0,
+    prior_unit: bool = False,
 ) -> tuple[EnsembleNet, list[float]]:
-    """A freshly initialised ensemble (seeded) behaviour-cloned on ``demos`` (``prior_scale``: its random priors)."""
+    """A freshly initialised ensemble (seeded) behaviour-cloned on ``demos`` (``prior_scale``: its random priors).
+
+    ``prior_unit``: the priors are first scaled to unit spread over the first
+    :data:`PRIOR_CALIBRATION_STATES` training states (``EnsembleNet.calibrate_prior``).
+    """
     import torch
 
     torch.manual_seed(seed)
-    net = EnsembleNet(spec_for(env.observation_shapes(), env.action_space, members, prior_scale))
+    net = EnsembleNet(spec_for(env.observation_shapes(), env.action_space, members, prior_scale, prior_unit))
+    if prior_unit:
+        first = {name: part[:PRIOR_CALIBRATION_STATES] for name, part in demos.observations.items()}
+        net.calibrate_prior(ReactiveEnsemble(net).tensors(first))
     losses = train_behaviour_cloning(net, demos.observations, demos.actions, bc or BCConfig(), seed=seed)
     return net, losses
 

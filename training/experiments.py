@@ -292,7 +292,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "improvements": Experiment(
         "improvements",
         "Beyond the paper (issue 22): the paper's method against each improvement kept apart from it "
-        "(bootstrapped ensembles, the stall feature, randomized prior functions)",
+        "(bootstrapped ensembles, the stall feature, randomized prior functions raw and unit-scaled)",
         None,
         tuple(settings for _, settings in VARIANTS),
         improvement_outputs,

@@ -3,8 +3,10 @@ improvement kept apart from it, on the same seeds' tasks and episodes.
 
 The rows are the experiment's variants (:data:`VARIANTS`): the paper's configuration (Table 1's
 runs themselves), the bootstrapped ensemble (``--bootstrap true``), the stall feature
-(``--stall true``) and randomized prior functions (``--prior 3``: beta = 3, chosen once before any
-run, in the range Osband et al. 2018 use; not tuned). Each row: the meta-policy's mean return with its 95% CI over seeds, the best
+(``--stall true``), randomized prior functions (``--prior 3``: beta = 3, chosen once before any
+run, in the range Osband et al. 2018 use; not tuned) and the same with each member's prior first
+scaled to unit spread over the training states (``--prior 3 --prior-unit true``: beta = 3 in those
+units, chosen with the raw prior's measurement (docs/oracle_gap.md), not tuned on any run). Each row: the meta-policy's mean return with its 95% CI over seeds, the best
 fixed option and the oracle of the same runs, the gain share ``(meta - best fixed) / (oracle - best
 fixed)`` (with its range where the oracle is a certified interval) and per seed, the reactive share,
 and the ensemble's uncertainty quality (AUROC of unseen in-distribution against out-of-distribution
@@ -29,6 +31,7 @@ VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("bootstrapped ensemble", {"bootstrap": True}),
     ("stall feature", {"stall": True}),
     ("randomized prior functions", {"prior": 3.0}),
+    ("randomized prior functions, unit-scaled", {"prior": 3.0, "prior_unit": True}),
 )
 """(label, the settings that make the variant); the experiment's values are the settings."""
 

@@ -106,7 +106,9 @@ def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[Reacti
     env = make_env(cfg.env, cfg.env_config(noise=0.0))
     t0 = time.perf_counter()
     bc = BCConfig(epochs=cfg.bc_epochs, batch_size=cfg.bc_batch_size, bootstrap=cfg.bootstrap)
-    net, losses = pretrain_ensemble(env, demos["train"], seed=seed, bc=bc, members=cfg.members, prior_scale=cfg.prior)
+    net, losses = pretrain_ensemble(
+        env, demos["train"], seed=seed, bc=bc, members=cfg.members, prior_scale=cfg.prior, prior_unit=cfg.prior_unit
+    )
     ensemble = ReactiveEnsemble(net)
     report = uncertainty_report(ensemble, demos["train"], demos["held_out_id"], demos["held_out_ood"])
     report.update(

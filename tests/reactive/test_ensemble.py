@@ -229,6 +229,59 @@ def test_randomized_priors_are_fixed_added_to_each_member_and_kept_in_the_model_
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("spec", SPECS, ids=lambda s: s.architecture)
+def test_a_unit_scaled_prior_has_unit_spread_on_its_calibration_states_and_keeps_its_gains_in_the_file(spec, tmp_path):
+    """``prior_unit``: each member's prior is scaled once, before training, to standard deviation 1 over
+    the calibration states; ``member_i(x) = f_i(x) + beta * g_i * p_i(x)``; the gains travel in the file."""
+    beta = 3.0
+    torch.manual_seed(1)
+    raw = EnsembleNet(dataclasses.replace(spec, prior_scale=beta))
+    torch.manual_seed(1)
+    net = EnsembleNet(dataclasses.replace(spec, prior_scale=beta, prior_unit=True))
+    assert torch.equal(net.get_buffer("prior_gain"), torch.ones(spec.members, 1, 1))  # raw until calibrated
+    obs = sample(spec, 48)
+    with torch.no_grad():
+        torch.testing.assert_close(net(obs), raw(obs))  # the same draws: only the gains differ
+        gains = net.calibrate_prior(obs)
+        prior = net.prior.body(obs)
+        spread = (prior * gains.view(-1, 1, 1)).flatten(1).std(dim=1)
+        torch.testing.assert_close(spread, torch.ones(spec.members))
+        assert not torch.allclose(prior.flatten(1).std(dim=1), torch.ones(spec.members))  # the raw one is not
+        body = net.body(obs) + beta * gains.view(-1, 1, 1) * prior
+        expected = torch.tanh(body) * net.get_buffer("bound") if spec.head == "regression" else body
+        torch.testing.assert_close(net(obs), expected)
+    save_ensemble(net, tmp_path / "unit.pt")
+    loaded, _ = load_ensemble(tmp_path / "unit.pt")
+    assert loaded.spec.prior_unit and loaded.spec.to_dict()["prior_unit"] is True
+    assert "prior_unit" not in dataclasses.replace(spec, prior_scale=beta).to_dict()
+    batch = {k: v.numpy() for k, v in obs.items()} if not spec.single_input else obs.numpy()
+    for a, b in zip(loaded.predict(batch), ReactiveEnsemble(net).predict(batch), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="calibrate_prior needs an ensemble with prior_unit true"):
+        raw.calibrate_prior(obs)
+
+
+def test_pretraining_calibrates_a_unit_scaled_prior_on_the_first_training_states():
+    from training.config import ExperimentConfig
+    from training.demonstrations import PRIOR_CALIBRATION_STATES, Expert, collect_demonstrations, pretrain_ensemble
+    from wtp_sim import make_env
+
+    cfg = ExperimentConfig(env="maze", prior=3.0, prior_unit=True)
+    env = make_env("maze")
+    demos = collect_demonstrations(env, list(env.in_distribution_tasks), 2400, 0, cfg.demo_deviation, Expert())
+    net, _ = pretrain_ensemble(env, demos, seed=0, bc=BCConfig(epochs=1), prior_scale=3.0, prior_unit=True)
+    tensors = ReactiveEnsemble(net).tensors
+    with torch.no_grad():
+        gains = net.get_buffer("prior_gain")
+        first = net.prior.body(tensors({k: v[:PRIOR_CALIBRATION_STATES] for k, v in demos.observations.items()}))
+        every = net.prior.body(tensors(demos.observations))
+    torch.testing.assert_close((first * gains).flatten(1).std(dim=1), torch.ones(net.spec.members))
+    assert len(demos) > PRIOR_CALIBRATION_STATES and not torch.allclose(
+        (every * gains).flatten(1).std(dim=1), torch.ones(net.spec.members), atol=1e-4, rtol=0
+    )  # the first states, not all of them
+    assert cfg.ensemble_tag(1).endswith("_m4_prior3u_seed1") and "prior3u" in cfg.run_tag()
+
+
 def test_bad_prior_settings_are_refused_with_the_valid_range():
     with pytest.raises(ValueError, match="prior_scale must be a finite number >= 0"):
         EnsembleSpec("vector", (("vector", (3,)),), 4, prior_scale=-1.0)
@@ -242,6 +295,12 @@ def test_bad_prior_settings_are_refused_with_the_valid_range():
     cfg = ExperimentConfig(env="maze", prior=3.0)
     assert cfg.ensemble_tag(2).endswith("_m4_prior3_seed2") and "prior3" in cfg.run_tag()
     assert "prior" not in ExperimentConfig(env="maze").to_dict() and cfg.to_dict()["prior"] == 3.0
+    assert "prior_unit" not in cfg.to_dict()
+    for bad in ({"prior_unit": True}, {"prior": 3.0, "prior_unit": "yes"}):
+        with pytest.raises(ConfigError, match="prior_unit must be true or false, and true needs prior > 0"):
+            ExperimentConfig(env="maze", **bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="true needs prior_scale > 0"):
+        EnsembleSpec("vector", (("vector", (3,)),), 4, prior_unit=True)
 
 
 def test_regression_cloning_fits_with_mse_and_disagrees_off_distribution():

@@ -243,31 +243,36 @@ def maze_reactive_node(graph, ros_context, artefacts, ensemble_file=None):
     return executor, node, received, observation_pub, camera_pub
 
 
-def with_random_priors(path: Path, out: Path, scale: float = 3.0) -> Path:
-    """The ensemble at ``path`` given randomized prior functions (``EnsembleSpec.prior_scale``), written to ``out``."""
+def with_random_priors(path: Path, out: Path, scale: float = 3.0, unit: bool = False) -> Path:
+    """The ensemble at ``path`` given randomized prior functions (``EnsembleSpec.prior_scale``), written to ``out``.
+
+    ``unit``: a unit-scaled prior (``prior_unit``) whose gains are set to distinct values, as a calibration would.
+    """
     ensemble, metadata = load_ensemble(path)
     torch.manual_seed(0)
-    net = EnsembleNet(dataclasses.replace(ensemble.spec, prior_scale=scale))
+    net = EnsembleNet(dataclasses.replace(ensemble.spec, prior_scale=scale, prior_unit=unit))
     net.load_state_dict({**net.state_dict(), **ensemble.net.state_dict()})  # its own weights, a fresh prior
+    if unit:
+        net.get_buffer("prior_gain").copy_(torch.linspace(5.0, 50.0, net.spec.members).view(-1, 1, 1))
     save_ensemble(net, out, metadata)
     return out
 
 
-@pytest.mark.parametrize("prior", [False, True], ids=["paper", "random-priors"])
+@pytest.mark.parametrize("prior", [False, True, "unit"], ids=["paper", "random-priors", "unit-scaled-priors"])
 def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(
     graph, ros_context, artefacts, tmp_path, prior
 ):
     """Also with an ensemble of randomized prior functions (issue 22): the node runs what the file holds."""
     ensemble_file = artefacts("maze").ensemble
     if prior:
-        ensemble_file = with_random_priors(ensemble_file, tmp_path / "prior.pt")
+        ensemble_file = with_random_priors(ensemble_file, tmp_path / "prior.pt", unit=prior == "unit")
     executor, node, received, observation_pub, camera_pub = maze_reactive_node(
         graph, ros_context, artefacts, ensemble_file
     )
     env = make_env("maze")
     ensemble, _ = load_ensemble(ensemble_file)
     plain, _ = load_ensemble(artefacts("maze").ensemble)
-    assert (ensemble.net.prior is not None) == prior
+    assert (ensemble.net.prior is not None) == bool(prior) and ensemble.spec.prior_unit == (prior == "unit")
     expected, differs = [], False
     env.reset(seed=3, options={"task": 4})
     for step, action in enumerate([0, 1, 2, 3]):
@@ -280,7 +285,7 @@ def test_reactive_node_answers_each_observation_once_and_ignores_foreign_ones(
         output = ensemble.act(env.observation())
         expected.append((2, env.steps, output.action, output.uncertainty))
         differs |= output != plain.act(env.observation())
-    assert differs == prior  # the prior changes what the ensemble says
+    assert differs == bool(prior)  # the prior changes what the ensemble says
     bad = messages.image(np.zeros((3, 5, 5), np.float32), 9_999, "grid")  # wrong shape: counted, ignored
     camera_pub.publish(messages.fill(Image(), bad))
     observation_pub.publish(messages.fill(Observation(), messages.observation(2, 99, ["grid"], None, 9_999)))

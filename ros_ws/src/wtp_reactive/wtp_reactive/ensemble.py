@@ -80,6 +80,12 @@ class EnsembleSpec:
     initialised copy of the architecture, which no training changes, so members keep disagreeing
     where the data do not pull them together. 0: no prior (the paper), and the spec's dict and the
     model file are as before."""
+    prior_unit: bool = False
+    """The prior in units of its own spread: each member's prior output is scaled, once, before
+    training (:meth:`EnsembleNet.calibrate_prior`), to a standard deviation of 1 over the training
+    states, so ``prior_scale`` is the prior's size in those units whatever the layers'
+    initialisation makes of the inputs (docs/oracle_gap.md measured a raw prior at about 1% of
+    the trained output on DoorKey). False: the raw prior, and the spec's dict is as before."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inputs", tuple((str(n), tuple(int(s) for s in shape)) for n, shape in self.inputs))
@@ -112,6 +118,8 @@ class EnsembleSpec:
             raise ValueError(f"image_cont has three convolutions, got conv_channels {self.conv_channels}")
         if not (math.isfinite(self.prior_scale) and self.prior_scale >= 0.0):
             raise ValueError(f"prior_scale must be a finite number >= 0, got {self.prior_scale!r}")
+        if self.prior_unit is not False and (self.prior_unit is not True or not self.prior_scale):
+            raise ValueError(f"prior_unit is true or false, and true needs prior_scale > 0, got {self.prior_unit!r}")
         if self.uncertainty_scale <= 0.0:
             scale = math.log(self.action_dim) if self.head == "categorical" else sum(b * b for b in self.action_bound)
             object.__setattr__(self, "uncertainty_scale", float(scale) if scale > 0 else 1.0)
@@ -129,6 +137,8 @@ class EnsembleSpec:
         data["inputs"] = [[name, list(shape)] for name, shape in self.inputs]
         if not self.prior_scale:  # files without a prior stay byte for byte as before the field existed
             del data["prior_scale"]
+        if not self.prior_unit:
+            del data["prior_unit"]
         return data
 
     @classmethod
@@ -195,7 +205,24 @@ class EnsembleNet(nn.Module):
         """The fixed random prior (``spec.prior_scale > 0``), made after the members' own layers, so
         those start as the prior-free ensemble's of the same seed; its parameters never train."""
         if spec.prior_scale:
-            self.prior = EnsembleNet(dataclasses.replace(spec, prior_scale=0.0)).requires_grad_(False)
+            self.prior = EnsembleNet(dataclasses.replace(spec, prior_scale=0.0, prior_unit=False)).requires_grad_(False)
+        if spec.prior_unit:
+            self.register_buffer("prior_gain", torch.ones(m, 1, 1))
+
+    @torch.no_grad()
+    def calibrate_prior(self, obs: torch.Tensor | Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """``prior_unit``: scale each member's prior output to a standard deviation of 1 over ``obs``.
+
+        The standard deviation is over the states and outputs of the member's raw prior (a member
+        whose prior is constant there keeps a gain of 1). Called once, before training; the gains
+        are a buffer of the model file. Returns them, shape ``(M,)``.
+        """
+        if not self.spec.prior_unit or self.prior is None:
+            raise ValueError("calibrate_prior needs an ensemble with prior_unit true")
+        spread = self.prior.body(obs).flatten(1).std(dim=1)
+        gain = torch.where(spread > 0, 1.0 / spread, torch.ones_like(spread))
+        self.get_buffer("prior_gain").copy_(gain.view(-1, 1, 1))
+        return gain
 
     def forward(self, obs: torch.Tensor | Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Outputs ``(M, B, action_dim)`` for a shared batch ``(B, ...)`` or per-member batches ``(M, B, ...)``.
@@ -204,7 +231,10 @@ class EnsembleNet(nn.Module):
         """
         out = self.body(obs)
         if self.prior is not None:
-            out = out + self.spec.prior_scale * self.prior.body(obs)
+            prior = self.prior.body(obs)
+            if self.spec.prior_unit:
+                prior = prior * self.get_buffer("prior_gain")
+            out = out + self.spec.prior_scale * prior
         if self.spec.head == "regression":
             out = torch.tanh(out) * self.get_buffer("bound")
         return out
@@ -335,6 +365,7 @@ def spec_for(
     action_space: Any,
     members: int = 4,
     prior_scale: float = 0.0,
+    prior_unit: bool = False,
 ) -> EnsembleSpec:
     """The paper's architecture for an env's observation parts and action space.
 
@@ -345,7 +376,9 @@ def spec_for(
     has_camera = any(name != VECTOR for name in observation_parts)
     if hasattr(action_space, "n"):
         architecture = "image" if has_camera else "vector"
-        return EnsembleSpec(architecture, inputs, int(action_space.n), members=members, prior_scale=prior_scale)
+        return EnsembleSpec(
+            architecture, inputs, int(action_space.n), members=members, prior_scale=prior_scale, prior_unit=prior_unit
+        )
     bound = tuple(float(b) for b in np.maximum(np.abs(action_space.low), np.abs(action_space.high)))
     return EnsembleSpec(
         "image_cont",
@@ -355,4 +388,5 @@ def spec_for(
         action_bound=bound,
         members=members,
         prior_scale=prior_scale,
+        prior_unit=prior_unit,
     )
