@@ -521,6 +521,8 @@ def place_artefacts(out: Path, cfg: ExperimentConfig, seed: int):
     folder.mkdir(parents=True)
     save_meta_policy(model.policy, folder / "meta_policy.pt")
     write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": seed, "ensemble": cfg.ensemble_tag(seed)})
+    # Its training record: without one the pipeline counts the policy as untrained and trains it anew.
+    write_json(folder / "train.json", {"seed": seed, "timesteps": 0, "placed_by": "tests/meta/test_recording.py"})
     return folder / "meta_policy.pt", ensemble_path(out, cfg, seed)
 
 
