@@ -17,8 +17,9 @@ pairs after every rollout, ``training.joint``). ``--profile N`` then trains once
 cProfile and prints its N functions of largest cumulative time (the shares docs/benchmarks.md
 quotes; the profiler slows Python code more than torch's kernels). ``--breakdown`` adds, per env,
 where the wall time of the repeats went, without a profiler: the meta-env's ``step`` (options,
-world, memos, reactive ensemble), PPO's update (``train``), and the rest (the policy's sampling
-step and SB3's per-step bookkeeping). The meta-env's share bounds what any change to PPO's side
+world, memos, reactive ensemble), the policy's sampling step (``RolloutPolicy.forward``), PPO's
+update (``train``), and the rest (SB3's per-step bookkeeping: its vectorised-env wrapper and
+monitor, the buffer, the callbacks). The meta-env's share bounds what any change to PPO's side
 alone can gain: at most 1 / share.
 """
 
@@ -61,11 +62,17 @@ def steps_per_second(env_name: str, timesteps: int, joint_training: bool = False
 
 @contextlib.contextmanager
 def timed_parts(totals: dict[str, float]) -> Iterator[None]:
-    """Within the block, add the wall seconds spent in ``MetaEnv.step`` and ``MetaPPO.train`` to ``totals``."""
+    """Within the block, add the wall seconds spent in ``MetaEnv.step``, the policy's sampling step and
+    ``MetaPPO.train`` to ``totals``."""
     from training.ppo_update import MetaPPO
+    from training.rollout_policy import RolloutPolicy
     from wtp_meta.mdp import MetaEnv
 
-    originals = {"meta-env step": (MetaEnv, MetaEnv.step), "PPO update": (MetaPPO, MetaPPO.train)}
+    originals = {
+        "meta-env step": (MetaEnv, MetaEnv.step),
+        "policy sampling": (RolloutPolicy, RolloutPolicy.forward),
+        "PPO update": (MetaPPO, MetaPPO.train),
+    }
 
     def timing(name: str, function):
         def timed(*args, **kwargs):
@@ -84,6 +91,11 @@ def timed_parts(totals: dict[str, float]) -> Iterator[None]:
     finally:
         for owner, function in originals.values():
             setattr(owner, function.__name__, function)
+
+
+def originals_names() -> tuple[str, str, str]:
+    """The parts :func:`timed_parts` times, in the breakdown table's order."""
+    return ("meta-env step", "policy sampling", "PPO update")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,15 +130,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {env_name} | {statistics.median(rates):.0f} | {min(rates):.0f}-{max(rates):.0f} |", flush=True)
     if args.breakdown:
         print(
-            "\n| env | meta-env step % | PPO update % | sampling and SB3's per-step work % | bound on a PPO-side gain |"
+            "\n| env | meta-env step % | policy sampling % | PPO update % | SB3's per-step work % "
+            "| bound on a PPO-side gain |"
         )
-        print("|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|")
         for env_name, totals in parts.items():
-            env_share = totals.get("meta-env step", 0.0) / totals["all"]
-            update_share = totals.get("PPO update", 0.0) / totals["all"]
-            rest = 1.0 - env_share - update_share
-            bound = f"{1 / env_share:.1f}x" if env_share > 0 else "n/a"
-            print(f"| {env_name} | {100 * env_share:.0f} | {100 * update_share:.0f} | {100 * rest:.0f} | {bound} |")
+            env, sampling, update = (totals.get(k, 0.0) / totals["all"] for k in originals_names())
+            rest = 1.0 - env - sampling - update
+            bound = f"{1 / env:.1f}x" if env > 0 else "n/a"
+            shares = " | ".join(f"{100 * v:.0f}" for v in (env, sampling, update, rest))
+            print(f"| {env_name} | {shares} | {bound} |")
     for env_name in envs if args.profile > 0 else []:
         import cProfile
         import pstats
