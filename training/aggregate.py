@@ -97,8 +97,15 @@ def sweep_results(report: Report) -> dict[str, Any]:
                 entry["oracle_ci95"] = methods["oracle"]["ci95"]
             data["envs"][env][str(value)] = entry
             per_seed.setdefault(str(value), {})[env] = {s: e["methods"]["meta"] for s, e in evaluations}
-    for value, by_env in per_seed.items():  # average over envs, per seed present in every env
-        if len(by_env) < len(envs):
+    # The average covers the envs whose sweep is whole (every value finished) once there is one: an
+    # env run in part (one value so far) shows in its own panel but would otherwise drop every value
+    # it lacks from the average, and with it the claims read off the average.
+    whole = [env for env in envs if len(data["envs"][env]) == len(experiment.values)] or list(envs)
+    if partial := [env for env in envs if data["envs"][env] and env not in whole]:
+        data["partial_envs"] = partial
+    for value, every_env in per_seed.items():  # average over those envs, per seed present in every one
+        by_env = {env: every_env[env] for env in whole if env in every_env}
+        if len(by_env) < len(whole):
             continue
         common = sorted(set.intersection(*(set(v) for v in by_env.values())))
         if not common:

@@ -89,6 +89,21 @@ def test_a_sweep_report_has_the_documented_layout_and_counts_the_seeds_it_rests_
     assert "experiment run alpha --seeds 2" in index and "sweeps/alpha.json" in index
 
 
+def test_an_env_run_in_part_stays_out_of_the_sweeps_average_until_its_sweep_is_whole(tmp_path):
+    experiment = EXPERIMENTS["alpha"]
+    whole = {a: [(-20, 10 + 20 * i), (-22, 20 + 20 * i)] for i, a in enumerate(experiment.values)}
+    write_evals(tmp_path, experiment, "maze", whole)
+    write_evals(tmp_path, experiment, "doorkey", whole)
+    write_evals(tmp_path, experiment, "boxpush", {1.0: [(-10, 100), (-10, 100)]})  # one value so far
+    report(experiment, tmp_path, ["boxpush", "doorkey", "maze"], 2, TINY)
+    data = json.loads((tmp_path / "sweeps" / "alpha.json").read_text())
+    assert data["partial_envs"] == ["boxpush"] and set(data["envs"]["boxpush"]) == {"1.0"}
+    assert sorted(data["average"]) == ["0.1", "0.25", "0.5", "1.0"]  # every value keeps its average
+    assert all(point["envs"] == ["doorkey", "maze"] for point in data["average"].values())
+    assert data["average"]["1.0"]["option_pct"]["reactive"] == pytest.approx(75.0)  # boxpush's 100% left out
+    assert "too few finished points" not in (tmp_path / "README.md").read_text()
+
+
 def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
     experiment = EXPERIMENTS["ablations"]
     rows = {"none": [(-20, 50), (-21, 50)], "history": [(-40, 50), (-42, 50)], "distance": [(-20.5, 50), (-21, 50)]}
