@@ -178,6 +178,7 @@ def ensure_meta_policy(
         (folder / "eval.json").unlink(missing_ok=True)  # evaluations of an older model are stale
     assert cfg.timesteps is not None  # resolved by ExperimentConfig
     from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.logger import Logger
 
     from training.joint import JointTrainer
     from training.ppo_update import MetaPPO  # SB3's PPO, a cheaper update step
@@ -206,6 +207,9 @@ def ensure_meta_policy(
     )
     if warm_start is not None:
         model.policy.load_state_dict(warm_start.policy.state_dict())
+    # SB3's default logger, at verbose 0, writes nothing but makes an empty tempdir/SB3-<time>
+    # folder per run: a grid left hundreds of them. A logger with no outputs makes none.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     callbacks = [curve.callback()] + ([trainer.callback()] if trainer is not None else [])
     t0 = time.perf_counter()
     with fast_ppo_update():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -24,7 +25,18 @@ TINY = {"timesteps": 300, "episodes": 4, "demo_steps": 300, "bc_epochs": 2}
 def tiny_results(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     cfg = ExperimentConfig(env="maze", **TINY)
-    summaries = reproduce(["maze"], 2, out, TINY, workers=1, progress=False)
+    temp = tmp_path_factory.mktemp("tempdir")  # the spawned workers' temporary directory
+    before = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(temp)
+    try:
+        summaries = reproduce(["maze"], 2, out, TINY, workers=1, progress=False)
+    finally:
+        if before is None:
+            del os.environ["TMPDIR"]
+        else:
+            os.environ["TMPDIR"] = before
+    left = sorted(p.name for p in temp.glob("SB3-*"))  # SB3's default logger made one per run
+    assert left == [], f"training left {left} in the temporary directory"
     return out, cfg, summaries[0]
 
 
