@@ -8,6 +8,7 @@ import pytest
 
 from training.config import ConfigError, ExperimentConfig
 from wtp_meta.mdp import (
+    ActUntilPlanned,
     AwaitPlan,
     EpisodeAccount,
     ExecuteActions,
@@ -139,6 +140,9 @@ def scripted(option, outcome, config, rewards_per_step=-1.0, ends_after=None):
             return None
         if isinstance(request, PassTime):
             return execution(request.ticks, actions=(7,) * request.ticks)
+        if isinstance(request, ActUntilPlanned):  # as the gym bridge: the outcome's measured time in ticks
+            ticks = config.planning_ticks(request.horizon, outcome.planning_time_s)
+            return execution(ticks, actions=(7,) * ticks)
         return execution(len(request.actions))
 
     record, _ = drive(run_option(option, ReactiveOutput(3, 0.2), 4.0, 0, 0, config), perform)
@@ -177,11 +181,33 @@ def test_an_async_plan_the_episode_outlived_is_awaited_with_cancel_and_is_no_fal
     assert record.actions == (7, 7) and record.steps_executed == 2 and not record.fallback
 
 
-def test_latency_async_awaits_the_plan_first_its_measured_time_is_the_ticks():
+def test_latency_async_acts_until_the_plan_is_in_and_the_steps_it_took_are_the_ticks():
     config = MetaConfig.for_env("maze", planning="async", planning_cost="latency", control_period=0.01)
     record, seen = scripted(1, PlanOutcome((1, 2, 3, 0), 0.025, status="horizon"), config)
-    assert seen == [StartPlan(2), AwaitPlan(), PassTime(3), ExecuteActions((0,), planned=True)]
-    assert record.actions == (7, 7, 7, 0)
+    assert seen == [StartPlan(2), ActUntilPlanned(2), AwaitPlan(), ExecuteActions((0,), planned=True)]
+    assert record.actions == (7, 7, 7, 0) and record.cost == -4.0  # no planning cost on top of the ticks
+
+
+def test_latency_async_whose_episode_ends_while_acting_awaits_the_plan_with_cancel():
+    config = MetaConfig.for_env("maze", planning="async", planning_cost="latency", control_period=0.01)
+    record, seen = scripted(1, PlanOutcome((1, 2, 3, 0), 0.025, status="horizon"), config, ends_after=2)
+    assert seen == [StartPlan(2), ActUntilPlanned(2), AwaitPlan(cancel=True)]
+    assert record.actions == (7, 7) and not record.fallback
+
+
+def test_latency_async_in_the_bridge_takes_the_measured_time_in_reactive_steps():
+    """Simulated time: a plan of horizon 4 that took t seconds is ceil(t / control period) reactive steps
+    late, and the rest of it runs; the same episode the option layer's rule gives."""
+    world = make_env("maze")
+    config = MetaConfig.for_env("maze", planning="async", planning_cost="latency", control_period=1e-4)
+    env = MetaEnv(world, Wandering(), config)
+    env.reset(seed=3)
+    _, reward, terminated, truncated, info = env.step(1)
+    decision = info["decision"]
+    ticks = config.planning_ticks(decision.horizon, decision.planning_time_s)
+    assert ticks >= 1 and decision.steps_executed == world.steps and reward == -world.steps
+    if not (terminated or truncated):
+        assert decision.actions[ticks:] == decision.plan.actions[ticks:]
 
 
 def test_a_cancelled_search_is_counted_per_episode():
@@ -240,12 +266,3 @@ def test_the_run_and_demonstration_tags_name_a_moving_world_and_leave_the_defaul
     assert moving.meta_config().to_dict()["planning"] == "async"
     assert not {"dynamics", "planning", "planner_model"} & set(default.to_dict())
     assert moving.to_dict()["dynamics"] == "moving" and ExperimentConfig.from_dict(moving.to_dict()) == moving
-
-
-def test_the_graph_refuses_async_planning_in_latency_mode_with_a_reason():
-    from wtp_meta.arbiter import Arbiter, ArbiterError
-
-    config = MetaConfig(planning="async", planning_cost="latency")
-    with pytest.raises(ArbiterError, match="asynchronous planning with planning_cost latency runs offline only"):
-        Arbiter("maze", policy=None, config=config, uncertainty_scale=1.0, distance_scale=1.0)  # type: ignore[arg-type]
-    Arbiter("maze", policy=None, config=MetaConfig(planning="async"), uncertainty_scale=1.0, distance_scale=1.0)  # type: ignore[arg-type]

@@ -115,13 +115,13 @@ def check_messages_add_up(listener: Listener) -> None:
 
 
 def pick_episode(
-    env: str, files, dynamics: str = "static", planning: str = "blocking", planner_model: str = "snapshot"
+    env: str, files, dynamics: str = "static", planning: str = "blocking", planner_model: str = "snapshot", **meta
 ):
     """A (task, seed) whose offline episode uses more than one option (and, in a moving world, has a
-    step a mover blocked), with that episode."""
+    step a mover blocked), with that episode (``meta``: more MetaConfig settings)."""
     ensemble, _ = load_ensemble(files.ensemble)
     policy = load_meta_policy(files.meta_policy)
-    config = MetaConfig.for_env(env, planning=planning, planner_model=planner_model)
+    config = MetaConfig.for_env(env, planning=planning, planner_model=planner_model, **meta)
     first = None
     for task, seed in CANDIDATES:
         actions, summary, options = offline_episode(env, ensemble, policy, task, seed, config, dynamics)
@@ -158,6 +158,18 @@ def test_graph_episode_equals_the_gym_bridge(env, executor, artefacts, ros_conte
     check_bag(tmp_path / "bags", env, episode, run.decisions)
 
 
+def assert_same_moving_episode(run, actions, options, offline) -> None:
+    """The graph's one episode is the gym bridge's: actions, options, return, steps and collisions."""
+    (episode,) = run.episodes
+    assert [a for d in run.decisions for a in d.actions] == actions
+    assert [d.option for d in run.decisions] == options
+    assert (episode.episode_return, episode.steps, episode.collisions) == (
+        offline.episode_return,
+        offline.steps,
+        offline.collisions,
+    )
+
+
 @pytest.mark.parametrize(
     ("planning", "planner_model"), [("blocking", "snapshot"), ("async", "snapshot"), ("blocking", "predictive")]
 )
@@ -178,13 +190,7 @@ def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, planner_mo
     run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
     (episode,) = run.episodes
     assert episode.fallbacks == offline.fallbacks, [d.fallback_reason for d in run.decisions if d.fallback]
-    assert [a for d in run.decisions for a in d.actions] == actions
-    assert [d.option for d in run.decisions] == options
-    assert (episode.episode_return, episode.steps, episode.collisions) == (
-        offline.episode_return,
-        offline.steps,
-        offline.collisions,
-    )
+    assert_same_moving_episode(run, actions, options, offline)
     (summary,) = listener.summaries
     assert summary.collisions == offline.collisions
     check_messages_add_up(listener)
@@ -273,6 +279,47 @@ def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artef
     assert cancelled and all("goal cancelled" in d.fallback_reason for d in cancelled)
     (summary,) = listener.summaries
     assert episode.cancellations == summary.cancellations == len(cancelled) and summary.fallbacks == len(plans)
+
+
+@pytest.mark.parametrize("control_period", [600.0, 0.01])
+def test_async_planning_in_latency_mode_acts_in_real_time_until_the_plan_is_in(
+    control_period, artefacts, ros_context, tmp_path
+):
+    """Asynchronous planning with planning_cost latency in the graph: the arbiter sends the goal and takes a
+    reactive step in every control period that starts before the result is in, then runs the rest of the
+    plan. With a 600 s period every goal's result is in before the first tick starts (a thousandth of a
+    period, 0.6 s, after the goal), so the episode is the gym bridge's (which counts ceil(measured time /
+    period - 0.001) = 0 ticks) action for action; with a 10 ms period a goal takes as many ticks as its
+    round trip has periods (a few here), which only real time decides."""
+    from wtp_meta.recording import episode_bag_path
+    from wtp_meta.replay.check import check as check_recorded
+    from wtp_meta.replay.check import read_episode, recompute
+
+    files = artefacts("maze")
+    meta = {"planning": "async", "planning_cost": "latency", "control_period": control_period}
+    task, seed, actions, offline, options = pick_episode("maze", files, "moving", **meta)
+    extra = {"record_dir": str(tmp_path / "bags"), **meta}
+    run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
+    (episode,) = run.episodes
+    plans = [d for d in run.decisions if d.option != 0 and d.plan is not None and d.plan.actions]
+    assert episode.complete and plans
+    ticks = []
+    for d in plans:  # reactive steps while its plan was made, then the rest of the plan's timetable
+        assert d.cost == -d.steps_executed  # -1 per world step and no planning cost: the time is the steps taken
+        if d is run.decisions[-1]:
+            continue  # the episode may have ended during it
+        t = max(0, math.ceil(d.round_trip_s / control_period - 1e-3))  # the goal's round trip in ticks
+        n, k = len(d.actions), len(d.plan.actions)
+        assert n == max(t, k) and d.actions[t:] == d.plan.actions[t:n], (t, d)
+        ticks.append(t)
+    if control_period == 0.01:  # the agent acted while the goal ran (a goal's round trip: 2-23 ms, docs/moving.md)
+        assert ticks and min(ticks) >= 1, ticks
+    else:
+        assert set(ticks) == {0}, ticks
+        assert_same_moving_episode(run, actions, options, offline)
+    check_messages_add_up(listener)
+    recorded = read_episode(episode_bag_path(tmp_path / "bags", "maze", episode.episode))
+    assert check_recorded(recorded, recompute(recorded)) == []
 
 
 def check_bag(folder, env, episode, decisions) -> None:

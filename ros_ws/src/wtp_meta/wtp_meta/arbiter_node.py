@@ -24,6 +24,7 @@ Parameters: :class:`wtp_meta.arbiter.node_config.ArbiterNodeConfig`; the run's c
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -50,7 +51,8 @@ from wtp_meta.arbiter import (
 from wtp_meta.arbiter.node_config import ArbiterNodeConfig
 from wtp_meta.arbiter.node_status import ArbiterStatus
 from wtp_meta.atomic import write_json
-from wtp_meta.mdp import AwaitPlan, ExecuteActions, Execution, PassTime, RequestPlan, StartPlan
+from wtp_meta.mdp import ActUntilPlanned, AwaitPlan, ExecuteActions, Execution, PassTime, RequestPlan, StartPlan
+from wtp_meta.mdp.config import TICK_FORGIVEN
 from wtp_meta.planner_client_node import PlannerClient
 from wtp_meta.recording.recorder_node import EpisodeRecorder
 from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction
@@ -212,6 +214,8 @@ class ArbiterNode(Node):
             return await self._planner.outcome(self._await, request.cancel)
         if isinstance(request, PassTime):
             return await self._act_reactively(request.ticks)
+        if isinstance(request, ActUntilPlanned):
+            return await self._act_until_planned()
         if isinstance(request, ResetWorld):
             return await self._reset_world(request)
         if isinstance(request, Publish):
@@ -273,18 +277,41 @@ class ArbiterNode(Node):
         actions: list[Action] = []
         snapshots: list[WorldSnapshot] = []
         for _ in range(ticks):
-            assert self._world is not None
-            step = self._world.step
-            decided = self._decided
-            reactive = decided[1] if decided is not None and decided[0] == step else await self._await_reactive(step)
-            execution = await self._execute(ExecuteActions((reactive.action,)))
-            actions.append(reactive.action)
-            snapshots += execution.snapshots
-            if execution.done:
+            if await self._reactive_step(actions, snapshots):
                 break
-        last = snapshots[-1]
-        rewards = tuple(s.reward for s in snapshots)
-        return Execution(rewards, last.terminated, last.truncated, tuple(snapshots), actions=tuple(actions))
+        return _meanwhile(actions, snapshots)
+
+    async def _act_until_planned(self) -> Execution:
+        """Asynchronous planning in latency mode, in real time: tick n starts n control periods after the goal
+        was sent (plus the thousandth of a period ``planning_ticks`` forgives), and the agent takes a reactive
+        step in every tick that starts before the plan is in, so a goal whose result comes t seconds after
+        its sending costs ceil(t / control period) steps, the gym bridge's count for a search of t seconds.
+        The steps are taken as their ticks start while the goal runs; ticks the graph could not keep up
+        with (a step's round trip longer than a period) are caught up once the result is in, before the
+        plan's timetable runs: the world here moves only when stepped."""
+        period = self.arbiter.config.control_period
+        actions: list[Action] = []
+        snapshots: list[WorldSnapshot] = []
+        while not await self._planner.arrived_by(self._await, (len(actions) + TICK_FORGIVEN) * period):
+            if await self._reactive_step(actions, snapshots):
+                return _meanwhile(actions, snapshots)
+        due = max(0, math.ceil(self._planner.arrival_s() / period - TICK_FORGIVEN))
+        while len(actions) < due:
+            if await self._reactive_step(actions, snapshots):
+                break
+        return _meanwhile(actions, snapshots)
+
+    async def _reactive_step(self, actions: list[Action], snapshots: list[WorldSnapshot]) -> bool:
+        """One reactive step of the world while a plan is made, appended to ``actions`` and ``snapshots``;
+        True if the episode ended."""
+        assert self._world is not None
+        step = self._world.step
+        decided = self._decided
+        reactive = decided[1] if decided is not None and decided[0] == step else await self._await_reactive(step)
+        execution = await self._execute(ExecuteActions((reactive.action,)))
+        actions.append(reactive.action)
+        snapshots += execution.snapshots
+        return execution.done
 
     def _check_answer(self, response: Any, request: Any, what: str) -> None:
         """Raise _LostError for an answer that is not the authentic one to ``request`` (it counts as none)."""
@@ -386,6 +413,15 @@ class ArbiterNode(Node):
         self.driver.close()
         self._planner.destroy()
         super().destroy_node()
+
+
+def _meanwhile(actions: list[Action], snapshots: list[WorldSnapshot]) -> Execution:
+    """The reactive steps taken while a plan was made, as the option layer's Execution (none: nothing ran)."""
+    if not snapshots:
+        return Execution((), False, False)
+    last = snapshots[-1]
+    rewards = tuple(s.reward for s in snapshots)
+    return Execution(rewards, last.terminated, last.truncated, tuple(snapshots), actions=tuple(actions))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -12,7 +12,8 @@ lost after a missing answer and back after the next one.
 * Asynchronous planning (:class:`~wtp_meta.mdp.StartPlan`, then :class:`~wtp_meta.mdp.AwaitPlan`)
   sends an action goal (:meth:`PlannerClient.start`), which the planner searches while the arbiter
   steps the world, and awaits it (:meth:`PlannerClient.outcome`) until ``plan_timeout`` after the
-  start. One goal at a time; its acceptance and result arrive through done callbacks that fill one
+  start; in latency mode the arbiter acts once per control period until the goal's result is in
+  (:meth:`PlannerClient.arrived_by`). One goal at a time; its acceptance and result arrive through done callbacks that fill one
   outcome future. A goal no longer needed is cancelled: the time ran out (the planner then counts as
   lost, as for the service), or the episode ended while the plan was made (``cancel``). It answers
   ``PlanOutcome.cancelled_by_requester``, which the episode's record counts (``cancellations``).
@@ -133,15 +134,33 @@ class PlannerClient:
         (an asynchronous plan starts at the decision: no delay)."""
         self._goal = goal = _Goal(time.perf_counter())
         if not self._action.server_is_ready() and self._status.planner_lost:
-            goal.result.set_result(
-                PlanOutcome.unanswered(f"planner unavailable: no {topics.PLAN_ACTION.name} server", 0.0)
-            )
+            goal.finish(PlanOutcome.unanswered(f"planner unavailable: no {topics.PLAN_ACTION.name} server", 0.0))
             return
         goal.request = self._auth.sign(
             messages.fill(PlanAction.Goal(), messages.plan_request(env, state, horizon, model))
         )
         self._record(topics.PLAN_REQUEST, _copy(goal.request, Plan.Request(), PLAN_FIELDS))
         self._action.send_goal_async(goal.request).add_done_callback(lambda sent: self._on_sent(goal, sent))
+
+    async def arrived_by(self, wait: Callable[[Future, float], Any], offset_s: float) -> bool:
+        """Whether the started goal's outcome is in ``offset_s`` after its sending (waits until then, or
+        until it arrives). Also True past ``plan_timeout``: :meth:`outcome` then gives up on it."""
+        goal = self._goal
+        assert goal is not None, "arrived_by() without start()"
+        limit = min(offset_s, self._timeout())
+        while not goal.result.done() and goal.waited() < limit:
+            # a stand-in woken by the outcome: the driver's watchdog cancels what it waits on at the timeout,
+            # and the outcome itself must stay uncancelled for outcome()
+            woken = Future()
+            goal.result.add_done_callback(lambda _, woken=woken: woken.done() or woken.set_result(True))
+            await wait(woken, limit - goal.waited())
+        return goal.result.done() or goal.waited() >= self._timeout()
+
+    def arrival_s(self) -> float:
+        """Seconds from the started goal's sending to its outcome (to now, if it is not in: timed out)."""
+        goal = self._goal
+        assert goal is not None, "arrival_s() without start()"
+        return goal.arrived_s if goal.arrived_s is not None else goal.waited()
 
     async def outcome(self, wait: Callable[[Future, float], Any], cancel: bool) -> PlanOutcome:
         """The started goal's outcome; cancels the goal when ``cancel`` (no longer needed) or past the timeout."""
@@ -166,9 +185,7 @@ class PlannerClient:
         handle = None if sent.cancelled() else sent.result()
         if handle is None or not handle.accepted:
             if not goal.result.done():
-                goal.result.set_result(
-                    PlanOutcome((), goal.waited(), searched=False, message="planner rejected the goal")
-                )
+                goal.finish(PlanOutcome((), goal.waited(), searched=False, message="planner rejected the goal"))
             return
         goal.handle = handle
         if goal.abandoned:  # given up on before the planner accepted it
@@ -179,7 +196,8 @@ class PlannerClient:
     def _on_result(self, goal: _Goal, done: Future) -> None:
         if goal.abandoned or goal.result.done() or done.cancelled() or done.result() is None:
             return
-        goal.result.set_result(self._outcome_of(done.result().result, goal.request.sequence, goal.waited(), None))
+        waited = goal.waited()  # the round trip, and when the agent's ticks stop (before the answer is checked)
+        goal.finish(self._outcome_of(done.result().result, goal.request.sequence, waited, None), waited)
 
     # -- both ------------------------------------------------------------------------------------
 
@@ -211,9 +229,15 @@ class _Goal:
         self.handle: Any = None
         self.result = Future()
         self.abandoned = False
+        self.arrived_s: float | None = None
+        """Seconds from the sending to the outcome, once it is in."""
 
     def waited(self) -> float:
         return time.perf_counter() - self.started
+
+    def finish(self, outcome: PlanOutcome, arrived_s: float | None = None) -> None:
+        self.arrived_s = self.waited() if arrived_s is None else arrived_s
+        self.result.set_result(outcome)
 
     def abandon(self) -> None:
         """No longer needed: cancel it (a late acceptance or result of it is then ignored)."""

@@ -120,11 +120,6 @@ class Arbiter:
     """Every decision of every episode run so far, in order (when ``keep_decisions``)."""
 
     def __post_init__(self) -> None:
-        if self.config.planning == "async" and self.config.planning_cost != "alpha":
-            raise ArbiterError(
-                "asynchronous planning with planning_cost latency runs offline only (the gym bridge): its ticks are "
-                "the measured planning time; the graph runs asynchronous planning with planning_cost alpha"
-            )
         self.config = self.config.resolved(self.env)
         self.runner = PlanRunner(self.config)
         """Runs the meta-steps; with interruptible plans it holds the running plan (the gym bridge's rule)."""

@@ -50,7 +50,8 @@ class ArbiterNodeConfig:
     """Seconds per world step (planning_cost latency)."""
     planning: str = MetaConfig.planning
     """blocking (the agent waits for the plan: the Plan service) or async (it acts reactively while the
-    planner searches: the Plan action; planning_cost alpha only)."""
+    planner searches: the Plan action; with planning_cost latency it takes one reactive step per
+    control_period, in real time, until the plan is in)."""
     planner_model: str = MetaConfig.planner_model
     """snapshot (plans among the movers frozen where they are) or predictive (their schedule known): sent with
     every plan request; the planner answers with that model."""

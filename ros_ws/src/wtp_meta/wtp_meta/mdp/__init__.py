@@ -7,6 +7,7 @@ from wtp_meta.mdp.interrupt import PlanRunner, RunningPlan
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, stall_feature, uncertainty_feature
 from wtp_meta.mdp.option import (
     CONTINUE,
+    ActUntilPlanned,
     AwaitPlan,
     EpisodeAccount,
     ExecuteActions,
@@ -27,6 +28,7 @@ __all__ = [
     "DISTANCE_CLIP",
     "PLANNING_COST_MODES",
     "PLANNING_MODES",
+    "ActUntilPlanned",
     "AwaitPlan",
     "EpisodeAccount",
     "ExecuteActions",

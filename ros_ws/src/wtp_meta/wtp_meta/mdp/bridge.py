@@ -33,6 +33,7 @@ from wtp_meta.mdp.config import MetaConfig
 from wtp_meta.mdp.interrupt import PlanRunner
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder
 from wtp_meta.mdp.option import (
+    ActUntilPlanned,
     AwaitPlan,
     EpisodeAccount,
     Execution,
@@ -190,6 +191,9 @@ class MetaEnv(gym.Env):
             return outcome
         if isinstance(request, PassTime):
             return self._act_reactively(request.ticks)
+        if isinstance(request, ActUntilPlanned):  # simulated time: the search's measured time in ticks
+            assert self._started is not None, "ActUntilPlanned without a StartPlan"
+            return self._act_reactively(self.config.planning_ticks(request.horizon, self._started.planning_time_s))
         if request.idle_ticks:  # blocking planning's ticks (none for the reactive option: the common step)
             self.world.pass_time(request.idle_ticks)
         rewards: list[float] = []

@@ -31,6 +31,12 @@ WRITTEN_WHEN_SET = ("planning", "planner_model", "interrupt", "stall")
 """Settings added after the committed runs (issue 24, issue 22): run manifests hold them only when not the default."""
 
 
+TICK_FORGIVEN = 1e-3
+"""The share of a world tick a planning cost may exceed a whole number of ticks by and still round down to it
+(:meth:`MetaConfig.planning_ticks`); in real time (the arbiter's asynchronous planning in latency mode), tick n
+starts ``n + TICK_FORGIVEN`` control periods after the goal was sent."""
+
+
 class MetaConfigError(ValueError):
     """A meta-MDP setting outside its valid range."""
 
@@ -171,9 +177,10 @@ class MetaConfig:
     def planning_ticks(self, horizon: int, planning_time_s: float) -> int:
         """World ticks that pass while a plan is made: the planning cost rounded up (``ceil(alpha * k)``).
 
-        A thousandth of a tick is forgiven, so that float products such as ``0.1 * 30`` round to 3.
+        A thousandth of a tick is forgiven (:data:`TICK_FORGIVEN`), so that float products such as
+        ``0.1 * 30`` round to 3.
         """
-        return max(0, math.ceil(self.planning_cost_of(horizon, planning_time_s) - 1e-3))
+        return max(0, math.ceil(self.planning_cost_of(horizon, planning_time_s) - TICK_FORGIVEN))
 
     def planning_delay(self, horizon: int) -> int:
         """Ticks between the decision and a plan's first action, as the planner models them.

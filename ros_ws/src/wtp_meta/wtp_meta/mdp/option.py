@@ -11,7 +11,8 @@ what it needs done and receives each answer through ``send``:
 * :class:`ExecuteActions` -> an :class:`Execution` (the world let its ``idle_ticks`` pass, ran the
   actions in order and stopped early only when its episode ended);
 * :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
-  the agent took while the plan was being made.
+  the agent took while the plan was being made; :class:`ActUntilPlanned` (asynchronous planning
+  with ``planning_cost="latency"``) the same, for as long as the search runs.
 
 Semantics, with ``u``, ``d`` the reactive uncertainty and distance at the decision state:
 
@@ -37,8 +38,10 @@ before the ticks and awaited after them (:class:`AwaitPlan`), so a driver can se
 agent acts (the ROS arbiter sends an action goal); with ``planning_cost="alpha"`` the ticks are
 known up front, and if the episode ends during them the plan is no longer needed
 (``AwaitPlan(cancel=True)``: the driver may cancel a search still running; the record is not a
-fallback). With ``"latency"`` the ticks are the measured planning time, so the plan is awaited
-first and the ticks follow. The option is charged -1 per world step,
+fallback). With ``"latency"`` the ticks are the planning time itself (:class:`ActUntilPlanned`):
+the gym bridge, in simulated time, lets ``ceil(measured time / control period)`` ticks pass; the
+ROS arbiter acts once per control period, in real time, until the goal's result is in (and
+cancels it if the episode ends first). The option is charged -1 per world step,
 reactive or planned, and no planning cost: the planning time is the ticks the agent spent acting,
 not on top of them. A plan shorter than the ticks leaves nothing to run; an empty plan with no
 ticks (alpha 0) falls back as above.
@@ -114,6 +117,19 @@ class PassTime:
 
 
 @dataclass(frozen=True)
+class ActUntilPlanned:
+    """Asynchronous planning with ``planning_cost="latency"``: the agent acts reactively, one step per tick,
+    until the search :class:`StartPlan` started is done (fewer steps if the episode ends first).
+
+    Answered with an Execution whose ``actions`` are the reactive actions taken. The gym bridge, in
+    simulated time, takes ``ceil(measured planning time / control period)`` steps; the ROS arbiter, in
+    real time, one per control period from the goal's sending (the first at once) while the goal runs.
+    """
+
+    horizon: int
+
+
+@dataclass(frozen=True)
 class Execution:
     """What executing actions did to the world.
 
@@ -140,7 +156,7 @@ class Execution:
         return self.terminated or self.truncated
 
 
-OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime
+OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime | ActUntilPlanned
 OptionAnswer = PlanOutcome | Execution | None
 """None answers StartPlan."""
 
@@ -228,10 +244,12 @@ def run_option_with_rest(
                 ticks = config.planning_ticks(horizon, 0.0)
                 meanwhile = yield from _pass_time(ticks)
                 outcome = yield from _await_plan(AwaitPlan(cancel=meanwhile.done))
-            else:  # the ticks are the measured planning time
-                outcome = yield from _await_plan(AwaitPlan())
-                ticks = config.planning_ticks(horizon, outcome.planning_time_s)
-                meanwhile = yield from _pass_time(ticks)
+            else:  # the ticks are the planning time itself: the agent acts until the plan is in
+                acted = yield ActUntilPlanned(horizon)
+                assert isinstance(acted, Execution), f"ActUntilPlanned needs an Execution, got {acted!r}"
+                meanwhile = acted
+                outcome = yield from _await_plan(AwaitPlan(cancel=meanwhile.done))
+                ticks = len(meanwhile.rewards)  # the plan's actions meant for them are spent
             actions = outcome.actions[ticks:]
         else:
             answer = yield RequestPlan(horizon)
