@@ -84,12 +84,17 @@ def ppo_policy_kwargs(cfg: ExperimentConfig) -> dict[str, Any]:
 
 
 def training_env(env: MetaEnv, cfg: ExperimentConfig) -> Any:
-    """What PPO trains on: the meta-env, or (normalize_reward) SB3's VecNormalize scaling its rewards only."""
-    if not cfg.normalize_reward:
-        return env
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    """What PPO trains on: the meta-env as SB3's VecEnv without its per-step copies
+    (:class:`training.vec_env.SingleMetaVecEnv`, SB3's ``Monitor`` + ``DummyVecEnv`` bit for bit), or
+    (normalize_reward) that in SB3's VecNormalize scaling its rewards only."""
+    from training.vec_env import SingleMetaVecEnv
 
-    return VecNormalize(DummyVecEnv([lambda: env]), norm_obs=False, norm_reward=True, gamma=cfg.gamma)
+    vec = SingleMetaVecEnv(env)
+    if not cfg.normalize_reward:
+        return vec
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
 
 
 class EpisodeLog:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from training.__main__ import main
+from training.artefacts import run_dir
 from training.config import ConfigError, ExperimentConfig
 from training.experiment_run import reproduce
 from training.stats import bold_set, bootstrap_ci, table1, table2
@@ -321,12 +322,18 @@ def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tm
     cfg = ExperimentConfig(env="maze", timesteps=2048)
     fast = pipeline.ensure_meta_policy(tmp_path / "fast", cfg, 0, ensemble).policy.state_dict()
     clip = torch.nn.utils.clip_grad_norm_
+    monkeypatch.setattr(pipeline, "training_env", lambda env, cfg: env)  # SB3's Monitor and DummyVecEnv
     monkeypatch.setattr(pipeline, "fast_ppo_update", contextlib.nullcontext)
     monkeypatch.setattr(pipeline, "ppo_policy_kwargs", lambda cfg: None)  # SB3's default MLP and Adam
     monkeypatch.setattr(rollout_policy, "RolloutPolicy", ActorCriticPolicy)  # SB3's "MlpPolicy"
     monkeypatch.setattr(ppo_update, "MetaPPO", PPO)  # SB3's update
     checked = pipeline.ensure_meta_policy(tmp_path / "checked", cfg, 0, ensemble).policy.state_dict()
     assert fast.keys() == checked.keys() and all(torch.equal(fast[k], checked[k]) for k in fast)
+    fast_curve, checked_curve = (
+        json.loads((run_dir(tmp_path / name, cfg, 0) / "train.json").read_text())["curve"]
+        for name in ("fast", "checked")
+    )
+    assert fast_curve == checked_curve and len(fast_curve["rows"]) == 2  # the same episodes, binned per 1,024 steps
     assert torch.distributions.Distribution._validate_args  # restored after training
     assert torch.nn.utils.clip_grad_norm_ is clip
 
