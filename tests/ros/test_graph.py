@@ -264,7 +264,11 @@ def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artef
     monkeypatch.setattr(planner_node, "plan_from_in_slices", endless)
     files = artefacts("maze")
     task, seed, *_ = pick_episode("maze", files)
-    params = graph_parameters("maze", files, task, seed, planning="async", plan_timeout=0.2, lost_planner_timeout=0.05)
+    # planner_wait 30 s: a planner not discovered before the first episode counts as lost, and then no goal is
+    # sent while Fast DDS's readiness check reads false (a clean-clone CI run, loaded, saw no goal sent at 5 s)
+    params = graph_parameters(
+        "maze", files, task, seed, planning="async", plan_timeout=0.2, lost_planner_timeout=0.05, planner_wait=30.0
+    )
     run, listener = run_graph(ros_context, params)
     (episode,) = run.episodes
     plans = [d for d in run.decisions if d.option != 0]
