@@ -302,7 +302,7 @@ def test_async_planning_in_latency_mode_acts_in_real_time_until_the_plan_is_in(
     files = artefacts("maze")
     meta = {"planning": "async", "planning_cost": "latency", "control_period": control_period}
     task, seed, actions, offline, options = pick_episode("maze", files, "moving", **meta)
-    extra = {"record_dir": str(tmp_path / "bags"), **meta}
+    extra = {"record_dir": str(tmp_path / "bags"), "planner_wait": 30.0, **meta}  # see the timeout test below
     run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
     (episode,) = run.episodes
     plans = [d for d in run.decisions if d.option != 0 and d.plan is not None and d.plan.actions]
