@@ -3,6 +3,10 @@
 ``python -m training.curves RESULTS [--envs maze,...] [--bins 10]`` prints, per env and run tag,
 the mean training-episode return (stochastic policy, all seeds pooled) in equal bins of PPO
 timesteps. A budget has plateaued when the last bins stop improving beyond their noise.
+
+``--per-seed`` prints one row per seed instead of the pooled curve, of the ``--column`` chosen
+(``reactive_pct`` shows which seeds left the always-plan plateau and when), and ``--runs TEXT``
+keeps the run folders whose name contains ``TEXT``.
 """
 
 from __future__ import annotations
@@ -79,17 +83,32 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("results", type=Path)
     parser.add_argument("--envs", default=None, help="comma-separated env names (default: all found)")
     parser.add_argument("--bins", type=int, default=10)
+    parser.add_argument("--per-seed", action="store_true", help="one row per seed of --column, not the pooled curve")
+    parser.add_argument(
+        "--column", default="mean_return", choices=CURVE_COLUMNS[2:], help="the column --per-seed prints"
+    )
+    parser.add_argument("--runs", default="", help="only run folders whose name contains this text")
     args = parser.parse_args(argv)
+    if args.bins < 1:
+        parser.error(f"--bins must be a positive number of bins, got {args.bins}")
+    if not args.results.is_dir():
+        parser.error(f"results folder {args.results} does not exist")
     envs = (
         args.envs.split(",") if args.envs else sorted(p.name for p in args.results.iterdir() if (p / "runs").is_dir())
     )
     for env in envs:
-        for run in sorted((args.results / env / "runs").iterdir()):
-            files = sorted(run.glob("seed_*/train.json"))
-            if not files:
+        runs = args.results / env / "runs"
+        if not runs.is_dir():
+            parser.error(f"no runs of env {env!r} in {args.results}")
+        for run in sorted(runs.iterdir()):
+            files = sorted(run.glob("seed_*/train.json"), key=lambda f: int(f.parent.name.split("_")[1]))
+            if not files or args.runs not in run.name:
                 continue
             trains = [json.loads(f.read_text()) for f in files]
             total = max(t["timesteps"] for t in trains)
+            if args.per_seed:
+                _print_per_seed(f"{env} / {run.name}", files, trains, total, args.bins, args.column)
+                continue
             ends, pooled = rebin([{"rows": _pooled_rows(trains)}], total, args.bins)
             print(f"\n{env} / {run.name} ({len(files)} seeds)")
             print("| timesteps up to | mean training return | success | episodes |")
@@ -98,6 +117,22 @@ def main(argv: list[str] | None = None) -> None:
                 if pooled["episodes"][0, b]:
                     ret, succ = pooled["mean_return"][0, b], pooled["success_rate"][0, b]
                     print(f"| {end} | {ret:.1f} | {succ:.2f} | {pooled['episodes'][0, b]} |")
+
+
+def _print_per_seed(
+    title: str, files: Sequence[Path], trains: Sequence[dict[str, Any]], total: int, bins: int, column: str
+) -> None:
+    """One row per seed: ``column`` in each of ``bins`` equal bins of ``total`` steps ("-" where a bin is empty)."""
+    ends, columns = rebin([curve_of(t) for t in trains], total, bins)
+    print(f"\n{title}: {column} per seed")
+    print("| seed | " + " | ".join(f"up to {end}" for end in ends) + " |")
+    print("|---|" + "---|" * len(ends))
+    for i, f in enumerate(files):
+        cells = (
+            "-" if np.isnan(v) else f"{v:.{1 if column in ('mean_return', 'reactive_pct') else 3}f}"
+            for v in columns[column][i]
+        )
+        print(f"| {f.parent.name.split('_')[1]} | " + " | ".join(cells) + " |")
 
 
 def _pooled_rows(trains: Sequence[dict[str, Any]]) -> list[list[float]]:
