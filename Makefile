@@ -23,10 +23,13 @@ demo: setup
 	$(PY) -m wtp_meta.replay $(DEMO_BAGS)
 
 # The default test run (what .ci/run calls): the static type checker, then the test suite (with the
-# Ray extra, so the multi-node runner test runs too).
+# Ray extra, so the multi-node runner test runs too) in TEST_WORKERS processes (pytest-xdist; the
+# tests run torch on one thread each, so 2 workers use the 2 cores CI has). Every ROS test runs in
+# one worker and every other file in one worker each (tests/conftest.py); TEST_WORKERS=0 runs serially.
+TEST_WORKERS ?= 2
 test: setup-ray
 	scripts/ros_env.sh $(PY) -m mypy
-	scripts/ros_env.sh $(PY) -m pytest --durations=25
+	scripts/ros_env.sh $(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=25
 
 # The paper's Table 1 and Table 2, every registered env unless ENVS=a,b (resumable; committed records are reused).
 reproduce: setup
