@@ -264,8 +264,9 @@ def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artef
     monkeypatch.setattr(planner_node, "plan_from_in_slices", endless)
     files = artefacts("maze")
     task, seed, *_ = pick_episode("maze", files)
-    # planner_wait 30 s: a planner not discovered before the first episode counts as lost, and then no goal is
-    # sent while Fast DDS's readiness check reads false (a clean-clone CI run, loaded, saw no goal sent at 5 s)
+    # planner_wait 30 s: a planner not discovered before the first episode counts as lost, and then only one
+    # probe goal a second is sent while Fast DDS's readiness check reads false (a loaded clean-clone CI run saw
+    # no goal sent at 5 s, before the probe)
     params = graph_parameters(
         "maze", files, task, seed, planning="async", plan_timeout=0.2, lost_planner_timeout=0.05, planner_wait=30.0
     )
@@ -283,6 +284,30 @@ def test_an_async_plan_that_does_not_come_in_time_is_cancelled_and_counted(artef
     assert cancelled and all("goal cancelled" in d.fallback_reason for d in cancelled)
     (summary,) = listener.summaries
     assert episode.cancellations == summary.cancellations == len(cancelled) and summary.fallbacks == len(plans)
+
+
+def test_a_planner_marked_lost_at_start_gets_a_probe_goal_and_comes_back(artefacts, ros_context, monkeypatch):
+    """Asynchronous planning while the action's readiness check reads false all the time (Fast DDS does so for
+    a while under load although the planner serves) and the planner was not seen before the first episode:
+    the arbiter marks it lost, but still sends one goal every lost_planner_probe seconds; the planner answers
+    it, counts as back, and from then on every plan goal is sent and answered."""
+    from rclpy.action import ActionClient
+
+    monkeypatch.setattr(ActionClient, "server_is_ready", lambda self: False)
+    files = artefacts("maze")
+    task, seed, *_ = pick_episode("maze", files)
+    params = graph_parameters(
+        "maze", files, task, seed, planning="async", plan_timeout=10.0, lost_planner_timeout=5.0, planner_wait=0.0
+    )
+    run, _ = run_graph(ros_context, params)
+    (episode,) = run.episodes
+    plans = [d for d in run.decisions if d.option != 0]
+    answered = [i for i, d in enumerate(plans) if not d.fallback]
+    assert episode.complete and answered, [d.fallback_reason for d in plans]
+    # a probe sent before the action was discovered may go unanswered (then the next one follows a second
+    # later); once one is answered, nothing falls back
+    assert not any(d.fallback for d in plans[answered[0] :]), [d.fallback_reason for d in plans]
+    assert all(d.fallback_reason.startswith(("planner unavailable", "planner timed out")) for d in plans[: answered[0]])
 
 
 @pytest.mark.parametrize("control_period", [600.0, 0.01])

@@ -13,6 +13,7 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
   <exec_depend>wtp_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

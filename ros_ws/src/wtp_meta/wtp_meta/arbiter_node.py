@@ -113,7 +113,9 @@ class ArbiterNode(Node):
         self.status = ArbiterStatus(cfg.episodes, self.get_logger())
         """What the run counts (ignored and refused messages, fallbacks) and whether the planner is lost."""
         timeouts = (cfg.plan_timeout, cfg.lost_planner_timeout)
-        self._planner = PlannerClient(self, self.auth, self.status, self.env.decode_actions, self._record, timeouts)
+        self._planner = PlannerClient(
+            self, self.auth, self.status, self.env.decode_actions, self._record, timeouts, cfg.lost_planner_probe
+        )
         """The planner's service (blocking planning) and action (asynchronous planning)."""
         self._episode: int | None = None
         self._world: WorldSnapshot | None = None

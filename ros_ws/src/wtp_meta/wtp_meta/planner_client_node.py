@@ -17,6 +17,12 @@ lost after a missing answer and back after the next one.
   outcome future. A goal no longer needed is cancelled: the time ran out (the planner then counts as
   lost, as for the service), or the episode ended while the plan was made (``cancel``). It answers
   ``PlanOutcome.cancelled_by_requester``, which the episode's record counts (``cancellations``).
+  While the planner is lost and its action reads not ready, a goal is still sent once every
+  ``lost_planner_probe`` seconds (a probe; the decisions in between fall back at once): Fast DDS's
+  readiness check can read false for a long while although the planner serves, and without the probe
+  a planner marked lost at start would never get a goal again. An authentic answer brings the planner
+  back, and so does the late result of a goal given up on if its search finished (not one the planner
+  ended because it was cancelled: a planner too slow for ``plan_timeout`` stays lost).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from rclpy.task import Future
@@ -64,6 +71,8 @@ class PlannerClient:
         record: ``record(topic, message)`` puts a message into the episode's bag.
         timeouts: seconds to wait for a plan, and while the planner is lost (``plan_timeout``,
             ``lost_planner_timeout``).
+        probe_interval_s: seconds between the goals sent while the planner is lost and its action reads not
+            ready (``lost_planner_probe``; module docstring).
     """
 
     def __init__(
@@ -74,8 +83,11 @@ class PlannerClient:
         decode_actions: Callable[[Sequence[float], int], Sequence[Action]],
         record: Callable[[topics.Topic, Any], None],
         timeouts: tuple[float, float],
+        probe_interval_s: float = 1.0,
     ) -> None:
         self._timeouts = timeouts
+        self._probe_interval_s = probe_interval_s
+        self._probed_s: float | None = None  # when the last goal was sent while the planner was lost
         self._service = node.create_client(Plan, topics.PLAN.name)
         self._action = ActionClient(node, PlanAction, topics.PLAN_ACTION.name)
         self._auth, self._status, self._decode, self._record = authenticator, status, decode_actions, record
@@ -88,11 +100,12 @@ class PlannerClient:
 
         A service call falls back at once while the service reads not ready (and the planner counts as
         lost). An action goal falls back at once only while the planner is known to be lost (not there at
-        start, or a request unanswered since its last answer); otherwise it is sent even when the
-        action's readiness reads false: under load Fast DDS's check (matched endpoints against the
-        graph's count) reads false for a while although the planner serves (a test of asynchronous
-        planning fell back 2 times in 9 so), and a goal to a planner that is really gone costs one
-        ``plan_timeout`` before the planner counts as lost. The service keeps the immediate fallback:
+        start, or a request unanswered since its last answer), and even then one goal every
+        ``lost_planner_probe`` seconds is sent (a probe); otherwise it is sent even when the action's
+        readiness reads false: under load Fast DDS's check (matched endpoints against the graph's count)
+        reads false for a while although the planner serves (a loaded clean-clone CI run saw 16 of 22
+        plans fall back so), and a goal to a planner that is really gone costs one ``plan_timeout``
+        before the planner counts as lost. The service keeps the immediate fallback:
         with it a killed planner costs nothing while bringup respawns it (the respawn tests' budget).
         """
         return bool(self._action.server_is_ready() if asynchronous else self._service.service_is_ready())
@@ -133,9 +146,11 @@ class PlannerClient:
         """Send the goal of a search from ``state`` (a state vector) with ``horizon`` and the planner ``model``
         (an asynchronous plan starts at the decision: no delay)."""
         self._goal = goal = _Goal(time.perf_counter())
-        if not self._action.server_is_ready() and self._status.planner_lost:
-            goal.finish(PlanOutcome.unanswered(f"planner unavailable: no {topics.PLAN_ACTION.name} server", 0.0))
-            return
+        if self._status.planner_lost and not self._action.server_is_ready():
+            if self._probed_s is not None and goal.started - self._probed_s < self._probe_interval_s:
+                goal.finish(PlanOutcome.unanswered(f"planner unavailable: no {topics.PLAN_ACTION.name} server", 0.0))
+                return
+            self._probed_s = goal.started  # a probe: the readiness check can read false while the planner serves
         goal.request = self._auth.sign(
             messages.fill(PlanAction.Goal(), messages.plan_request(env, state, horizon, model))
         )
@@ -194,7 +209,14 @@ class PlannerClient:
         handle.get_result_async().add_done_callback(lambda done: self._on_result(goal, done))
 
     def _on_result(self, goal: _Goal, done: Future) -> None:
-        if goal.abandoned or goal.result.done() or done.cancelled() or done.result() is None:
+        if done.cancelled() or done.result() is None:
+            return
+        if goal.abandoned or goal.result.done():  # too late to be used; a search that finished shows the planner serves
+            late = done.result()
+            if late.status == GoalStatus.STATUS_SUCCEEDED and not self._auth.check(
+                late.result, None, answers=goal.request.sequence
+            ):
+                self._status.planner_back()
             return
         waited = goal.waited()  # the round trip, and when the agent's ticks stop (before the answer is checked)
         goal.finish(self._outcome_of(done.result().result, goal.request.sequence, waited, None), waited)

@@ -70,6 +70,9 @@ class ArbiterNodeConfig:
     """Seconds to wait for a plan before falling back to the reactive action."""
     lost_planner_timeout: float = 0.05
     """Seconds to wait for a plan while the planner is known to be lost (after a timeout, until it answers again)."""
+    lost_planner_probe: float = 1.0
+    """Asynchronous planning: seconds between the goals sent while the planner is lost and its action reads not
+    ready (the decisions in between fall back at once); the readiness check can read false while it serves."""
     timeout: float = 10.0
     """Seconds to wait for a simulator answer or a reactive output before the episode ends incomplete."""
     startup_timeout: float = 30.0
@@ -90,7 +93,7 @@ class ArbiterNodeConfig:
         EnvConfig(dynamics=self.dynamics)  # names the valid dynamics
         if self.episodes < 1:
             raise ValueError(f"episodes must be at least 1, got {self.episodes}")
-        for name in ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout"):
+        for name in ("plan_timeout", "lost_planner_timeout", "lost_planner_probe", "timeout", "startup_timeout"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be a positive number of seconds, got {getattr(self, name)}")
         if not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):

@@ -121,7 +121,14 @@ class BringupConfig:
             raise ValueError(f"--respawn-window must be a finite number of seconds > 0, got {self.respawn_window}")
 
 
-ARBITER_OPTIONS = ("plan_timeout", "lost_planner_timeout", "timeout", "startup_timeout", "planner_wait")
+ARBITER_OPTIONS = (
+    "plan_timeout",
+    "lost_planner_timeout",
+    "lost_planner_probe",
+    "timeout",
+    "startup_timeout",
+    "planner_wait",
+)
 """Arbiter node parameters that bringup passes through from its command line."""
 
 
