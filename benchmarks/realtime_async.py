@@ -4,9 +4,11 @@ Runs episodes of an env through the four nodes in this process (``run_composed``
 tests do) with ``planning async`` and ``planning_cost latency``, once per control period given,
 on seeded untrained artefacts (whose meta-policy chooses plan options often; a trained policy
 may never plan). Per plan option it reads the reactive steps the arbiter took while the goal ran
-(the ticks: the shortest prefix of the decision's actions after which the plan's timetable runs)
-and prints, per control period, the median and largest ticks, ``ceil(round trip / period)`` for
-comparison (what the gym bridge would count from the same time), the goals' round trips and the
+back from the decision's actions (the ticks: the shortest prefix after which the plan's timetable
+runs; a lower bound, since a reactive step that equals the planned action of its tick hides that
+tick) and prints, per control period, the median and largest ticks, ``ceil(round trip / period)``
+for comparison (what the arbiter counts by construction, and what the gym bridge would count from
+the same time; the graph test checks the exact count), the goals' round trips and the
 cancellations (goals still running when the episode ended).
 
     scripts/ros_env.sh .venv/bin/python benchmarks/realtime_async.py [--env maze] [--periods 0.05,0.005,0.001]
@@ -25,7 +27,9 @@ from wtp_meta.bringup.composed_node import run_composed
 
 
 def ticks_of(decision) -> int:
-    """The reactive steps before the plan's timetable took over (0 if the plan ran from its first action)."""
+    """The reactive steps before the plan's timetable took over (0 if the plan ran from its first action).
+
+    Read from the actions, so a lower bound: a reactive action equal to the plan's for its tick counts as planned."""
     actions, planned = decision.actions, decision.plan.actions
     n = len(actions)
     return next(t for t in range(n + 1) if actions[t:] == planned[t:n])
