@@ -9,6 +9,7 @@ import pytest
 from training.config import ConfigError, ExperimentConfig
 from wtp_meta.mdp import (
     ActUntilPlanned,
+    AnchorPlan,
     AwaitPlan,
     EpisodeAccount,
     ExecuteActions,
@@ -140,6 +141,8 @@ def scripted(option, outcome, config, rewards_per_step=-1.0, ends_after=None):
             return None
         if isinstance(request, PassTime):
             return execution(request.ticks, actions=(7,) * request.ticks)
+        if isinstance(request, AnchorPlan):  # scripted: the agent is back on the plan after its second action
+            return 2
         if isinstance(request, ActUntilPlanned):  # as the gym bridge: the outcome's measured time in ticks
             ticks = config.planning_ticks(request.horizon, outcome.planning_time_s)
             return execution(ticks, actions=(7,) * ticks)
@@ -210,6 +213,94 @@ def test_latency_async_in_the_bridge_takes_the_measured_time_in_reactive_steps()
         assert decision.actions[ticks:] == decision.plan.actions[ticks:]
 
 
+def test_anchored_async_planning_goes_on_from_where_the_agent_is_on_the_plan():
+    config = MetaConfig.for_env("maze", planning="anchored", alpha=0.75)
+    outcome = PlanOutcome((1, 1, 2, 0, 3), 0.001, status="horizon")
+    record, seen = scripted(2, outcome, config)  # medium, k 4: 3 ticks; the timetable would go on from action 3
+    assert seen == [
+        StartPlan(4),
+        PassTime(3),
+        AwaitPlan(),
+        AnchorPlan((1, 1, 2, 0, 3)),
+        ExecuteActions((2, 0, 3), planned=True),
+    ]
+    assert record.actions == (7, 7, 7, 2, 0, 3) and record.cost == -6.0  # charged as async: -1 per world step
+    # an episode outlived, or an empty plan, asks for no anchor
+    _, seen = scripted(2, outcome, config, ends_after=2)
+    assert seen == [StartPlan(4), PassTime(3), AwaitPlan(cancel=True)]
+    record, seen = scripted(2, PlanOutcome((), 0.001, status="failed"), config)
+    assert not any(isinstance(r, AnchorPlan) for r in seen) and record.fallback
+
+
+def test_the_anchor_is_the_predicted_state_nearest_the_agent_or_nothing_off_the_plan():
+    from wtp_planner import plan_from
+
+    world = make_env("maze", EnvConfig(dynamics="moving"))
+    world.reset(seed=3)
+    task, variant, start = world.task_index, world.variant_index, world.state
+    plan = plan_from(world, task, variant, start, 6).actions  # a plan of the snapshot model
+    assert len(plan) >= 3
+    predicted = world.predicted_states(task, variant, start, plan)
+    movers = start[1]
+    assert all(state[1] == movers for state in predicted)  # the snapshot model freezes the movers
+    assert predicted[1][0] == world.transition_among(
+        task, variant, start[0], plan[0], world.obstacles(task, variant, movers)
+    )
+    for j in range(len(plan)):
+        now = (predicted[j][0], world.advance_movers(task, variant, predicted[j][0], movers))  # the movers moved on
+        assert world.anchor_index(task, variant, start, plan, now) == j
+    assert world.anchor_index(task, variant, start, plan, predicted[-1]) == len(plan)  # at its end: nothing left
+    walls = world.tasks[task].walls
+    on_plan = {state[0] for state in predicted}
+    off = next(
+        (r, c) for r, row in enumerate(walls) for c, wall in enumerate(row) if not wall and (r, c) not in on_plan
+    )
+    assert world.anchor_index(task, variant, start, plan, (off, movers)) == len(plan)
+    # the predictive model's prediction is the world's own transition, movers on their schedule
+    exact = world.predicted_states(task, variant, start, plan, "predictive")
+    assert exact[1] == world.transition(task, variant, start, plan[0])
+
+
+def test_navigation_anchors_within_half_a_lattice_spacing_of_a_predicted_position():
+    world = make_env("navigation")
+    world.reset(seed=1)
+    task, variant, start = world.task_index, world.variant_index, world.state
+    plan = ((0.025, 0.0), (0.025, 0.0), (0.0, 0.025))
+    predicted = world.predicted_states(task, variant, start, plan)
+    assert world.anchor_tolerance == 0.0125
+    if predicted[2] != (predicted[1][0] + 0.025, predicted[1][1]):
+        pytest.skip("the start of this task has a wall within two steps east")
+    assert world.anchor_index(task, variant, start, plan, (predicted[1][0] + 0.01, predicted[1][1])) == 1
+    assert world.anchor_index(task, variant, start, plan, (predicted[1][0] + 0.015, predicted[1][1])) == 2
+    assert world.anchor_index(task, variant, start, plan, (predicted[1][0], predicted[1][1] + 0.013)) == len(plan)
+
+
+def test_anchored_planning_in_the_bridge_runs_the_plan_from_the_agents_place_on_it():
+    """Moving Maze, long plans: every plan decision took its ticks' reactive steps and then ran the plan's
+    actions from the anchor the env computes for the state they left, so the decision's actions are the
+    reactive ones and then a suffix of the plan."""
+    world = make_env("maze", EnvConfig(dynamics="moving"))
+    config = MetaConfig.for_env("maze", planning="anchored")
+    env = MetaEnv(world, Wandering(), config)
+    runs = anchored = 0
+    for seed in range(6):
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            _, _, terminated, truncated, info = env.step(3)
+            done = terminated or truncated
+            decision = info["decision"]
+            ticks = config.planning_ticks(decision.horizon, 0.0)
+            plan = decision.plan.actions
+            if done or not plan or len(decision.actions) < ticks:
+                continue
+            rest = decision.actions[ticks:]
+            assert not rest or rest == plan[len(plan) - len(rest) :]  # a suffix of the plan, from its anchor
+            runs += 1
+            anchored += rest != plan[ticks:]  # the timetable would have run other actions
+    assert runs > 10 and anchored > 0
+
+
 def test_a_cancelled_search_is_counted_per_episode():
     account = EpisodeAccount()
     config = MetaConfig.for_env("maze", planning="async")
@@ -239,7 +330,7 @@ def test_a_moving_episode_of_the_meta_mdp_is_reproducible():
 
 
 def test_bad_planning_settings_are_refused_naming_the_valid_ones():
-    with pytest.raises(MetaConfigError, match="planning must be one of blocking, async; got 'later'"):
+    with pytest.raises(MetaConfigError, match="planning must be one of blocking, async, anchored; got 'later'"):
         MetaConfig(planning="later")
     with pytest.raises(MetaConfigError, match="planner_model must be one of snapshot, predictive; got 'psychic'"):
         MetaConfig(planner_model="psychic")

@@ -171,7 +171,8 @@ def assert_same_moving_episode(run, actions, options, offline) -> None:
 
 
 @pytest.mark.parametrize(
-    ("planning", "planner_model"), [("blocking", "snapshot"), ("async", "snapshot"), ("blocking", "predictive")]
+    ("planning", "planner_model"),
+    [("blocking", "snapshot"), ("async", "snapshot"), ("anchored", "snapshot"), ("blocking", "predictive")],
 )
 def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, planner_model, artefacts, ros_context, tmp_path):
     """Maze with movers: the planner plans among the movers where the state vector says they are, the

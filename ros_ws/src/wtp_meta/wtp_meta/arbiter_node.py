@@ -51,14 +51,23 @@ from wtp_meta.arbiter import (
 from wtp_meta.arbiter.node_config import ArbiterNodeConfig
 from wtp_meta.arbiter.node_status import ArbiterStatus
 from wtp_meta.atomic import write_json
-from wtp_meta.mdp import ActUntilPlanned, AwaitPlan, ExecuteActions, Execution, PassTime, RequestPlan, StartPlan
+from wtp_meta.mdp import (
+    ActUntilPlanned,
+    AnchorPlan,
+    AwaitPlan,
+    ExecuteActions,
+    Execution,
+    PassTime,
+    RequestPlan,
+    StartPlan,
+)
 from wtp_meta.mdp.config import TICK_FORGIVEN
 from wtp_meta.planner_client_node import PlannerClient
 from wtp_meta.recording.recorder_node import EpisodeRecorder
 from wtp_msgs.msg import EpisodeSummary, MetaDecision, ReactiveAction
 from wtp_msgs.srv import ResetSim, StepSim
 from wtp_reactive import load_ensemble
-from wtp_sim import make_env
+from wtp_sim import EnvConfig, make_env
 from wtp_sim.interface import auth, messages, options, topics
 from wtp_sim.interface.records import Action, DecisionRecord, EpisodeRecord, ReactiveOutput, WorldSnapshot
 from wtp_sim.ros_coroutine import CoroutineDriver
@@ -92,6 +101,10 @@ class ArbiterNode(Node):
         torch.set_num_threads(cfg.torch_threads)
         self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env)
+        self._world_model = make_env(cfg.env, EnvConfig(dynamics=cfg.dynamics)) if cfg.planning == "anchored" else None
+        """Anchored planning: the env with the run's dynamics, to place the agent on a plan (as the planner's)."""
+        self._planned_from: list[float] = []
+        """The state vector the started plan was made from (anchored planning)."""
         ensemble, _ = load_ensemble(cfg.ensemble)
         self.arbiter = Arbiter(
             cfg.env,
@@ -211,7 +224,14 @@ class ArbiterNode(Node):
         if isinstance(request, StartPlan):
             assert self._world is not None
             self._planner.start(self.config.env, self._world.state, request.horizon, meta.planner_model)
+            self._planned_from = list(self._world.state)
             return None
+        if isinstance(request, AnchorPlan):
+            assert self._world is not None and self._world_model is not None
+            model = self._world_model
+            task, variant, start = model.decode_state_vector(self._planned_from)
+            _, _, now = model.decode_state_vector(self._world.state)
+            return model.anchor_index(task, variant, start, request.actions, now, meta.planner_model)
         if isinstance(request, AwaitPlan):
             return await self._planner.outcome(self._await, request.cancel)
         if isinstance(request, PassTime):
@@ -375,7 +395,7 @@ class ArbiterNode(Node):
         if self.recorder is not None:
             await self.recorder.wait_for_sources(deadline, self._sleep)
         planner_deadline = time.monotonic() + self.config.planner_wait
-        asynchronous = self.arbiter.config.planning == "async"
+        asynchronous = self.arbiter.config.asynchronous
         while not self._planner.ready(asynchronous) and time.monotonic() < planner_deadline:
             await self._sleep(0.05)
         if not self._planner.ready(asynchronous):

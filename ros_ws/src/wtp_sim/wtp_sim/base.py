@@ -273,6 +273,42 @@ class TaskEnv(ActionRules, Generic[S]):
             deviated=bool(deviated),
         )
 
+    # -- where the agent is on a plan (anchored asynchronous planning, wtp_meta.mdp) -----------------
+
+    anchor_tolerance: ClassVar[float] = 0.0
+    """How far (:meth:`agent_gap`) the agent may be from a plan's predicted state and still go on with the plan
+    from there (grid envs: 0, the very state)."""
+
+    def predicted_states(
+        self, task: int, variant: int, state: S, actions: Sequence[Action], model: str = "snapshot"
+    ) -> list[S]:
+        """``state``, then the state the planner's ``model`` predicts after each of ``actions`` (a static world:
+        the exact model, :meth:`transition`; in a moving world the movers stay put in the snapshot model)."""
+        states = [state]
+        for action in actions:
+            states.append(self.transition(task, variant, states[-1], action))
+        return states
+
+    def agent_part(self, state: S) -> Any:
+        """The agent's own part of a state (a static world: the whole state)."""
+        return state
+
+    def agent_gap(self, a: Any, b: Any) -> float:
+        """How far apart two agent states are (grid envs: 0 if they are the same, else infinite)."""
+        return 0.0 if a == b else math.inf
+
+    def anchor_index(
+        self, task: int, variant: int, start: S, actions: Sequence[Action], now: S, model: str = "snapshot"
+    ) -> int:
+        """Where an agent now in state ``now`` is on the plan ``actions`` made from ``start``: the index of the
+        action to go on with, that of the predicted state nearest the agent (the later one on a tie), or
+        ``len(actions)`` (nothing to run) if none is within :attr:`anchor_tolerance` or the nearest is the end."""
+        predicted = self.predicted_states(task, variant, start, actions, model)
+        agent = self.agent_part(now)
+        gaps = [self.agent_gap(self.agent_part(p), agent) for p in predicted]
+        best = min(range(len(gaps)), key=lambda j: (gaps[j], -j))
+        return best if gaps[best] <= self.anchor_tolerance else len(actions)
+
     def deviated(self, action: Any, info: dict[str, Any]) -> bool:
         """Whether the step that gave ``info`` did other than ``action`` asked: action noise changed the
         action, or a moving obstacle blocked it (what an interruptible plan's monitor sees)."""

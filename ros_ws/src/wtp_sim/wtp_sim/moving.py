@@ -232,6 +232,24 @@ class MovingWorld:
         info["collision"] = bool(executed is not None and self._collided)
         return info
 
+    def agent_part(self: Any, state: tuple[Any, Movers]) -> Any:
+        return state[0]
+
+    def predicted_states(
+        self: Any, task: int, variant: int, state: tuple[Any, Movers], actions: Sequence[Any], model: str = "snapshot"
+    ) -> list[tuple[Any, Movers]]:
+        """The snapshot model's prediction has the movers frozen where they are in ``state``; the predictive
+        model's is the world's own (:meth:`transition`, the movers on their schedule)."""
+        if model == "predictive":
+            return super().predicted_states(task, variant, state, actions, model)  # type: ignore[misc]
+        agent, movers = state
+        obstacles = self.obstacles(task, variant, movers)
+        states = [state]
+        for action in actions:
+            agent = self.transition_among(task, variant, agent, action, obstacles)
+            states.append((agent, movers))
+        return states
+
     def pass_time(self: Any, ticks: int) -> None:
         """``ticks`` world ticks in which the agent stands still and the movers move (planning time)."""
         for _ in range(ticks):

@@ -130,6 +130,9 @@ class NavigationEnv(TaskEnv[Position]):
     integer_state: ClassVar[bool] = False
     state_size: ClassVar[int] = 2
     moving_supported: ClassVar[bool] = True
+    anchor_tolerance: ClassVar[float] = STEP / 2
+    """Anchored asynchronous planning: a plan goes on from its predicted position nearest the agent if that is
+    within half a lattice spacing (a plan's actions are displacements, so they still lead where they led)."""
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         super().__init__(config, render_mode)
@@ -309,6 +312,9 @@ class NavigationEnv(TaskEnv[Position]):
             routes.append(route)
             spans.append(span)
         return tuple(routes)
+
+    def agent_gap(self, a: Position, b: Position) -> float:
+        return math.dist(a, b)
 
     def transition_among(self, task: int, variant: int, agent: Position, action, obstacles) -> Position:
         x, y = self._world_among(task, tuple(obstacles)).move(agent, action)

@@ -8,6 +8,7 @@ from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder, stal
 from wtp_meta.mdp.option import (
     CONTINUE,
     ActUntilPlanned,
+    AnchorPlan,
     AwaitPlan,
     EpisodeAccount,
     ExecuteActions,
@@ -29,6 +30,7 @@ __all__ = [
     "PLANNING_COST_MODES",
     "PLANNING_MODES",
     "ActUntilPlanned",
+    "AnchorPlan",
     "AwaitPlan",
     "EpisodeAccount",
     "ExecuteActions",

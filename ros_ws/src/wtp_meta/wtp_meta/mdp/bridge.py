@@ -34,6 +34,7 @@ from wtp_meta.mdp.interrupt import PlanRunner
 from wtp_meta.mdp.observation import DISTANCE_CLIP, MetaObservationBuilder
 from wtp_meta.mdp.option import (
     ActUntilPlanned,
+    AnchorPlan,
     AwaitPlan,
     EpisodeAccount,
     Execution,
@@ -128,6 +129,8 @@ class MetaEnv(gym.Env):
         self._seed = -1
         self._started: PlanOutcome | None = None
         """The outcome of the search a StartPlan started (asynchronous planning), until AwaitPlan takes it."""
+        self._planned_from: Any = None
+        """The world state the started plan was made from (anchored planning)."""
 
     # -- meta-observation ------------------------------------------------------------------
 
@@ -184,7 +187,18 @@ class MetaEnv(gym.Env):
             return self._plan(request.horizon)
         if isinstance(request, StartPlan):  # the search runs at once: simulated time, nothing to overlap
             self._started = self._plan(request.horizon)
+            self._planned_from = self.world.state
             return None
+        if isinstance(request, AnchorPlan):  # where the agent now is on the plan made from the StartPlan's state
+            world = self.world
+            return world.anchor_index(
+                world.task_index,
+                world.variant_index,
+                self._planned_from,
+                request.actions,
+                world.state,
+                self.config.planner_model,
+            )
         if isinstance(request, AwaitPlan):  # never cancelled: the search has already finished
             assert self._started is not None, "AwaitPlan without a StartPlan"
             outcome, self._started = self._started, None

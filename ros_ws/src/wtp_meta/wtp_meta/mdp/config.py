@@ -16,9 +16,10 @@ PLANNING_COST_MODES = ("alpha", "latency")
 """``alpha``: a plan of horizon k costs alpha*k (the paper). ``latency``: its measured planning time in control periods."""
 
 
-PLANNING_MODES = ("blocking", "async")
+PLANNING_MODES = ("blocking", "async", "anchored")
 """While a plan is made (ceil of its planning cost in world ticks): ``blocking``, the agent stands still (the
-paper); ``async``, it keeps acting reactively and the plan's remaining actions run after (wtp_meta.mdp.option)."""
+paper); ``async``, it keeps acting reactively and the plan's remaining actions run after, as a timetable;
+``anchored``, the same, but the plan goes on from where the agent now is on it (wtp_meta.mdp.option)."""
 
 
 MONITOR_FEATURES = 4
@@ -58,7 +59,9 @@ class MetaConfig:
     control_period: float = 0.05
     """Seconds per world step, used by planning_cost latency."""
     planning: str = "blocking"
-    """While planning (ceil(planning cost) world ticks): blocking, the agent stands still; async, it acts reactively."""
+    """While planning (ceil(planning cost) world ticks): blocking, the agent stands still; async, it acts reactively
+    and then runs the plan's actions meant for the ticks after; anchored, it acts reactively and then goes on from
+    the plan's predicted state nearest to where it is (nothing, if it is off the plan)."""
     planner_model: str = "snapshot"
     """The planner's model of moving obstacles: snapshot (frozen at plan time) or predictive (their schedule)."""
     interrupt: bool = False
@@ -130,6 +133,11 @@ class MetaConfig:
         if self.horizons is not None:
             return self
         return dataclasses.replace(self, horizons=tuple(env_class(env_name).plan_horizons))
+
+    @property
+    def asynchronous(self) -> bool:
+        """The agent acts while a plan is made (``async`` or ``anchored``)."""
+        return self.planning != "blocking"
 
     def horizon(self, option: int) -> int:
         """The plan horizon of a planning option (1, 2, 3)."""

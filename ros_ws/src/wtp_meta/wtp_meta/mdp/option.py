@@ -10,6 +10,7 @@ what it needs done and receives each answer through ``send``:
   started search's :class:`~wtp_sim.interface.records.PlanOutcome`;
 * :class:`ExecuteActions` -> an :class:`Execution` (the world let its ``idle_ticks`` pass, ran the
   actions in order and stopped early only when its episode ended);
+* :class:`AnchorPlan` (``anchored`` planning) -> the index of the plan's action to go on from;
 * :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
   the agent took while the plan was being made; :class:`ActUntilPlanned` (asynchronous planning
   with ``planning_cost="latency"``) the same, for as long as the search runs.
@@ -44,7 +45,10 @@ ROS arbiter acts once per control period, in real time, until the goal's result 
 cancels it if the episode ends first). The option is charged -1 per world step,
 reactive or planned, and no planning cost: the planning time is the ticks the agent spent acting,
 not on top of them. A plan shorter than the ticks leaves nothing to run; an empty plan with no
-ticks (alpha 0) falls back as above.
+ticks (alpha 0) falls back as above. ``anchored``: asynchronous planning whose plan, once in, goes
+on from where the agent now is on it, not from the timetable's index (:class:`AnchorPlan`: the
+action after the plan's predicted state nearest the agent, within the env's ``anchor_tolerance``;
+nothing runs if the agent is off the plan); charged as ``async``.
 
 :class:`EpisodeAccount` adds the records of one episode up into its
 :class:`~wtp_sim.interface.records.EpisodeRecord`; :func:`drive` runs any such generator against a plain
@@ -130,6 +134,18 @@ class ActUntilPlanned:
 
 
 @dataclass(frozen=True)
+class AnchorPlan:
+    """Anchored asynchronous planning: where the agent, after acting while the plan was made, now is on the plan
+    ``actions`` (made from the state of the :class:`StartPlan`).
+
+    Answered with the index of the action to go on from (``TaskEnv.anchor_index``; ``len(actions)``: off the
+    plan, nothing to run). Both drivers answer it with the same env method on the same states.
+    """
+
+    actions: tuple[Action, ...]
+
+
+@dataclass(frozen=True)
 class Execution:
     """What executing actions did to the world.
 
@@ -156,9 +172,9 @@ class Execution:
         return self.terminated or self.truncated
 
 
-OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime | ActUntilPlanned
-OptionAnswer = PlanOutcome | Execution | None
-"""None answers StartPlan."""
+OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime | ActUntilPlanned | AnchorPlan
+OptionAnswer = PlanOutcome | Execution | int | None
+"""None answers StartPlan; an int, AnchorPlan."""
 
 
 class OptionError(ValueError):
@@ -238,7 +254,7 @@ def run_option_with_rest(
     idle_ticks = 0  # the world ticks of planning, the agent standing still (blocking)
     if option != REACTIVE:
         horizon = config.horizon(option)
-        if config.planning == "async":
+        if config.asynchronous:
             yield StartPlan(horizon)
             if config.planning_cost == "alpha":  # the ticks are known before the plan: act, then await it
                 ticks = config.planning_ticks(horizon, 0.0)
@@ -250,7 +266,12 @@ def run_option_with_rest(
                 meanwhile = acted
                 outcome = yield from _await_plan(AwaitPlan(cancel=meanwhile.done))
                 ticks = len(meanwhile.rewards)  # the plan's actions meant for them are spent
-            actions = outcome.actions[ticks:]
+            if config.planning == "anchored" and outcome.actions and not meanwhile.done:
+                index = yield AnchorPlan(outcome.actions)
+                assert isinstance(index, int), f"AnchorPlan must be answered with an int, got {index!r}"
+                actions = outcome.actions[index:]
+            else:
+                actions = outcome.actions[ticks:]
         else:
             answer = yield RequestPlan(horizon)
             assert isinstance(answer, PlanOutcome), f"RequestPlan must be answered with a PlanOutcome, got {answer!r}"
