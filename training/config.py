@@ -21,7 +21,17 @@ class ConfigError(ValueError):
     """An experiment setting outside its valid range."""
 
 
-WRITTEN_WHEN_SET = ("dynamics", "planning", "planner_model", "interrupt", "stall", "bootstrap", "prior", "prior_unit")
+WRITTEN_WHEN_SET = (
+    "dynamics",
+    "planning",
+    "planner_model",
+    "interrupt",
+    "deviation",
+    "stall",
+    "bootstrap",
+    "prior",
+    "prior_unit",
+)
 """Settings added after the committed records (issues 22 and 24): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
@@ -60,11 +70,13 @@ class ExperimentConfig:
     dynamics: str = EnvConfig.dynamics
     """World dynamics: static (the paper) or moving (obstacles patrol; doorkey, maze, navigation; docs/moving.md)."""
     planning: str = MetaConfig.planning
-    """While a plan is made: blocking (the agent stands still) or async (it acts reactively); docs/moving.md."""
+    """While a plan is made: blocking (the agent stands still), async (it acts reactively, then runs the plan's timetable) or anchored (then goes on from its place on the plan); docs/moving.md."""
     planner_model: str = MetaConfig.planner_model
     """The planner's model of moving obstacles: snapshot or predictive (docs/moving.md)."""
     interrupt: bool = MetaConfig.interrupt
     """Interruptible plans: the meta-policy may continue or interrupt a plan at every world step (docs/moving.md)."""
+    deviation: str = MetaConfig.deviation
+    """With interrupt: the plan monitor's deviation, step (the last step did other than asked) or plan (the agent is off the plan's predicted states); docs/moving.md."""
     stall: bool = MetaConfig.stall
     """The meta-observation gains the world steps since the distance last fell to a new low (not the paper's method; docs/oracle_gap.md)."""
     demo_steps: int | None = None
@@ -109,6 +121,8 @@ class ExperimentConfig:
             raise ConfigError(str(exc)) from None
         cls = env_class(self.env)
         object.__setattr__(self, "horizons", tuple(self.horizons or cls.plan_horizons))
+        if not self.interrupt:  # the plan monitor's setting: without interruptible plans the run is the same
+            object.__setattr__(self, "deviation", "step")
         if self.timesteps is None:
             object.__setattr__(self, "timesteps", cls.default_timesteps)
         if self.demo_steps is None:
@@ -191,6 +205,8 @@ class ExperimentConfig:
             parts.append(self.planner_model)
         if self.interrupt:
             parts.append("interrupt")
+        if self.deviation != "step":
+            parts.append(f"dev{self.deviation}")
         if self.stall:
             parts.append("stall")
         if self.ent_coef != 0.0:

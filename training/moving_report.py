@@ -1,6 +1,7 @@
 """The ``moving`` experiment's report (issue 24): per moving env, the paper's meta-policy (whole plans),
 the interrupting one, the fixed options and the fixed options that replan on deviation, in one
-planning mode (``--planning blocking`` or ``async``; one report per mode).
+planning mode (``--planning blocking``, ``async`` or ``anchored``; one report per mode, and per monitor
+deviation: ``--deviation plan`` writes ``moving/<planning>_devplan.*``).
 
 Outputs under ``--out``: ``moving/<planning>.json`` (per env and method: mean return with its 95% CI
 over seeds, success rate, option shares, interruptions and collisions per episode, the seeds),
@@ -29,8 +30,10 @@ ROWS: tuple[tuple[str, bool, str], ...] = (
 def moving_results(report: Report) -> dict[str, Any]:
     """The ``moving/<planning>.json`` content."""
     planning = report.overrides.get("planning", "blocking")
+    deviation = report.overrides.get("deviation", "step")
     data: dict[str, Any] = {
         "planning": planning,
+        **({"deviation": deviation} if deviation != "step" else {}),  # the reports made before it stay as they were
         "episodes_per_seed": report.episodes,
         "machine": report.machine,
         "envs": {},
@@ -109,14 +112,26 @@ def moving_figure(data: dict[str, Any], out: Path, footer: str) -> Path:
         ax.set_yticks(range(len(labels)), labels, fontsize=7)
         ax.invert_yaxis()
         ax.set_xlabel("mean episode return")
-        ax.set_title(f"{title(env)}, {data['planning']} planning", fontsize=10)
-    return finish_figure(fig, out, f"moving_{data['planning']}", footer)
+        ax.set_title(f"{title(env)}, {setting(data)}", fontsize=10)
+    return finish_figure(fig, out, f"moving_{report_name(data)}", footer)
+
+
+def report_name(data: dict[str, Any]) -> str:
+    """The report's file name: the planning mode, and ``_devplan`` for the plan monitor's deviation from the plan."""
+    deviation = data.get("deviation", "step")
+    return data["planning"] if deviation == "step" else f"{data['planning']}_dev{deviation}"
+
+
+def setting(data: dict[str, Any]) -> str:
+    """The report's setting in words."""
+    deviation = ", the monitor's deviation from the plan" if data.get("deviation", "step") != "step" else ""
+    return f"{data['planning']} planning{deviation}"
 
 
 def moving_outputs(report: Report) -> list[Path]:
     """``moving/<planning>.json``, ``moving/<planning>.md`` and the figure."""
     data = moving_results(report)
-    name = data["planning"]
+    name = report_name(data)
     counts = (
         "; ".join(
             f"{env}: {max((len(r['seeds']) for r in rows.values()), default=0)} seeds"
@@ -128,7 +143,7 @@ def moving_outputs(report: Report) -> list[Path]:
     footer = report.footer(counts)
     folder = report.out / "moving"
     write_json(folder / f"{name}.json", data)
-    heading = f"# Moving worlds, {name} planning: whole plans against interruptible ones\n\n"
+    heading = f"# Moving worlds, {setting(data)}: whole plans against interruptible ones\n\n"
     write_text(folder / f"{name}.md", heading + moving_table(data) + "\n\n" + footer + "\n")
     made = [folder / f"{name}.json", folder / f"{name}.md"]
     if any(data["envs"].values()):

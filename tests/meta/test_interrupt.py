@@ -107,6 +107,46 @@ def test_the_monitor_counts_steps_that_noise_changed():
     assert deviated and 0.5 < float(np.mean(deviated)) < 0.95 and set(deviated) == {0.0, 1.0}
 
 
+def monitored_steps(env: MetaEnv, seeds, option: int = 3) -> list[tuple[bool, float]]:
+    """Per world step of a running long plan: (a mover blocked the step, the monitor's deviation entry after it)."""
+    steps: list[tuple[bool, float]] = []
+    blocked: list[bool] = []
+    env.on_world_step = lambda world, action, executed, info: blocked.append(bool(info.get("collision")))
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        action, done = option, False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+            if not done and obs[-4] == 1.0:  # a plan still runs: what its monitor says after the step
+                steps.append((blocked[-1], float(obs[-1])))
+            action = CONTINUE if obs[-4] == 1.0 else option
+    return steps
+
+
+def test_the_monitors_deviation_from_the_plan_stays_set_once_a_mover_put_the_agent_off_it():
+    """deviation plan: the agent is not where the plan predicted. A step a mover blocked sets it, as it sets the
+    step deviation; unlike that one it stays set on the steps after, since the agent is behind the plan."""
+    plan_mode = monitored_steps(interruptible("maze", dynamics="moving", deviation="plan"), range(12))
+    step_mode = monitored_steps(interruptible("maze", dynamics="moving"), range(12))
+    assert any(b for b, _ in plan_mode), "no plan step met a mover"
+    assert all(flag == 1.0 for b, flag in plan_mode if b)
+    assert all(flag == 1.0 for b, flag in step_mode if b)
+    assert all(flag == 0.0 for b, flag in step_mode if not b)  # the step deviation lasts one step
+    assert any(flag == 1.0 for b, flag in plan_mode if not b)  # the plan deviation stays
+    # with no movers and no noise every plan is exact, so the agent never leaves it
+    assert all(flag == 0.0 for _, flag in monitored_steps(interruptible("maze", deviation="plan"), range(4)))
+
+
+def test_the_deviation_setting_needs_interrupt_and_names_its_values():
+    assert MetaConfig(deviation="plan").deviation == "step"  # without a running plan's monitor: the same settings
+    assert ExperimentConfig(env="maze", deviation="plan").run_tag() == ExperimentConfig(env="maze").run_tag()
+    moving = ExperimentConfig(env="maze", dynamics="moving", interrupt=True, deviation="plan")
+    assert "_moving_interrupt_devplan_" in moving.run_tag()
+    with pytest.raises(MetaConfigError, match="deviation must be one of step, plan; got 'far'"):
+        MetaConfig(interrupt=True, deviation="far")
+
+
 def test_the_summary_counts_continues_and_interruptions_and_only_then_writes_them():
     env = interruptible("maze")
     _, _, summary = run(env, 0, lambda obs, step: 3 if step % 3 == 0 else CONTINUE)

@@ -203,22 +203,25 @@ def test_a_moving_world_graph_episode_equals_the_gym_bridge(planning, planner_mo
     assert stats["collisions"] == offline.collisions and check_recorded(recorded, stats) == []
 
 
-@pytest.mark.parametrize("planning", ["blocking", "async"])
+@pytest.mark.parametrize(
+    ("planning", "deviation"), [("blocking", "step"), ("async", "step"), ("blocking", "plan"), ("anchored", "plan")]
+)
 def test_an_interrupting_meta_policy_runs_in_the_graph_as_in_the_gym_bridge(
-    planning, ros_context, tmp_path, tmp_path_factory
+    planning, deviation, ros_context, tmp_path, tmp_path_factory
 ):
     """Interruptible plans in a moving Maze: every world step of a plan is a meta-step whose decision the
     arbiter takes from the plan monitor's features (running, progress, steps left, and the deviation the
     simulator reports in WorldState.deviated); the policy continues or interrupts, as in the gym bridge:
     same decisions (continued, interrupted), same actions, same return, counted in the summary and bag.
     In both planning modes: with async planning a plan's goal goes to the planner's action while the
-    agent takes the reactive steps of its planning ticks, and the plan then runs step by step."""
+    agent takes the reactive steps of its planning ticks, and the plan then runs step by step. With the
+    monitor's deviation from the plan the arbiter places the agent on the plan with its own world model."""
     from wtp_meta.bringup.artefacts import untrained_artefacts
     from wtp_meta.recording import episode_bag_path
     from wtp_meta.replay.check import check as check_recorded
     from wtp_meta.replay.check import read_episode, recompute
 
-    meta = MetaConfig.for_env("maze", interrupt=True, planning=planning)
+    meta = MetaConfig.for_env("maze", interrupt=True, planning=planning, deviation=deviation)
     files = untrained_artefacts(tmp_path_factory.mktemp("interrupting"), "maze", seed=POLICY_SEED, meta=meta)
     ensemble, policy = load_ensemble(files.ensemble)[0], load_meta_policy(files.meta_policy)
     for task, seed in CANDIDATES:  # an episode that continues plans and interrupts one (on a deviation)
@@ -226,11 +229,11 @@ def test_an_interrupting_meta_policy_runs_in_the_graph_as_in_the_gym_bridge(
         actions, offline, _ = offline_episode("maze", ensemble, policy, task, seed, meta, "moving", records)
         # with async planning none of this policy's candidate episodes has a deviation: one that continues
         # plans is the case
-        if offline.continues and (offline.interruptions and offline.steps < 60 or planning == "async"):
+        if offline.continues and (offline.interruptions and offline.steps < 60 or planning != "blocking"):
             break
     else:
         pytest.fail("no candidate episode continues and interrupts a plan")
-    extra = {"record_dir": str(tmp_path / "bags"), "interrupt": True, "planning": planning}
+    extra = {"record_dir": str(tmp_path / "bags"), "interrupt": True, "planning": planning, "deviation": deviation}
     run, listener = run_graph(ros_context, graph_parameters("maze", files, task, seed, dynamics="moving", **extra))
     (episode,) = run.episodes
     assert episode.fallbacks == offline.fallbacks, [d.fallback_reason for d in run.decisions if d.fallback]

@@ -57,6 +57,7 @@ from wtp_meta.mdp import (
     AwaitPlan,
     ExecuteActions,
     Execution,
+    OnPlan,
     PassTime,
     RequestPlan,
     StartPlan,
@@ -101,10 +102,12 @@ class ArbiterNode(Node):
         torch.set_num_threads(cfg.torch_threads)
         self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env)
-        self._world_model = make_env(cfg.env, EnvConfig(dynamics=cfg.dynamics)) if cfg.planning == "anchored" else None
-        """Anchored planning: the env with the run's dynamics, to place the agent on a plan (as the planner's)."""
-        self._planned_from: list[float] = []
-        """The state vector the started plan was made from (anchored planning)."""
+        places = cfg.planning == "anchored" or cfg.deviation == "plan"
+        self._world_model = make_env(cfg.env, EnvConfig(dynamics=cfg.dynamics)) if places else None
+        """Anchored planning, the plan monitor's deviation from the plan: the env with the run's dynamics, to place
+        the agent on a plan (the planner's env)."""
+        self._planned_from: tuple[int, int, Any] | None = None
+        """``(task, variant, state)`` the last plan was made from, when the world model is needed."""
         ensemble, _ = load_ensemble(cfg.ensemble)
         self.arbiter = Arbiter(
             cfg.env,
@@ -220,18 +223,20 @@ class ArbiterNode(Node):
             assert self._world is not None
             delay = meta.planning_delay(request.horizon)
             state, env = self._world.state, self.config.env
+            self._remember_plan_start(delay)
             return await self._planner.plan(self._call, env, state, request.horizon, meta.planner_model, delay)
         if isinstance(request, StartPlan):
             assert self._world is not None
             self._planner.start(self.config.env, self._world.state, request.horizon, meta.planner_model)
-            self._planned_from = list(self._world.state)
+            self._remember_plan_start(0)
             return None
-        if isinstance(request, AnchorPlan):
-            assert self._world is not None and self._world_model is not None
-            model = self._world_model
-            task, variant, start = model.decode_state_vector(self._planned_from)
+        if isinstance(request, (AnchorPlan, OnPlan)):  # where the agent is on the plan, by the planner's env
+            assert self._world is not None and self._world_model is not None and self._planned_from is not None
+            model, (task, variant, start) = self._world_model, self._planned_from
             _, _, now = model.decode_state_vector(self._world.state)
-            return model.anchor_index(task, variant, start, request.actions, now, meta.planner_model)
+            if isinstance(request, AnchorPlan):
+                return model.anchor_index(task, variant, start, request.actions, now, meta.planner_model)
+            return model.off_plan(task, variant, start, request.actions, request.index, now, meta.planner_model)
         if isinstance(request, AwaitPlan):
             return await self._planner.outcome(self._await, request.cancel)
         if isinstance(request, PassTime):
@@ -244,6 +249,14 @@ class ArbiterNode(Node):
             self._publish(request.record)
             return None
         raise ArbiterError(f"unknown arbiter request {request!r}")
+
+    def _remember_plan_start(self, delay: int) -> None:
+        """The state a plan is made from (after ``delay`` idle ticks), when anchoring or the monitor needs it."""
+        if self._world_model is not None and self._world is not None:
+            task, variant, state = self._world_model.decode_state_vector(self._world.state)
+            if delay:
+                state = self._world_model.idle_state(task, variant, state, delay)
+            self._planned_from = (task, variant, state)
 
     async def _reset_world(self, request: ResetWorld) -> WorldSnapshot:
         reset = ResetSim.Request(

@@ -309,6 +309,15 @@ class TaskEnv(ActionRules, Generic[S]):
         best = min(range(len(gaps)), key=lambda j: (gaps[j], -j))
         return best if gaps[best] <= self.anchor_tolerance else len(actions)
 
+    def off_plan(
+        self, task: int, variant: int, start: S, actions: Sequence[Action], index: int, now: S, model: str = "snapshot"
+    ) -> bool:
+        """Whether an agent in state ``now`` is away (beyond :attr:`anchor_tolerance`) from the state the plan
+        ``actions`` made from ``start`` predicted after its first ``index`` actions (interruptible plans' monitor
+        with ``deviation="plan"``, wtp_meta.mdp)."""
+        predicted = self.predicted_states(task, variant, start, actions[:index], model)[-1]
+        return self.agent_gap(self.agent_part(predicted), self.agent_part(now)) > self.anchor_tolerance
+
     def deviated(self, action: Any, info: dict[str, Any]) -> bool:
         """Whether the step that gave ``info`` did other than ``action`` asked: action noise changed the
         action, or a moving obstacle blocked it (what an interruptible plan's monitor sees)."""

@@ -17,6 +17,7 @@ GRAPH_META_FIELDS = (
     "planning",
     "planner_model",
     "interrupt",
+    "deviation",
     "stall",
 )
 """The ``MetaConfig`` settings the graph runs, declared below under the same names and defaults (ROS
@@ -58,6 +59,9 @@ class ArbiterNodeConfig:
     interrupt: bool = MetaConfig.interrupt
     """Interruptible plans: a plan runs one world step per meta-step, and the meta-policy continues or
     interrupts it (a policy trained with interrupt true; its file has the fifth option, CONTINUE)."""
+    deviation: str = MetaConfig.deviation
+    """Interruptible plans: the monitor's deviation, step (the last step did other than asked) or plan (the agent
+    is off the plan's predicted states; a policy trained with deviation plan)."""
     stall: bool = MetaConfig.stall
     """The stall feature ends the meta-observation (a policy trained with stall true)."""
     episodes: int = 1

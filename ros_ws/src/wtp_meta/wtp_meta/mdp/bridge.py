@@ -38,6 +38,7 @@ from wtp_meta.mdp.option import (
     AwaitPlan,
     EpisodeAccount,
     Execution,
+    OnPlan,
     OptionAnswer,
     OptionRequest,
     PassTime,
@@ -187,18 +188,13 @@ class MetaEnv(gym.Env):
             return self._plan(request.horizon)
         if isinstance(request, StartPlan):  # the search runs at once: simulated time, nothing to overlap
             self._started = self._plan(request.horizon)
-            self._planned_from = self.world.state
             return None
-        if isinstance(request, AnchorPlan):  # where the agent now is on the plan made from the StartPlan's state
-            world = self.world
-            return world.anchor_index(
-                world.task_index,
-                world.variant_index,
-                self._planned_from,
-                request.actions,
-                world.state,
-                self.config.planner_model,
-            )
+        if isinstance(request, (AnchorPlan, OnPlan)):  # where the agent now is on the last plan (its start state)
+            world, model = self.world, self.config.planner_model
+            task, variant, start = world.task_index, world.variant_index, self._planned_from
+            if isinstance(request, AnchorPlan):
+                return world.anchor_index(task, variant, start, request.actions, world.state, model)
+            return world.off_plan(task, variant, start, request.actions, request.index, world.state, model)
         if isinstance(request, AwaitPlan):  # never cancelled: the search has already finished
             assert self._started is not None, "AwaitPlan without a StartPlan"
             outcome, self._started = self._started, None
@@ -228,8 +224,12 @@ class MetaEnv(gym.Env):
         return Execution(tuple(rewards), terminated, truncated, deviations=tuple(deviations))
 
     def _plan(self, horizon: int) -> PlanOutcome:
-        config = self.config
-        return self.plans.plan(self.world, horizon, config.planner_model, config.planning_delay(horizon))
+        config, world = self.config, self.world
+        delay = config.planning_delay(horizon)
+        self._planned_from = (
+            world.idle_state(world.task_index, world.variant_index, world.state, delay) if delay else world.state
+        )  # what the plan starts from (PlanCache.plan's state), for AnchorPlan and OnPlan
+        return self.plans.plan(world, horizon, config.planner_model, delay)
 
     def _act_reactively(self, ticks: int) -> Execution:
         """Asynchronous planning: one reactive step per tick while the plan is made."""

@@ -22,13 +22,19 @@ paper); ``async``, it keeps acting reactively and the plan's remaining actions r
 ``anchored``, the same, but the plan goes on from where the agent now is on it (wtp_meta.mdp.option)."""
 
 
+DEVIATION_MODES = ("step", "plan")
+"""What the plan monitor's deviation entry says (interruptible plans): ``step``, the last step did other than its
+action asked (noise changed it, a mover blocked it); ``plan``, the agent is not where the plan predicted it would
+be by now (stays set once a step has put it off the plan)."""
+
+
 MONITOR_FEATURES = 4
 """With interruptible plans: [a plan is running, its progress, its steps left / horizon, its last step deviated]."""
 STALL_FEATURES = 1
 """With the stall feature: [world steps since the episode's distance last reached a new low, log-scaled]."""
 
 
-WRITTEN_WHEN_SET = ("planning", "planner_model", "interrupt", "stall")
+WRITTEN_WHEN_SET = ("planning", "planner_model", "interrupt", "stall", "deviation")
 """Settings added after the committed runs (issue 24, issue 22): run manifests hold them only when not the default."""
 
 
@@ -67,6 +73,10 @@ class MetaConfig:
     interrupt: bool = False
     """Interruptible plans: a plan runs one world step per meta-step, and at each the meta-policy continues it or
     chooses again (meta-action CONTINUE; the meta-observation gains the plan monitor's features)."""
+    deviation: str = "step"
+    """Interruptible plans: the monitor's deviation is the last step's (step: it did other than its action asked) or
+    the plan's (plan: the agent is not at the state the plan predicted for now; docs/moving.md). Without interrupt
+    it is set to step (nothing reports it)."""
     stall: bool = False
     """Not the paper's method (issue 22): the meta-observation gains one stall feature, the world steps since the
     episode's distance feature last reached a new low (log-scaled), so a stalled episode's meta-state changes while
@@ -102,6 +112,10 @@ class MetaConfig:
             )
         if not isinstance(self.interrupt, bool):
             raise MetaConfigError(f"interrupt must be true or false, got {self.interrupt!r}")
+        if self.deviation not in DEVIATION_MODES:
+            raise MetaConfigError(f"deviation must be one of {', '.join(DEVIATION_MODES)}; got {self.deviation!r}")
+        if not self.interrupt:  # only a running plan's monitor reports it: without one, the settings are the same
+            object.__setattr__(self, "deviation", "step")
         if not isinstance(self.stall, bool):
             raise MetaConfigError(f"stall must be true or false, got {self.stall!r}")
         if self.planner_model == "predictive" and self.planning_cost == "latency":

@@ -15,6 +15,7 @@ from wtp_meta.mdp.option import (
     CONTINUE,
     ExecuteActions,
     Execution,
+    OnPlan,
     OptionAnswer,
     OptionRequest,
     run_option,
@@ -30,10 +31,18 @@ class RunningPlan:
     option: int
     horizon: int
     actions: tuple[Action, ...]
-    """The plan's actions from its decision state on."""
+    """The plan's actions from the first one the agent runs on (after asynchronous planning's ticks, or its anchor)."""
     executed: int = 0
     deviated: bool = False
-    """The last executed action's outcome differed from the action asked (:attr:`Execution.deviations`)."""
+    """The monitor's deviation (``MetaConfig.deviation``): the last executed action's outcome differed from the
+    action asked (:attr:`Execution.deviations`), or the agent is off the plan's predicted states."""
+    plan: tuple[Action, ...] = ()
+    """The whole plan as the planner made it (``actions`` is a suffix of it)."""
+
+    @property
+    def index(self) -> int:
+        """How many of the whole plan's actions the agent is, by the plan, past now."""
+        return len(self.plan) - len(self.actions) + self.executed
 
     @property
     def left(self) -> int:
@@ -64,8 +73,10 @@ class PlanRunner:
     def monitor(self) -> tuple[float, ...]:
         """``[running, progress, steps left / horizon, last step deviated]`` of the running plan (zeros if none).
 
-        "Deviated": the world did other than the plan's action asked (action noise changed it, a
-        moving obstacle blocked it), so the plan's later steps start from a state it did not plan for.
+        "Deviated" (``MetaConfig.deviation``): ``step``, the world did other than the plan's action asked
+        (action noise changed it, a moving obstacle blocked it), so the plan's later steps start from a state
+        it did not plan for; ``plan``, the agent is not at the state the plan predicted for now (:class:`OnPlan`),
+        which stays so once a step has put it off the plan.
         """
         plan = self.running
         if plan is None:
@@ -91,10 +102,16 @@ class PlanRunner:
             )
             if plan is not None:
                 record = dataclasses.replace(record, interrupted=True)
-            plan = RunningPlan(option, record.horizon, pending) if pending else None
+            whole = record.plan.actions if record.plan is not None else pending
+            plan = RunningPlan(option, record.horizon, pending, plan=whole) if pending else None
         if plan is not None:
             plan.executed += plan_steps  # not the reactive steps of asynchronous planning's ticks
-            plan.deviated = bool(execution.deviations) and execution.deviations[-1]
+            if config.deviation == "plan" and plan_steps and plan.left > 0 and not execution.done:
+                off = yield OnPlan(plan.plan, plan.index)
+                assert isinstance(off, bool), f"OnPlan must be answered with a bool, got {off!r}"
+                plan.deviated = off
+            else:
+                plan.deviated = bool(execution.deviations) and execution.deviations[-1]
         self.running = plan if plan is not None and plan.left > 0 and not execution.done else None
         return record, execution
 

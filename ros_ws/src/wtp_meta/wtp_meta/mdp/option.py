@@ -11,6 +11,7 @@ what it needs done and receives each answer through ``send``:
 * :class:`ExecuteActions` -> an :class:`Execution` (the world let its ``idle_ticks`` pass, ran the
   actions in order and stopped early only when its episode ended);
 * :class:`AnchorPlan` (``anchored`` planning) -> the index of the plan's action to go on from;
+* :class:`OnPlan` (interruptible plans with ``deviation="plan"``) -> whether the agent is off the plan;
 * :class:`PassTime` (asynchronous planning only) -> an :class:`Execution` of the reactive steps
   the agent took while the plan was being made; :class:`ActUntilPlanned` (asynchronous planning
   with ``planning_cost="latency"``) the same, for as long as the search runs.
@@ -146,6 +147,19 @@ class AnchorPlan:
 
 
 @dataclass(frozen=True)
+class OnPlan:
+    """Interruptible plans with ``deviation="plan"``: whether the agent is now away from the state the plan
+    ``actions`` (made from the state of the last plan request) predicted after its first ``index`` actions.
+
+    Answered with a bool (``TaskEnv.off_plan``), True when off the plan; both drivers answer it with the same
+    env method on the same states.
+    """
+
+    actions: tuple[Action, ...]
+    index: int
+
+
+@dataclass(frozen=True)
 class Execution:
     """What executing actions did to the world.
 
@@ -172,9 +186,9 @@ class Execution:
         return self.terminated or self.truncated
 
 
-OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime | ActUntilPlanned | AnchorPlan
+OptionRequest = RequestPlan | StartPlan | AwaitPlan | ExecuteActions | PassTime | ActUntilPlanned | AnchorPlan | OnPlan
 OptionAnswer = PlanOutcome | Execution | int | None
-"""None answers StartPlan; an int, AnchorPlan."""
+"""None answers StartPlan; an int, AnchorPlan; a bool, OnPlan."""
 
 
 class OptionError(ValueError):
