@@ -7,13 +7,13 @@ Usage::
 
 For each env, ``--episodes`` episodes (the evaluation's seeds of seed 0, ``episode_seed(0, i)``;
 noise 0) of every fixed option, in the static world and in the moving world with each planning
-setting (blocking/async x snapshot/predictive). Prints two Markdown tables:
+setting (blocking/async/anchored x snapshot/predictive). Prints two Markdown tables:
 
 * staleness: of the always-medium episodes, the share of medium plans during whose execution the
   agent collided with a mover (the plan was stale), the share of episodes with at least one stale
   plan, the share whose *first* plan (from the task start) was stale, and collisions per episode;
 * returns: mean return (and successes) of always-reactive / short / medium / long (the runs that
-  use the ensemble, option reactive and async planning, over ``--reactive-episodes`` if given).
+  use the ensemble, option reactive and async or anchored planning, over ``--reactive-episodes`` if given).
 
 The reactive option is the ensemble found at ``--ensemble`` (``{env}`` is replaced; default: the
 seed-0 Table 1 ensemble under ``results/``, read only); without one, the reactive and async rows
@@ -44,6 +44,8 @@ SETTINGS = (
     ("moving", "blocking", "predictive"),
     ("moving", "async", "snapshot"),
     ("moving", "async", "predictive"),
+    ("moving", "anchored", "snapshot"),
+    ("moving", "anchored", "predictive"),
 )
 
 
@@ -132,10 +134,10 @@ def main(argv: list[str] | None = None) -> int:
         for setting in SETTINGS:
             cells = []
             for option in range(len(OPTIONS)):
-                if ensemble is None and (option == 0 or setting[1] == "async"):
+                if ensemble is None and (option == 0 or setting[1] != "blocking"):
                     cells.append("n/a")
                     continue
-                uses_ensemble = option == 0 or setting[1] == "async"
+                uses_ensemble = option == 0 or setting[1] != "blocking"
                 count = args.reactive_episodes if uses_ensemble and args.reactive_episodes else args.episodes
                 tally = run(env_name, option, setting, count, args.alpha, ensemble or stand_in)
                 n = len(tally.returns)
