@@ -126,3 +126,40 @@ def test_a_newer_goal_preempts_the_one_still_searching(planner, monkeypatch):
     cancel = second.cancel_goal_async()
     executor.spin_until_future_complete(cancel, timeout_sec=5)
     assert result_of(executor, second).status == GoalStatus.STATUS_CANCELED
+
+
+def lost_planners_client(planner):
+    """The arbiter's PlannerClient on the fixture's client node, with the planner marked lost."""
+    from wtp_meta.arbiter.node_status import ArbiterStatus
+    from wtp_meta.planner_client_node import PlannerClient
+    from wtp_sim.interface.auth import Authenticator
+
+    executor, action, _ = planner
+    node = next(n for n in executor.get_nodes() if n.get_name() == "test_action_client")
+    status = ArbiterStatus(1, node.get_logger())
+    client = PlannerClient(
+        node, Authenticator(None), status, make_env("maze").decode_actions, lambda *a: None, (10.0, 10.0)
+    )
+    status.planner_gone("marked lost by the test")
+    return executor, client, status
+
+
+@pytest.mark.parametrize("search", ["finishes", "is cancelled"])
+def test_a_late_result_brings_a_lost_planner_back_only_if_its_search_finished(planner, monkeypatch, search):
+    """A goal given up on (its time ran out) whose search still finished shows the planner serves, so the
+    planner counts as back; one the planner ended because it was cancelled does not (a planner too slow for
+    plan_timeout stays lost)."""
+    if search == "is cancelled":
+        monkeypatch.setattr(planner_node, "plan_from_in_slices", slow_search)
+    executor, client, status = lost_planners_client(planner)
+    goal_state = maze_goal()
+    client.start("maze", list(goal_state.state), goal_state.horizon)
+    goal = client._goal
+    assert spin_until(executor, lambda: goal.handle is not None, timeout_s=10), "the goal was not accepted"
+    if search == "finishes":
+        goal.abandoned = True  # given up on, and its cancel came too late: the search finishes
+    else:
+        goal.abandon()  # given up on and cancelled while the search runs
+    spin_until(executor, lambda: not status.planner_lost, timeout_s=3)
+    assert status.planner_lost == (search == "is cancelled")
+    assert not goal.result.done()  # a late result is never used as the goal's outcome
