@@ -54,9 +54,13 @@ def spin_until(executor, condition: Callable[[], bool], timeout_s: float = 10.0)
     return condition()
 
 
-def call(executor, client, request, timeout_s: float = 10.0):
-    """One service call, spun on ``executor`` (test code, never inside a callback)."""
-    assert spin_until(executor, client.service_is_ready, timeout_s), f"service {client.srv_name} not available"
+def call(executor, client, request, timeout_s: float = 10.0, discovery_s: float = 30.0):
+    """One service call, spun on ``executor`` (test code, never inside a callback).
+
+    ``discovery_s`` bounds the wait for the service to read ready: under load Fast DDS's readiness check can
+    read false for over 10 s although the server is up (a lifecycle test saw it once), and it costs nothing
+    when the service is found at once."""
+    assert spin_until(executor, client.service_is_ready, discovery_s), f"service {client.srv_name} not available"
     future = client.call_async(request)
     executor.spin_until_future_complete(future, timeout_sec=timeout_s)
     assert future.done(), f"no answer from {client.srv_name} within {timeout_s} s"
