@@ -102,12 +102,6 @@ class ArbiterNode(Node):
         torch.set_num_threads(cfg.torch_threads)
         self.auth = auth.node_authenticator(self.get_logger())
         self.env = make_env(cfg.env)
-        places = cfg.planning == "anchored" or cfg.deviation == "plan"
-        self._world_model = make_env(cfg.env, EnvConfig(dynamics=cfg.dynamics)) if places else None
-        """Anchored planning, the plan monitor's deviation from the plan: the env with the run's dynamics, to place
-        the agent on a plan (the planner's env)."""
-        self._planned_from: tuple[int, int, Any] | None = None
-        """``(task, variant, state)`` the last plan was made from, when the world model is needed."""
         ensemble, _ = load_ensemble(cfg.ensemble)
         self.arbiter = Arbiter(
             cfg.env,
@@ -117,6 +111,12 @@ class ArbiterNode(Node):
             self.env.distance_scale,
             keep_decisions=cfg.keep_decisions,
         )
+        places = self.arbiter.config.places_agent_on_plan
+        self._world_model = make_env(cfg.env, EnvConfig(dynamics=cfg.dynamics)) if places else None
+        """Anchored planning, the plan monitor's deviation from the plan: the env with the run's dynamics, to place
+        the agent on a plan (the planner's env)."""
+        self._planned_from: tuple[int, int, Any] | None = None
+        """``(task, variant, state)`` the last plan was made from, when the world model is needed."""
         self._reset = self.create_client(ResetSim, topics.RESET.name)
         self._step = self.create_client(StepSim, topics.STEP.name)
         self._decision_pub = self.create_publisher(MetaDecision, topics.DECISION.name, _qos(topics.DECISION))

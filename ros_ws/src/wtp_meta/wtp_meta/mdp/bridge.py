@@ -131,7 +131,7 @@ class MetaEnv(gym.Env):
         self._started: PlanOutcome | None = None
         """The outcome of the search a StartPlan started (asynchronous planning), until AwaitPlan takes it."""
         self._planned_from: Any = None
-        """The world state the started plan was made from (anchored planning)."""
+        """The world state the last plan was made from (``MetaConfig.places_agent_on_plan`` only)."""
 
     # -- meta-observation ------------------------------------------------------------------
 
@@ -226,9 +226,10 @@ class MetaEnv(gym.Env):
     def _plan(self, horizon: int) -> PlanOutcome:
         config, world = self.config, self.world
         delay = config.planning_delay(horizon)
-        self._planned_from = (
-            world.idle_state(world.task_index, world.variant_index, world.state, delay) if delay else world.state
-        )  # what the plan starts from (PlanCache.plan's state), for AnchorPlan and OnPlan
+        if config.places_agent_on_plan:  # what the plan starts from (PlanCache.plan's state): not on the hot path else
+            self._planned_from = (
+                world.idle_state(world.task_index, world.variant_index, world.state, delay) if delay else world.state
+            )
         return self.plans.plan(world, horizon, config.planner_model, delay)
 
     def _act_reactively(self, ticks: int) -> Execution:

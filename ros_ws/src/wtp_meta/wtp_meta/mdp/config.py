@@ -153,6 +153,12 @@ class MetaConfig:
         """The agent acts while a plan is made (``async`` or ``anchored``)."""
         return self.planning != "blocking"
 
+    @property
+    def places_agent_on_plan(self) -> bool:
+        """Whether a driver must place the agent on a plan (AnchorPlan, OnPlan): ``anchored`` planning, or the
+        monitor's deviation from the plan."""
+        return self.planning == "anchored" or self.deviation == "plan"
+
     def horizon(self, option: int) -> int:
         """The plan horizon of a planning option (1, 2, 3)."""
         assert self.horizons is not None, "MetaConfig.horizons is unresolved: use MetaConfig.for_env"
