@@ -125,6 +125,50 @@ def above_upper(methods: dict[str, Any], record: dict[str, Any]) -> int:
     return int(sum(np.sum(np.asarray(m["returns"]) > upper) for name, m in methods.items() if name != "oracle"))
 
 
+def selected_seeds(text: str | None) -> list[int] | None:
+    """The seeds of a ``--seeds`` argument (``"0,1"``; None: every seed); ValueError naming a bad one."""
+    try:
+        return None if text is None else [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds {text!r}: comma-separated integers, e.g. 0,1") from None
+
+
+def check_run_folder(results: Path, env: str, run: str | None) -> None:
+    """ValueError, listing the run folders there are, unless ``run`` is None or a run folder of ``env``."""
+    runs = results / env / "runs"
+    if run is not None and ("/" in run or not (runs / run).is_dir()):
+        found = sorted(p.name for p in runs.glob("*") if p.is_dir())
+        raise ValueError(f"--run {run!r}: no such run folder of {env}; found: {', '.join(found) or 'none'}")
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``--seeds`` and ``--run`` arguments that :func:`selected_runs` reads."""
+    parser.add_argument("--seeds", default=None, help="comma-separated seeds (default: every evaluated seed)")
+    parser.add_argument(
+        "--run",
+        default=None,
+        help="a run folder's name under <env>/runs/ (an improvement's run, e.g. ..._boot); default: the env's "
+        "default configuration",
+    )
+
+
+def selected_runs(
+    results: Path, env: str, seeds_text: str | None, run: str | None
+) -> list[tuple[Path, ExperimentConfig, int]]:
+    """:func:`runs_of` for the ``--seeds`` and ``--run`` arguments of a command; ValueError naming what is
+    wrong (a bad seed, an unknown run folder, no evaluated run)."""
+    seeds = selected_seeds(seeds_text)
+    check_run_folder(results, env, run)
+    found = runs_of(results, env, seeds, run)
+    if not found:
+        what = f"run {run}" if run else "default configuration"
+        raise ValueError(
+            f"no evaluated run of {env}'s {what} in {results / env / 'runs'}"
+            f"{'' if seeds is None else f' for seeds {seeds}'}"
+        )
+    return found
+
+
 def runs_of(
     results: Path, env: str, seeds: list[int] | None, run: str | None = None
 ) -> list[tuple[Path, ExperimentConfig, int]]:
@@ -163,14 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m training.oracle_bound", description=__doc__.splitlines()[0])
     parser.add_argument("results", type=Path, help="a results folder (holds <env>/runs/<tag>/seed_<n>/)")
     parser.add_argument("--env", required=True, help=f"one of {', '.join(SUPPORTED)}")
-    parser.add_argument("--seeds", default=None, help="comma-separated seeds (default: every evaluated seed)")
     parser.add_argument("--budget", type=int, default=DEFAULT_BUDGET, help="A* expansions per task start")
-    parser.add_argument(
-        "--run",
-        default=None,
-        help="a run folder's name under <env>/runs/ (an improvement's run, e.g. ..._boot); default: the env's "
-        "default configuration",
-    )
+    add_run_arguments(parser)
     args = parser.parse_args(argv)
     if args.env not in SUPPORTED:
         print(
@@ -183,24 +221,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --budget {args.budget}: a number of expansions, at least 1", file=sys.stderr)
         return 2
     try:
-        seeds = None if args.seeds is None else [int(s) for s in args.seeds.split(",") if s.strip()]
-    except ValueError:
-        print(f"error: --seeds {args.seeds!r}: comma-separated integers, e.g. 0,1", file=sys.stderr)
-        return 2
-    if args.run is not None and ("/" in args.run or not (args.results / args.env / "runs" / args.run).is_dir()):
-        found = sorted(p.name for p in (args.results / args.env / "runs").glob("*") if p.is_dir())
-        print(
-            f"error: --run {args.run!r}: no such run folder of {args.env}; found: {', '.join(found)}", file=sys.stderr
-        )
-        return 2
-    runs = runs_of(args.results, args.env, seeds, args.run)
-    if not runs:
-        what = f"run {args.run}" if args.run else "default configuration"
-        print(
-            f"error: no evaluated run of {args.env}'s {what} in {args.results / args.env / 'runs'}"
-            f"{'' if seeds is None else f' for seeds {seeds}'}",
-            file=sys.stderr,
-        )
+        runs = selected_runs(args.results, args.env, args.seeds, args.run)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
     refused = [f"{folder}" for folder, cfg, _ in runs if not has_oracle_bound(cfg)]
     if refused:
