@@ -7,11 +7,17 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from training.ppo import PPO_OPTIMIZER, fast_ppo_update
 from training.ppo_update import MetaPPO
 from training.rollout_policy import RolloutPolicy
+
+
+def _quiet_logger() -> Logger:
+    """No outputs: SB3's default logger makes an empty tempdir/SB3-<time> folder per run."""
+    return Logger(folder=None, output_formats=[])
 
 
 class _Bandit(gym.Env):
@@ -41,6 +47,7 @@ def _train(algorithm, policy, seed=0, record=None, **kwargs):
     env.reset(seed=seed)
     defaults = dict(n_steps=256, batch_size=64, n_epochs=4, learning_rate=3e-3, seed=seed, device="cpu")
     model = algorithm(policy, env, **{**defaults, **kwargs}, policy_kwargs={"optimizer_kwargs": dict(PPO_OPTIMIZER)})
+    model.set_logger(_quiet_logger())
     with fast_ppo_update():
         clip = torch.nn.utils.clip_grad_norm_
         if record is not None:  # the gradients each optimiser step receives, after the clip
@@ -92,4 +99,5 @@ def test_a_non_default_network_runs_sb3s_update():
     env = _Bandit()
     model = MetaPPO(RolloutPolicy, env, n_steps=64, batch_size=32, policy_kwargs={"activation_fn": torch.nn.ReLU})
     assert not model.direct_update()
+    model.set_logger(_quiet_logger())
     model.learn(total_timesteps=64)
