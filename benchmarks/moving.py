@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/moving.py [--envs maze,navigation] [--episodes 50] [--alpha 0.5]
-        [--ensemble PATH_PATTERN]
+        [--ensemble PATH_PATTERN] [--planning blocking,async,anchored]
 
 For each env, ``--episodes`` episodes (the evaluation's seeds of seed 0, ``episode_seed(0, i)``;
 noise 0) of every fixed option, in the static world and in the moving world with each planning
@@ -11,7 +11,9 @@ setting (blocking/async/anchored x snapshot/predictive). Prints two Markdown tab
 
 * staleness: of the always-medium episodes, the share of medium plans during whose execution the
   agent collided with a mover (the plan was stale), the share of episodes with at least one stale
-  plan, the share whose *first* plan (from the task start) was stale, and collisions per episode;
+  plan, the share whose *first* plan (from the task start) was stale, collisions per episode, and
+  with asynchronous planning the share of plans of which no action ran after the planning ticks
+  (anchored: the agent was off the plan, or past its end; what a plan repair could at most change);
 * returns: mean return (and successes) of always-reactive / short / medium / long (the runs that
   use the ensemble, option reactive and async or anchored planning, over ``--reactive-episodes`` if given).
 
@@ -31,7 +33,7 @@ from pathlib import Path
 sys.path.append(str(Path(__file__).resolve().parents[1]))
 from training.ppo import set_single_thread  # noqa: E402
 from wtp_meta.arbiter.episodes import episode_seed  # noqa: E402
-from wtp_meta.mdp import MetaConfig, MetaEnv  # noqa: E402
+from wtp_meta.mdp import PLANNING_MODES, MetaConfig, MetaEnv  # noqa: E402
 from wtp_reactive import ReactivePolicy  # noqa: E402
 from wtp_reactive.training import load_ensemble  # noqa: E402
 from wtp_sim import EnvConfig, make_env  # noqa: E402
@@ -72,6 +74,8 @@ class Tally:
     stale_episodes: int = 0
     stale_first: int = 0
     collisions: int = 0
+    unrun: int = 0
+    """Asynchronous planning: plans of which no action ran after the ticks (the agent off the plan, or past it)."""
 
 
 def run(env_name: str, option: int, setting: tuple[str, str, str], episodes: int, alpha: float, reactive) -> Tally:
@@ -91,8 +95,11 @@ def run(env_name: str, option: int, setting: tuple[str, str, str], episodes: int
             total += reward
             done = terminated or truncated
             tally.collisions += sum(hits)
-            if option != 0 and info["decision"].plan is not None and info["decision"].plan.actions:
+            decision = info["decision"]
+            if option != 0 and decision.plan is not None and decision.plan.actions:
                 tally.plans += 1
+                ticks = meta.planning_ticks(decision.horizon, 0.0)
+                tally.unrun += meta.asynchronous and not done and decision.steps_executed <= ticks
                 stale = any(hits)
                 tally.stale_plans += stale
                 stale_here += stale
@@ -114,14 +121,23 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="episodes of the runs that use the ensemble (default: --episodes)",
     )
+    parser.add_argument(
+        "--planning",
+        default=",".join(PLANNING_MODES),
+        help="comma-separated planning modes of the moving-world settings to run (the static row always runs)",
+    )
     parser.add_argument("--alpha", type=float, default=MetaConfig.alpha)
     parser.add_argument("--ensemble", default=DEFAULT_ENSEMBLE, help="path of the reactive ensemble ({env} replaced)")
     args = parser.parse_args(argv)
+    modes = [m for m in args.planning.split(",") if m]
+    if bad := [m for m in modes if m not in PLANNING_MODES]:
+        parser.error(f"--planning: unknown mode(s) {', '.join(bad)}; valid: {', '.join(PLANNING_MODES)}")
+    settings = [s for s in SETTINGS if s[0] == "static" or s[1] in modes]
     set_single_thread()  # as training and evaluation run the ensemble (many threads crawl on a loaded machine)
     stale_rows = [
         "| env | setting | medium plans | stale plans | episodes with a stale plan | first plan stale | "
-        "collisions / episode |",
-        "|---|---|---|---|---|---|---|",
+        "collisions / episode | plans with nothing run after the ticks |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     return_rows = [
         "| env | setting | " + " | ".join(OPTIONS) + " |",
@@ -131,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.ensemble.format(env=env_name))
         ensemble: ReactivePolicy | None = load_ensemble(path)[0] if path.exists() else None
         stand_in = NoReactive(make_env(env_name).random_action())
-        for setting in SETTINGS:
+        for setting in settings:
             cells = []
             for option in range(len(OPTIONS)):
                 if ensemble is None and (option == 0 or setting[1] != "blocking"):
@@ -146,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
                     stale_rows.append(
                         f"| {env_name} | {'/'.join(setting[1:])} | {tally.plans} | "
                         f"{tally.stale_plans / max(tally.plans, 1):.1%} | {tally.stale_episodes / n:.0%} | "
-                        f"{tally.stale_first / n:.0%} | {tally.collisions / n:.2f} |"
+                        f"{tally.stale_first / n:.0%} | {tally.collisions / n:.2f} | "
+                        f"{f'{tally.unrun / max(tally.plans, 1):.1%}' if setting[1] != 'blocking' else 'n/a'} |"
                     )
             return_rows.append(f"| {env_name} | {'/'.join(setting)} | " + " | ".join(cells) + " |")
             print(return_rows[-1], flush=True)
