@@ -2,7 +2,8 @@
 
 A run's record (``config.json``, ``train.json``, ``eval.json``, ``artefacts.json`` and its
 ensemble's ``.json`` report) is committed; everything derived from records (``summary.json``,
-``table1.md``/``table2.md``, the experiments' JSON, tables and ``README.md``) is recomputed here
+``table1.md``/``table2.md``, the experiments' JSON, tables and ``README.md``, the reports of
+``training.task_gap --write``) is recomputed here
 and compared with what is committed, so a hand edit, a stale table or a record in the wrong
 folder is found. ``python -m training records check`` runs it (the test suite does too);
 ``python -m training tables --check FILE...`` checks the tables that documents quote.
@@ -25,6 +26,7 @@ from typing import Any
 from training.artefacts import ensemble_path, run_dir
 from training.config import ExperimentConfig
 from training.runner import RECORD_SUFFIXES
+from training.task_gap import check_reports as check_task_gaps
 from wtp_meta.atomic import dumps
 
 MAX_FILE_BYTES = 1_000_000
@@ -117,6 +119,7 @@ def check_derived(out: Path) -> list[str]:
             if not (out / name).exists() or (out / name).read_text() != text:
                 problems.append(f"{out / name} differs from the summaries (python -m training tables rewrites it)")
     problems += _check_reports(out)
+    problems += check_task_gaps(out)
     return problems
 
 

@@ -14,7 +14,10 @@ the env's default configuration (or of the run folder ``TAG``) whose ``eval.json
   meta-policy, the oracle, the best fixed option and the reactive option alone, the shortfall, and its share of the whole
   shortfall. A task whose shortfall is a large share is where the learned choices are worse.
 
-The episodes of ``meta`` and ``oracle`` are the same task starts in the same order (the evaluation's
+``--write`` also writes the output to ``RESULTS/task_gap/<env>__<run folder>.md``, a derived record that
+``python -m training records check`` recomputes (a stale or edited one fails it) and that docs quote
+under a ``<!-- from results/task_gap/... -->`` marker. The episodes of ``meta`` and ``oracle`` are the
+same task starts in the same order (the evaluation's
 episode seeds); a record where they differ is refused. Commands that reproduce what docs/oracle_gap.md
 quotes are written beside the tables there.
 """
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections import defaultdict
 from dataclasses import dataclass
@@ -30,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from training.oracle_bound import add_run_arguments, selected_runs
+from wtp_meta.atomic import write_text
 from wtp_sim import EnvConfig, UnknownEnvError, env_class
 from wtp_sim.interface.records import OPTIONS
 
@@ -186,43 +191,87 @@ def report(splits: list[SeedSplit], rows: list[TaskRow], best_fixed: str, interv
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.task_gap", description=__doc__.splitlines()[0])
-    parser.add_argument("results", type=Path, help="a results folder (holds <env>/runs/<tag>/seed_<n>/)")
-    parser.add_argument("--env", required=True, help="the env whose runs to read")
-    add_run_arguments(parser)
-    args = parser.parse_args(argv)
+REPORTS = "task_gap"
+"""``--write`` puts a report in ``<results>/task_gap/<env>__<run folder>.md``; ``records check`` recomputes it."""
+
+
+def gap_text(results: Path, env: str, seeds: str | None = None, run: str | None = None) -> str:
+    """The command's output for these arguments (its first line names env, run folder and seeds read).
+
+    ValueError (TaskGapError among them) naming what is wrong: an unknown env, a bad seed or run
+    folder, no evaluated run, several run folders, records without an oracle.
+    """
     try:
-        env_class(args.env)
+        env_class(env)
     except UnknownEnvError as err:
-        print(f"error: --env: {err}", file=sys.stderr)
-        return 2
-    try:
-        runs = selected_runs(args.results, args.env, args.seeds, args.run)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        raise ValueError(f"--env: {err}") from None
+    runs = selected_runs(results, env, seeds, run)
     folders = sorted({folder.parent.name for folder, _, _ in runs})
     if len(folders) > 1:
-        print(
-            f"error: runs of {len(folders)} run folders found ({', '.join(folders)}); name one with --run",
-            file=sys.stderr,
-        )
-        return 2
+        raise ValueError(f"runs of {len(folders)} run folders found ({', '.join(folders)}); name one with --run")
     cfg = runs[0][1]
     evaluations = [json.loads((folder / "eval.json").read_text()) for folder, _, _ in runs]
-    try:
-        splits = [seed_split(seed, e) for (_, _, seed), e in zip(runs, evaluations, strict=True)]
-    except TaskGapError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    splits = [seed_split(seed, e) for (_, _, seed), e in zip(runs, evaluations, strict=True)]
     # The best fixed option over the seeds, as the summary's gain share takes it.
     best = max(OPTIONS, key=lambda o: sum(e["methods"][o]["mean_return"] for e in evaluations))
     num_id = EnvConfig(id_fraction=cfg.id_fraction).num_in_distribution
     interval = any("bound" in e["methods"]["oracle"] for e in evaluations)
     seeds_read = ",".join(str(s.seed) for s in splits)
-    print(f"{args.env}, {runs[0][0].parent.name}, seeds {seeds_read}, {evaluations[0]['episodes']} episodes per seed\n")
-    print(report(splits, task_rows(evaluations, best, num_id), best, interval))
+    header = f"{env}, {folders[0]}, seeds {seeds_read}, {evaluations[0]['episodes']} episodes per seed"
+    return f"{header}\n\n{report(splits, task_rows(evaluations, best, num_id), best, interval)}\n"
+
+
+def report_path(results: Path, text: str) -> Path:
+    """Where ``--write`` puts the report ``text`` (named by its first line's env and run folder)."""
+    env, folder = text.split(",", 2)[:2]
+    return results / REPORTS / f"{env}__{folder.strip()}.md"
+
+
+def check_reports(results: Path) -> list[str]:
+    """Each written report equals what its first line's env, run folder and seeds give from the records now."""
+    problems = []
+    for path in sorted((results / REPORTS).glob("*.md")):
+        text = path.read_text()
+        match = re.match(r"(\w+), (\S+), seeds ([\d,]+), ", text)
+        if match is None:
+            problems.append(f"{path}: not a training.task_gap report (its first line names env, run and seeds)")
+            continue
+        env, folder, seeds = match.groups()
+        try:
+            again = gap_text(results, env, seeds, folder)
+        except ValueError as err:
+            problems.append(f"{path}: cannot be recomputed from the records ({err})")
+            continue
+        if again != text:
+            problems.append(
+                f"{path} differs from what the records give (python -m training.task_gap {results} --env {env} "
+                f"--run {folder} --write rewrites it)"
+            )
+    return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training.task_gap", description=__doc__.splitlines()[0])
+    parser.add_argument("results", type=Path, help="a results folder (holds <env>/runs/<tag>/seed_<n>/)")
+    parser.add_argument("--env", required=True, help="the env whose runs to read")
+    add_run_arguments(parser)
+    parser.add_argument(
+        "--write",
+        action="store_true",
+        help=f"also write the report to RESULTS/{REPORTS}/ (a record that docs can quote)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        text = gap_text(args.results, args.env, args.seeds, args.run)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(text, end="")
+    if args.write:
+        path = report_path(args.results, text)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, text)
+        print(f"wrote {path}")
     return 0
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from training.config import ExperimentConfig
-from training.task_gap import TaskGapError, main, seed_split, task_rows
+from training.task_gap import TaskGapError, check_reports, main, seed_split, task_rows
 from wtp_sim.interface.records import OPTIONS
 
 ALPHA = 0.5
@@ -116,3 +116,24 @@ def test_bad_arguments_name_what_is_wrong(
     _write_run(tmp_path, 1)
     assert main([str(tmp_path), *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_written_report_is_a_checked_derived_record(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _write_run(tmp_path, 2)
+    assert main([str(tmp_path), "--env", "maze", "--write"]) == 0
+    (written,) = (tmp_path / "task_gap").glob("*.md")
+    assert written.name == f"maze__{ExperimentConfig(env='maze').run_tag()}.md"
+    assert written.read_text() in capsys.readouterr().out
+    assert check_reports(tmp_path) == []
+    written.write_text(written.read_text().replace("| 0 |", "| 0 | 1 |", 1))  # a hand edit
+    assert "differs from what the records give" in check_reports(tmp_path)[0]
+    assert main([str(tmp_path), "--env", "maze", "--write"]) == 0
+    assert check_reports(tmp_path) == []
+    # A new evaluation makes the report stale.
+    folder = next((tmp_path / "maze" / "runs").glob("*/seed_1"))
+    evaluation = json.loads((folder / "eval.json").read_text())
+    evaluation["methods"]["meta"]["returns"][0] -= 5.0
+    (folder / "eval.json").write_text(json.dumps(evaluation))
+    assert "differs from what the records give" in check_reports(tmp_path)[0]
+    (tmp_path / "task_gap" / "junk.md").write_text("not a report\n")
+    assert any("not a training.task_gap report" in p for p in check_reports(tmp_path))
