@@ -27,10 +27,10 @@ LANE_A=(
 LANE_B=(
   "experiment run moving --envs maze --planning anchored"
   "experiment run moving --envs maze --deviation plan"
-  "reproduce --envs navigation --stall true"
-  "reproduce --envs maze --prior 3 --prior-unit true"
   "experiment run moving --envs doorkey --planning anchored"
   "experiment run moving --envs doorkey --deviation plan"
+  "reproduce --envs navigation --stall true"
+  "reproduce --envs maze --prior 3 --prior-unit true"
   "experiment run moving --envs navigation"
   "experiment run moving --envs navigation --planning async"
   "experiment run improvements --envs navigation,boxpush,fetch"

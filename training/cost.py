@@ -89,31 +89,38 @@ def estimate(
     mean of the env's finished noisy runs of any noise value, if there are any (Navigation's: about
     3x its default run). A run whose ensemble is new (a new ID fraction, or a new seed) also costs a
     behaviour cloning. Finished runs count as free. Wall time assumes ``cores`` busy workers.
+
+    The last column projects the same runs at the speed of the fastest measurement instead (the
+    fastest finished seed of the config, or the fastest default seed's PPO, evaluation and
+    behaviour cloning): records made by older, slower code or on a busier machine raise the median
+    (Navigation's default seeds 0-3 trained at 57-78 steps/s, seed 4 by later code at 563), so the
+    two columns bracket what a run on today's code costs.
     """
     lines = [
         f"{experiment.name}: {seeds} seeds on {cores} cores, projected from the runs measured in {out}",
         "",
-        "| env | runs | left | projected from | core-hours left | wall hours left |",
-        "|---|---|---|---|---|---|",
+        "| env | runs | left | projected from | core-hours left | wall hours left | core-hours at the fastest seed's speed |",
+        "|---|---|---|---|---|---|---|",
     ]
-    total = 0.0
+    total = total_fast = 0.0
     notes: list[str] = []
     for env in experiment.env_list(envs):
         path = out / env / "summary.json"
         if not path.exists():
-            lines.append(f"| {env} | | | no default run in {out} to project from | | |")
+            lines.append(f"| {env} | | | no default run in {out} to project from | | | |")
             continue
         summary = json.loads(path.read_text())
         stages = summary["stage_time_s"]
         # the median: one seed trained on a busy machine or by older code (Fetch's first two seeds,
         # before the exact memos, took 5x the PPO time of the others) does not set the projection
         median = {name: float(np.median([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
+        fastest = {name: float(min([v for v in stages.get(name, []) if v] or [0.0])) for name in STAGES}
         default_steps = summary["config"]["timesteps"]
         runs = experiment.grid([env], seeds, overrides)
         joint_ratio: tuple[float, list[str]] | None = None  # measured on the other envs, once per env
         seen_ensembles = set()
         left = 0
-        seconds = 0.0
+        seconds = fast = 0.0
         from_measured = from_default = from_noisy = 0
         measured_by_config: dict[str, list[float]] = {}
         noisy: list[float] | None = None  # the env's finished noisy runs, read once
@@ -132,25 +139,30 @@ def estimate(
                 from_noisy += bool(measured)
             if measured:
                 seconds += float(np.mean(measured))
+                fast += min(measured)
                 from_measured += 1
             else:
-                ppo = median["ppo"] * (cfg.timesteps or default_steps) / default_steps
+                budget = (cfg.timesteps or default_steps) / default_steps
+                ppo, ppo_fast = median["ppo"] * budget, fastest["ppo"] * budget
                 if cfg.joint_training:
                     ratio, used = joint_ratio or joint_cost_ratio(out, [e for e in env_names() if e != env])
                     joint_ratio = ratio, used
-                    ppo *= ratio
+                    ppo, ppo_fast = ppo * ratio, ppo_fast * ratio
                     note = f"joint/default PPO ratio {ratio:.1f} measured on {', '.join(used) or 'no env (1.0)'}"
                     if note not in notes:
                         notes.append(note)
                 seconds += ppo + median["evaluation"]
-                if cfg.worsen > 0.0:
-                    seconds += median["evaluation"] * 2 / 5  # the two extra evaluations of the meta-policy
+                fast += ppo_fast + fastest["evaluation"]
+                if cfg.worsen > 0.0:  # the two extra evaluations of the meta-policy
+                    seconds += median["evaluation"] * 2 / 5
+                    fast += fastest["evaluation"] * 2 / 5
                 from_default += 1
             key = cfg.ensemble_tag(seed)
             if key not in seen_ensembles and not ensemble_exists(out, cfg, seed):
                 seconds += median["behaviour_cloning"]
+                fast += fastest["behaviour_cloning"]
             seen_ensembles.add(key)
-        total += seconds
+        total, total_fast = total + seconds, total_fast + fast
         parts = [
             (from_measured - from_noisy, "finished seeds of its config"),
             (from_noisy, "finished noisy runs of other noise values"),
@@ -158,9 +170,10 @@ def estimate(
         ]
         source = ", ".join(f"{n} from {what}" for n, what in parts if n) or "-"
         lines.append(
-            f"| {env} | {len(runs)} | {left} | {source} | {seconds / 3600:.1f} | {seconds / 3600 / cores:.1f} |"
+            f"| {env} | {len(runs)} | {left} | {source} | {seconds / 3600:.1f} | {seconds / 3600 / cores:.1f} "
+            f"| {fast / 3600:.1f} |"
         )
-    lines.append(f"| all | | | | {total / 3600:.1f} | {total / 3600 / cores:.1f} |")
+    lines.append(f"| all | | | | {total / 3600:.1f} | {total / 3600 / cores:.1f} | {total_fast / 3600:.1f} |")
     lines += [f"\nJoint-training runs with no finished seed: {note}." for note in notes]
     return "\n".join(lines)
 

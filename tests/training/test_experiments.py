@@ -199,7 +199,10 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
     # 100 s + evaluation 10 s; the 5000 s outlier is ignored), plus behaviour cloning (median 60 s)
     # for the three seeds, whose ensembles do not exist
     assert "| maze | 6 | 4 | 1 from finished seeds of its config, 3 from the default runs |" in text
-    assert f"| all | | | | {(1020 + 3 * 110 + 3 * 60) / 3600:.1f} |" in text
+    # at the fastest measured speed: the measured seed's 1020 s, the fastest default seed's PPO (100 s)
+    # and evaluation (10 s), and the fastest behaviour cloning (50 s)
+    total, fastest = (1020 + 3 * 110 + 3 * 60) / 3600, (1020 + 3 * 110 + 3 * 50) / 3600
+    assert f"| all | | | | {total:.1f} | {total:.1f} | {fastest:.1f} |" in text
 
     joint = Experiment("joint_training", "joint", "joint_training", (True,), joint_outputs, envs=_only("maze"), seeds=1)
     (doorkey_joint, _), (maze_joint, _) = joint.grid(["doorkey", "maze"], 1)
@@ -222,6 +225,26 @@ def test_the_estimate_uses_measured_seeds_of_a_config_before_the_default_runs(tm
         in text
     )
     assert f"| all | | | | {(3 * 1000 + 2 * 60) / 3600:.1f} |" in text
+
+
+def test_the_estimate_brackets_a_median_raised_by_slow_old_seeds_with_the_fastest_seed(tmp_path):
+    from training.cost import estimate
+
+    # four default seeds trained by slow code, one by today's: the median keeps the slow figure,
+    # the last column projects at the fast seed's PPO, evaluation and behaviour cloning
+    stages = {
+        "behaviour_cloning": [1600.0, 1600.0, 1600.0, 1600.0, 700.0],
+        "ppo": [4200.0] * 4 + [420.0],
+        "evaluation": [20.0] * 4 + [6.0],
+    }
+    (tmp_path / "maze").mkdir()
+    (tmp_path / "maze" / "summary.json").write_text(
+        json.dumps({"stage_time_s": stages, "config": {"timesteps": 60_000}})
+    )
+    experiment = Experiment("alpha", "one value", "alpha", (1.0,), sweep_outputs, envs=_only("maze"), seeds=2)
+    text = estimate(experiment, tmp_path, None, 2, cores=2)
+    typical, fastest = 2 * (4200 + 20 + 1600) / 3600, 2 * (420 + 6 + 700) / 3600
+    assert f"| maze | 2 | 2 | 2 from the default runs | {typical:.1f} | {typical / 2:.1f} | {fastest:.1f} |" in text
 
 
 def test_spent_adds_up_finished_runs_and_only_the_ensembles_the_grid_made(tmp_path):
