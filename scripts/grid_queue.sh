@@ -30,6 +30,7 @@ LANE_B=(
   "experiment run moving --envs doorkey --planning anchored"
   "experiment run moving --envs doorkey --deviation plan"
   "reproduce --envs navigation --stall true"
+  "reproduce --envs fetch --timesteps 120000"
   "reproduce --envs maze --prior 3 --prior-unit true"
   "experiment run moving --envs navigation"
   "experiment run moving --envs navigation --planning async"
