@@ -35,6 +35,8 @@ from wtp_reactive import load_ensemble
 from wtp_sim.interface.records import OPTIONS
 
 STUCK_WINDOW = 10
+META_ACTIONS = (*OPTIONS, "continue")
+"""Names of the meta-actions in index order: the options, then CONTINUE (interruptible plans only)."""
 
 
 def option_probabilities(model: Any, observation: np.ndarray) -> np.ndarray:
@@ -46,8 +48,14 @@ def option_probabilities(model: Any, observation: np.ndarray) -> np.ndarray:
 
 
 def sampled(model: Any, seed: int) -> Callable[[np.ndarray], int]:
+    """Draw each meta-action from the policy's distribution (the options, and CONTINUE with interruptible plans)."""
     rng = np.random.default_rng(seed)
-    return lambda observation: int(rng.choice(len(OPTIONS), p=option_probabilities(model, observation)))
+
+    def choose(observation: np.ndarray) -> int:
+        probabilities = option_probabilities(model, observation)
+        return int(rng.choice(len(probabilities), p=probabilities))
+
+    return choose
 
 
 def greedy_failures(env: Any, model: Any, episodes: int, seed: int, limit: float) -> dict[int, dict[str, Any]]:
@@ -122,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print("|---|---|---|---|")
     for task, entry in sorted(failures.items()):
-        probabilities = ", ".join(f"{o} {p:.2f}" for o, p in zip(OPTIONS, entry["probabilities"], strict=True))
+        probabilities = ", ".join(f"{o} {p:.2f}" for o, p in zip(META_ACTIONS, entry["probabilities"], strict=False))
         print(f"| {task} | {entry['timeouts']} / {tasks[task]} | {entry['looping']} | {probabilities} |")
     return 0
 

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -300,6 +301,19 @@ def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(ti
     assert float(rows[0].split("|")[2]) == pytest.approx(saved, abs=0.005)  # greedy = the saved evaluation
     assert "reaches the goal in every episode" in text or "hit the" in text
     assert report_main(["--run", str(tmp_path)]) == 2 and "config.json not found" in capsys.readouterr().err
+
+
+def test_policy_report_samples_every_meta_action_of_an_interrupting_policy(monkeypatch):
+    """An interrupting meta-policy has a fifth action, CONTINUE: sampling draws over all five."""
+    from training import policy_report
+    from wtp_meta.mdp import CONTINUE
+
+    distribution = np.array([0.1, 0.1, 0.1, 0.1, 0.6])
+    monkeypatch.setattr(policy_report, "option_probabilities", lambda model, observation: distribution)
+    choose = policy_report.sampled(None, seed=0)
+    draws = Counter(choose(np.zeros(3)) for _ in range(500))
+    assert set(draws) == set(range(5)) and draws[CONTINUE] > 250
+    assert policy_report.META_ACTIONS[CONTINUE] == "continue"
 
 
 def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tmp_path, monkeypatch):
