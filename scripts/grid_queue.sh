@@ -29,11 +29,11 @@ LANE_B=(
   "experiment run moving --envs maze --deviation plan"
   "experiment run moving --envs doorkey --planning anchored"
   "experiment run moving --envs doorkey --deviation plan"
+  "experiment run moving --envs navigation"
   "reproduce --envs navigation --stall true"
+  "experiment run moving --envs navigation --planning async"
   "reproduce --envs fetch --timesteps 120000"
   "reproduce --envs maze --prior 3 --prior-unit true"
-  "experiment run moving --envs navigation"
-  "experiment run moving --envs navigation --planning async"
   "experiment run improvements --envs navigation,boxpush,fetch"
 )
 
