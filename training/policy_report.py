@@ -9,13 +9,19 @@ it prints how many episodes did, whether the meta-observation stopped changing (
 meta-observation for the last 10 decisions: a loop that a deterministic policy cannot leave) and
 the policy's option probabilities there.
 
-This is a diagnostic, not an evaluation: Table 1 stays the greedy one.
+This is a diagnostic, not an evaluation: Table 1 stays the greedy one. ``--write`` also keeps the
+report as a record, ``<out>/policy_reports/<env>__<run tag>__seed<s>.md`` (its first line names the
+run, the episodes, the date and the machine), so that docs can quote its figures; ``python -m
+training records check`` then holds its greedy row equal to the run's committed evaluation (a run
+evaluated again makes the report stale, and the check says so).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import re
 import sys
 from collections import Counter
 from collections.abc import Callable
@@ -25,16 +31,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from training.artefacts import ensemble_path
+from training.artefacts import ensemble_path, machine_description
 from training.config import ExperimentConfig
 from training.evaluation import evaluate, memo_caches
 from training.pipeline import make_meta_env
 from training.ppo import set_single_thread
 from wtp_meta.arbiter import episode_seed, load_meta_policy
+from wtp_meta.atomic import write_text
 from wtp_reactive import load_ensemble
 from wtp_sim.interface.records import OPTIONS
 
 STUCK_WINDOW = 10
+REPORTS = "policy_reports"
+"""``--write`` puts a report in ``<out>/policy_reports/``; ``records check`` holds it against the run's eval.json."""
+FIRST_LINE = re.compile(r"(?P<env>\w+), (?P<tag>\S+), seed (?P<seed>\d+), (?P<episodes>\d+) episodes, ")
 META_ACTIONS = (*OPTIONS, "continue")
 """Names of the meta-actions in index order: the options, then CONTINUE (interruptible plans only)."""
 
@@ -84,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", type=Path, required=True, help="a run folder: <out>/<env>/runs/<tag>/seed_<s>")
     parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument(
+        "--write", action="store_true", help=f"also keep the report as a record in <out>/{REPORTS}/ (docs may quote it)"
+    )
     args = parser.parse_args(argv)
     set_single_thread()
     config_path = args.run / "config.json"
@@ -100,39 +113,80 @@ def main(argv: list[str] | None = None) -> int:
     ensemble, _ = load_ensemble(own if own.exists() else ensemble_path(out, cfg, seed))
     model = load_meta_policy(args.run / "meta_policy.pt")
     env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
-    print(
-        f"| {cfg.env} seed {seed}, {args.episodes} episodes | mean return | success | "
+    text = report_text(env, model, cfg.env, seed, args.episodes)
+    print(text, end="")
+    if args.write:
+        tag = args.run.parent.name
+        first = (
+            f"{cfg.env}, {tag}, seed {seed}, {args.episodes} episodes, {datetime.date.today().isoformat()}, "
+            f"{machine_description()}: python -m training.policy_report --run {args.run} --write\n\n"
+        )
+        path = out / REPORTS / f"{cfg.env}__{tag}__seed{seed}.md"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, first + text)
+        print(f"wrote {path}")
+    return 0
+
+
+def report_text(env: Any, model: Any, env_name: str, seed: int, episodes: int) -> str:
+    """The report's tables: greedy against sampled, then the greedy policy's timeouts per task."""
+    lines = [
+        f"| {env_name} seed {seed}, {episodes} episodes | mean return | success | "
         + " | ".join(f"{o} %" for o in OPTIONS)
-        + " |"
-    )
-    print("|---|---|---|" + "---|" * len(OPTIONS))
+        + " |",
+        "|---|---|---|" + "---|" * len(OPTIONS),
+    ]
     ways = {
         "greedy (Table 1)": lambda o: int(np.argmax(option_probabilities(model, o))),
         "sampled": sampled(model, seed),
     }
     tasks: Counter[int] = Counter()
     for name, choose in ways.items():
-        result = evaluate(env, choose, args.episodes, seed)
+        result = evaluate(env, choose, episodes, seed)
         tasks = Counter(t for t, _ in result["tasks"])
         shares = " | ".join(f"{result['option_pct'][o]:.1f}" for o in OPTIONS)
-        print(f"| {name} | {result['mean_return']:.2f} | {result['success_rate']:.2f} | {shares} |")
+        lines.append(f"| {name} | {result['mean_return']:.2f} | {result['success_rate']:.2f} | {shares} |")
     limit = env.world.max_steps
-    failures = greedy_failures(env, model, args.episodes, seed, limit)
-    print()
+    failures = greedy_failures(env, model, episodes, seed, limit)
+    lines.append("")
     if not failures:
-        print("The greedy policy reaches the goal in every episode.")
-        return 0
-    print(f"Greedy episodes that hit the {limit}-step limit, per task:")
-    print()
-    print(
+        lines.append("The greedy policy reaches the goal in every episode.")
+        return "\n".join(lines) + "\n"
+    lines += [
+        f"Greedy episodes that hit the {limit}-step limit, per task:",
+        "",
         "| task | timeouts / episodes | looping (same meta-observation for the last 10 decisions) | "
-        "option probabilities at the last decision |"
-    )
-    print("|---|---|---|---|")
+        "option probabilities at the last decision |",
+        "|---|---|---|---|",
+    ]
     for task, entry in sorted(failures.items()):
         probabilities = ", ".join(f"{o} {p:.2f}" for o, p in zip(META_ACTIONS, entry["probabilities"], strict=False))
-        print(f"| {task} | {entry['timeouts']} / {tasks[task]} | {entry['looping']} | {probabilities} |")
-    return 0
+        lines.append(f"| {task} | {entry['timeouts']} / {tasks[task]} | {entry['looping']} | {probabilities} |")
+    return "\n".join(lines) + "\n"
+
+
+def check_reports(out: Path) -> list[str]:
+    """Each kept report names a run with its evaluation, and its greedy row is that evaluation's meta-policy."""
+    problems = []
+    for path in sorted((out / REPORTS).glob("*.md")):
+        text = path.read_text()
+        match = FIRST_LINE.match(text)
+        if match is None:
+            problems.append(f"{path}: not a training.policy_report report (its first line names env, run and seed)")
+            continue
+        eval_path = out / match["env"] / "runs" / match["tag"] / f"seed_{match['seed']}" / "eval.json"
+        if not eval_path.exists():
+            problems.append(f"{path}: its run's evaluation {eval_path} is not in the records")
+            continue
+        evaluation = json.loads(eval_path.read_text())
+        greedy = re.search(r"^\| greedy \(Table 1\) \| (-?[\d.]+) \|", text, re.MULTILINE)
+        saved = evaluation["methods"]["meta"]["mean_return"]
+        if int(match["episodes"]) != evaluation["episodes"] or greedy is None or greedy[1] != f"{saved:.2f}":
+            problems.append(
+                f"{path}: its greedy row is not {eval_path}'s meta-policy ({saved:.2f} over "
+                f"{evaluation['episodes']} episodes): the run was evaluated again; rerun policy_report --write"
+            )
+    return problems
 
 
 if __name__ == "__main__":

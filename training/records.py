@@ -25,6 +25,7 @@ from typing import Any
 
 from training.artefacts import ensemble_path, run_dir
 from training.config import ExperimentConfig
+from training.policy_report import check_reports as check_policy_reports
 from training.runner import RECORD_SUFFIXES
 from training.task_gap import check_reports as check_task_gaps
 from wtp_meta.atomic import dumps
@@ -120,6 +121,7 @@ def check_derived(out: Path) -> list[str]:
                 problems.append(f"{out / name} differs from the summaries (python -m training tables rewrites it)")
     problems += _check_reports(out)
     problems += check_task_gaps(out)
+    problems += check_policy_reports(out)
     return problems
 
 

@@ -303,6 +303,36 @@ def test_policy_report_compares_greedy_and_sampled_choices_and_lists_timeouts(ti
     assert report_main(["--run", str(tmp_path)]) == 2 and "config.json not found" in capsys.readouterr().err
 
 
+def test_a_kept_policy_report_is_held_against_its_runs_evaluation(tiny_results, tmp_path, capsys):
+    import shutil
+
+    from training.policy_report import check_reports
+    from training.policy_report import main as report_main
+
+    source, cfg, _ = tiny_results
+    out = tmp_path / "results"
+    shutil.copytree(source, out)  # the fixture's records stay as they are
+    run = out / "maze" / "runs" / cfg.run_tag() / "seed_0"
+    episodes = json.loads((run / "eval.json").read_text())["episodes"]
+    assert report_main(["--run", str(run), "--episodes", str(episodes), "--write"]) == 0
+    printed = capsys.readouterr().out
+    (kept,) = (out / "policy_reports").glob("*.md")
+    assert kept.name == f"maze__{cfg.run_tag()}__seed0.md"
+    first, _, body = kept.read_text().partition("\n\n")
+    assert first.startswith(f"maze, {cfg.run_tag()}, seed 0, {episodes} episodes, ") and body in printed
+    assert check_reports(out) == []
+    # the run evaluated again (here: its saved return edited) makes the kept report stale
+    evaluation = json.loads((run / "eval.json").read_text())
+    evaluation["methods"]["meta"]["mean_return"] -= 1.0
+    (run / "eval.json").write_text(json.dumps(evaluation))
+    (problem,) = check_reports(out)
+    assert "its greedy row is not" in problem and "rerun policy_report --write" in problem
+    shutil.rmtree(run)
+    assert "is not in the records" in check_reports(out)[0]
+    kept.write_text("an edited note\n")
+    assert "not a training.policy_report report" in check_reports(out)[0]
+
+
 def test_policy_report_samples_every_meta_action_of_an_interrupting_policy(monkeypatch):
     """An interrupting meta-policy has a fifth action, CONTINUE: sampling draws over all five."""
     from training import policy_report
