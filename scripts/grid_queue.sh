@@ -33,16 +33,26 @@ LANE_B=(
   "reproduce --envs navigation --stall true"
   "experiment run moving --envs navigation --planning async"
   "reproduce --envs fetch --timesteps 120000"
+  "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t120000"
   "reproduce --envs maze --prior 3 --prior-unit true"
   "experiment run improvements --envs navigation,boxpush,fetch"
 )
+
+# An entry is the arguments of `python -m training` (the common ones added), or a whole module
+# command of its own (`training.oracle_bound ...`, its own arguments).
+command_of() {
+  case "$1" in
+    training.*) echo "python -m $1" ;;
+    *) echo "python -m training $1 ${COMMON[*]}" ;;
+  esac
+}
 
 case "${1:-}" in
   a) lane=("${LANE_A[@]}") ;;
   b) lane=("${LANE_B[@]}") ;;
   list)
-    for c in "${LANE_A[@]}"; do echo "a: python -m training $c ${COMMON[*]}"; done
-    for c in "${LANE_B[@]}"; do echo "b: python -m training $c ${COMMON[*]}"; done
+    for c in "${LANE_A[@]}"; do echo "a: $(command_of "$c")"; done
+    for c in "${LANE_B[@]}"; do echo "b: $(command_of "$c")"; done
     exit 0
     ;;
   *)
@@ -51,8 +61,11 @@ case "${1:-}" in
     ;;
 esac
 for c in "${lane[@]}"; do
-  echo "== $(date -u +%FT%TZ) python -m training $c"
+  echo "== $(date -u +%FT%TZ) $(command_of "$c")"
   # shellcheck disable=SC2086  # the command's words are meant to split
-  nice -n 5 "$PY" -m training $c "${COMMON[@]}"
+  case "$c" in
+    training.*) nice -n 5 "$PY" -m $c ;;
+    *) nice -n 5 "$PY" -m training $c "${COMMON[@]}" ;;
+  esac
 done
 echo "== $(date -u +%FT%TZ) lane ${1} done"

@@ -12,6 +12,12 @@ rewrites the configuration's ``summary.json`` (and ``<env>/summary.json`` and th
 default configuration) from the records, as ``reproduce`` would, when every seed of the summary
 has its interval: Table 1 then shows the Oracle and the Gain share, with their intervals.
 
+The interval is a function of the world, the ensemble, the meta-MDP settings and the task starts
+alone, not of the trained meta-policy: a run whose env settings, ensemble and meta-MDP settings
+equal those of another run of the same seed that already holds this budget's interval for the same
+episodes' task starts (a longer training budget, say) takes that record (``reused_from`` names it)
+instead of searching again.
+
 Resumable: each finished task start is written at once (atomically) to ``.oracle_bound.json`` in
 the run folder (not a record: its name starts with a dot), which a new call continues from and
 which is removed when the interval is in ``eval.json``; a run whose ``eval.json`` already holds an
@@ -64,6 +70,16 @@ def bound_run(folder: Path, out: Path, cfg: ExperimentConfig, seed: int, budget:
         if bar is not None:
             bar.update(len(starts))
         return present
+    twin = identical_oracle(out, folder, cfg, seed, tasks, budget)
+    if twin is not None:
+        source, record = twin
+        record = {**record, "reused_from": str(source.relative_to(out))}
+        record["above_upper"] = above_upper(saved["methods"], record)
+        saved["methods"]["oracle"] = record
+        write_json(eval_path, saved)
+        if bar is not None:
+            bar.update(len(starts))
+        return record
     progress_path = folder / PROGRESS
     done: dict[str, dict[str, Any]] = {}
     if progress_path.exists():
@@ -94,6 +110,29 @@ def bound_run(folder: Path, out: Path, cfg: ExperimentConfig, seed: int, budget:
     write_json(eval_path, saved)
     progress_path.unlink(missing_ok=True)
     return record
+
+
+def identical_oracle(
+    out: Path, folder: Path, cfg: ExperimentConfig, seed: int, tasks: list[tuple[int, ...]], budget: int
+) -> tuple[Path, dict[str, Any]] | None:
+    """Another run folder's ``oracle`` record that is this run's too, with its folder: the same seed, env
+    settings, ensemble and meta-MDP settings, this budget, and the same task start for every episode."""
+    for config_path in sorted(out.glob(f"{cfg.env}/runs/*/seed_{seed}/config.json")):
+        other = config_path.parent
+        if other == folder or not (other / "eval.json").exists():
+            continue
+        theirs = ExperimentConfig.from_dict(json.loads(config_path.read_text())["config"])
+        same = (
+            theirs.env_config() == cfg.env_config()
+            and theirs.ensemble_tag(seed) == cfg.ensemble_tag(seed)
+            and theirs.meta_config() == cfg.meta_config()
+        )
+        if not same:
+            continue
+        record = json.loads((other / "eval.json").read_text())["methods"].get("oracle")
+        if record is not None and record.get("budget") == budget and [tuple(t) for t in record["tasks"]] == tasks:
+            return other, record
+    return None
 
 
 def oracle_record(bounds: list[dict[str, Any]], tasks: list[list[int]], budget: int) -> dict[str, Any]:

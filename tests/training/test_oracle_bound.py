@@ -83,6 +83,54 @@ def test_a_run_resumes_from_its_progress_file_and_gains_the_oracle(run, monkeypa
     assert oracle_bound.bound_run(folder, out, cfg, 0, 9) == record and searched == []
 
 
+def test_a_run_that_differs_only_in_its_training_takes_the_interval_another_run_found(run, monkeypatch):
+    """The interval depends on world, ensemble, meta-MDP and task starts, not on the trained policy."""
+    out, cfg, folder = run
+    searched = []
+
+    class Search:
+        def __init__(self, env, ensemble, config, task, variant, plans):
+            searched.append((config.alpha, task))
+
+        def bounded(self, budget):
+            from training.oracle import OracleBound
+
+            return OracleBound(-36.0, -34.0, False, 26, (26, 0, 0, 0), 100)
+
+    monkeypatch.setattr(oracle_bound, "OracleSearch", Search)
+    monkeypatch.setattr(oracle_bound, "ensure_ensemble", lambda out, cfg, seed: (None, {}))
+    first = oracle_bound.bound_run(folder, out, cfg, 0, 9)
+    assert len(searched) == 2
+
+    def twin(changed: ExperimentConfig, returns: list[float], tasks=([3, 0], [5, 0], [3, 0])):
+        other = run_dir(out, changed, 0)
+        other.mkdir(parents=True)
+        write_json(other / "config.json", {"config": changed.to_dict(), "seed": 0})
+        methods = {name: method(returns, [list(t) for t in tasks]) for name in ("meta", *OPTIONS)}
+        write_json(other / "eval.json", {"seed": 0, "episodes": 3, "methods": methods})
+        return other
+
+    write_json(folder / "config.json", {"config": cfg.to_dict(), "seed": 0})
+    searched.clear()
+    longer = ExperimentConfig(env="navigation", episodes=3, timesteps=480_000)
+    reused = oracle_bound.bound_run(twin(longer, [-50.0, -33.0, -50.0]), out, longer, 0, 9)
+    assert searched == [] and reused["reused_from"] == str(folder.relative_to(out))
+    assert reused["returns"] == first["returns"] and reused["upper_returns"] == first["upper_returns"]
+    # counted against this run's own methods: each of the five has one episode (-33) above -34
+    assert reused["above_upper"] == 1 + len(OPTIONS) and first["above_upper"] == 0
+    # another alpha is another meta-MDP, other task starts other episodes, another budget another
+    # search: each is searched
+    for changed, tasks, budget in (
+        (ExperimentConfig(env="navigation", episodes=3, alpha=0.25), ([3, 0], [5, 0], [3, 0]), 9),
+        (ExperimentConfig(env="navigation", episodes=3, timesteps=120_000), ([3, 0], [6, 0], [3, 0]), 9),
+    ):
+        searched.clear()
+        record = oracle_bound.bound_run(twin(changed, [-50.0, -40.0, -50.0], tasks), out, changed, 0, budget)
+        assert searched and "reused_from" not in record
+    searched.clear()
+    assert "reused_from" not in oracle_bound.bound_run(folder, out, cfg, 0, 8) and searched
+
+
 def test_the_interval_reaches_summary_gain_share_and_table1():
     def evaluation(meta, lower, upper):
         methods = {name: {**method([-44.0], [[0, 0]]), "mean_return": -44.0} for name in OPTIONS}
