@@ -29,6 +29,7 @@ LANE_B=(
   "experiment run moving --envs maze --deviation plan"
   "experiment run moving --envs doorkey --planning anchored"
   "experiment run moving --envs doorkey --deviation plan"
+  "reproduce --envs doorkey --interrupt true"
   "experiment run moving --envs navigation"
   "reproduce --envs navigation --stall true"
   "experiment run moving --envs navigation --planning async"
