@@ -106,9 +106,22 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.episodes < 1:
+        print(f"error: --episodes {args.episodes}: a number of episodes, at least 1", file=sys.stderr)
+        return 2
     saved = json.loads(config_path.read_text())
     cfg, seed = ExperimentConfig.from_dict(saved["config"]), int(saved["seed"])
     out = args.run.parents[3]
+    if args.write:  # a kept report is held against the run's evaluation, so it must play the same episodes
+        eval_path = args.run / "eval.json"
+        evaluated = json.loads(eval_path.read_text())["episodes"] if eval_path.exists() else None
+        if evaluated != args.episodes:
+            print(
+                f"error: --write needs the run's evaluation with --episodes {args.episodes}; "
+                + (f"{eval_path} has {evaluated}" if evaluated is not None else f"{eval_path} does not exist"),
+                file=sys.stderr,
+            )
+            return 2
     own = args.run / "ensemble.pt"  # joint training leaves the ensemble it trained in the run folder
     ensemble, _ = load_ensemble(own if own.exists() else ensemble_path(out, cfg, seed))
     model = load_meta_policy(args.run / "meta_policy.pt")

@@ -327,6 +327,11 @@ def test_a_kept_policy_report_is_held_against_its_runs_evaluation(tiny_results, 
     (run / "eval.json").write_text(json.dumps(evaluation))
     (problem,) = check_reports(out)
     assert "its greedy row is not" in problem and "rerun policy_report --write" in problem
+    # a report that could not be held against the evaluation is refused before any work
+    assert report_main(["--run", str(run), "--episodes", str(episodes + 1), "--write"]) == 2
+    assert f"has {episodes}" in capsys.readouterr().err
+    assert report_main(["--run", str(run), "--episodes", "0"]) == 2
+    assert "at least 1" in capsys.readouterr().err
     shutil.rmtree(run)
     assert "is not in the records" in check_reports(out)[0]
     kept.write_text("an edited note\n")
