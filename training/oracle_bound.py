@@ -123,7 +123,8 @@ def identical_oracle(
             continue
         theirs = ExperimentConfig.from_dict(json.loads(config_path.read_text())["config"])
         same = (
-            theirs.env_config() == cfg.env_config()
+            has_oracle_bound(theirs)  # not a run whose acting ensemble was trained on (joint, worsening)
+            and theirs.env_config() == cfg.env_config()
             and theirs.ensemble_tag(seed) == cfg.ensemble_tag(seed)
             and theirs.meta_config() == cfg.meta_config()
         )
