@@ -54,12 +54,15 @@ def spin_until(executor, condition: Callable[[], bool], timeout_s: float = 10.0)
     return condition()
 
 
-def call(executor, client, request, timeout_s: float = 10.0, discovery_s: float = 30.0):
-    """One service call, spun on ``executor`` (test code, never inside a callback).
+# How long a test waits for a service or action server to read ready. Under load Fast DDS's readiness
+# check can read false for over 10 s although the server is up (a lifecycle test saw it once, the plan
+# action's fixture once with the machine 2x oversubscribed), and the bound costs nothing when the server is
+# found at once.
+DISCOVERY_S = 30.0
 
-    ``discovery_s`` bounds the wait for the service to read ready: under load Fast DDS's readiness check can
-    read false for over 10 s although the server is up (a lifecycle test saw it once), and it costs nothing
-    when the service is found at once."""
+
+def call(executor, client, request, timeout_s: float = 10.0, discovery_s: float = DISCOVERY_S):
+    """One service call, spun on ``executor`` (test code, never inside a callback); ``discovery_s``: DISCOVERY_S."""
     assert spin_until(executor, client.service_is_ready, discovery_s), f"service {client.srv_name} not available"
     future = client.call_async(request)
     executor.spin_until_future_complete(future, timeout_sec=timeout_s)

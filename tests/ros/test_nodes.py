@@ -18,7 +18,7 @@ pytest.importorskip("wtp_msgs.msg", reason="wtp_msgs is not built/sourced: run v
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
-from ros_helpers import call, spin_until  # noqa: E402
+from ros_helpers import DISCOVERY_S, call, spin_until  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
 from wtp_msgs.msg import Observation, ReactiveAction, WorldState  # noqa: E402
@@ -569,12 +569,12 @@ def test_managed_nodes_go_through_their_lifecycle_and_serve_only_while_active(gr
     assert not guarded.callback(request, ChangeState.Response()).success
     assert state() == State.PRIMARY_STATE_INACTIVE
     assert transition(Transition.TRANSITION_ACTIVATE) and state() == State.PRIMARY_STATE_ACTIVE
-    assert spin_until(executor, lambda: serving() > 0)
+    assert spin_until(executor, lambda: serving() > 0, DISCOVERY_S)
     assert transition(Transition.TRANSITION_DEACTIVATE) and state() == State.PRIMARY_STATE_INACTIVE
-    assert spin_until(executor, lambda: serving() == 0)
+    assert spin_until(executor, lambda: serving() == 0, DISCOVERY_S)
     assert transition(Transition.TRANSITION_CLEANUP) and state() == State.PRIMARY_STATE_UNCONFIGURED
     assert transition(Transition.TRANSITION_CONFIGURE) and transition(Transition.TRANSITION_ACTIVATE)
-    assert spin_until(executor, lambda: serving() > 0)  # and back
+    assert spin_until(executor, lambda: serving() > 0, DISCOVERY_S)  # and back
 
 
 def test_a_managed_node_whose_configure_fails_stays_unconfigured_and_says_why(graph, ros_context, tmp_path):

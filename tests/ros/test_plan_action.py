@@ -13,7 +13,7 @@ from action_msgs.msg import GoalStatus  # noqa: E402
 from rclpy.action import ActionClient  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from ros_helpers import call, spin_until  # noqa: E402
+from ros_helpers import DISCOVERY_S, call, spin_until  # noqa: E402
 
 import wtp_planner.planner_node as planner_node  # noqa: E402
 from wtp_msgs.action import Plan as PlanAction  # noqa: E402
@@ -37,7 +37,7 @@ def planner(ros_context):
         executor.add_node(n)
     action = ActionClient(client_node, PlanAction, topics.PLAN_ACTION.name)
     service = client_node.create_client(PlanService, topics.PLAN.name)
-    assert spin_until(executor, action.server_is_ready), "the action server is not up"
+    assert spin_until(executor, action.server_is_ready, DISCOVERY_S), "the action server is not up"
     yield executor, action, service
     action.destroy()
     for n in (client_node, node):
