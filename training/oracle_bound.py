@@ -61,8 +61,7 @@ log = logging.getLogger(__name__)
 
 def bound_run(folder: Path, out: Path, cfg: ExperimentConfig, seed: int, budget: int, bar=None) -> dict[str, Any]:
     """The run's ``oracle`` record (computed, or the one in ``eval.json`` if it has this budget's)."""
-    eval_path = folder / "eval.json"
-    saved = json.loads(eval_path.read_text())
+    saved = json.loads((folder / "eval.json").read_text())
     tasks = [tuple(t) for t in saved["methods"]["meta"]["tasks"]]
     starts = sorted(set(tasks))
     present = saved["methods"].get("oracle")
@@ -72,14 +71,10 @@ def bound_run(folder: Path, out: Path, cfg: ExperimentConfig, seed: int, budget:
         return present
     twin = identical_oracle(out, folder, cfg, seed, tasks, budget)
     if twin is not None:
-        source, record = twin
-        record = {**record, "reused_from": str(source.relative_to(out))}
-        record["above_upper"] = above_upper(saved["methods"], record)
-        saved["methods"]["oracle"] = record
-        write_json(eval_path, saved)
+        source, found = twin
         if bar is not None:
             bar.update(len(starts))
-        return record
+        return _keep(folder, saved, {**found, "reused_from": str(source.relative_to(out))})
     progress_path = folder / PROGRESS
     done: dict[str, dict[str, Any]] = {}
     if progress_path.exists():
@@ -99,16 +94,22 @@ def bound_run(folder: Path, out: Path, cfg: ExperimentConfig, seed: int, budget:
         if bar is not None:
             bar.update(1)
     record = oracle_record([done[f"{t},{v}"] for t, v in tasks], [list(t) for t in tasks], budget)
-    record["above_upper"] = above_upper(saved["methods"], record)
+    wall_time_s = sum(done[f"{t},{v}"]["wall_time_s"] for t, v in starts)
+    record = _keep(folder, saved, record, wall_time_s=wall_time_s, machine=machine_description())
+    progress_path.unlink(missing_ok=True)
+    return record
+
+
+def _keep(folder: Path, saved: dict[str, Any], record: dict[str, Any], **after: Any) -> dict[str, Any]:
+    """``record`` with this run's episodes above its upper bounds counted (a warning if any), then the
+    fields ``after``, written into the run's ``eval.json`` (``saved``) as its ``oracle`` method."""
+    record = {**record, "above_upper": above_upper(saved["methods"], record), **after}
     if record["above_upper"]:
         log.warning(
             "%s: %d episodes of an evaluated method beat the oracle's upper bound", folder, record["above_upper"]
         )
-    record["wall_time_s"] = sum(done[f"{t},{v}"]["wall_time_s"] for t, v in starts)
-    record["machine"] = machine_description()
     saved["methods"]["oracle"] = record
-    write_json(eval_path, saved)
-    progress_path.unlink(missing_ok=True)
+    write_json(folder / "eval.json", saved)
     return record
 
 

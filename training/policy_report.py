@@ -132,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
         tag = args.run.parent.name
         first = (
             f"{cfg.env}, {tag}, seed {seed}, {args.episodes} episodes, {datetime.date.today().isoformat()}, "
-            f"{machine_description()}: python -m training.policy_report --run {args.run} --write\n\n"
+            f"{machine_description()}: python -m training.policy_report --run {args.run} --episodes {args.episodes} "
+            "--write\n\n"
         )
         path = out / REPORTS / f"{cfg.env}__{tag}__seed{seed}.md"
         path.parent.mkdir(parents=True, exist_ok=True)
