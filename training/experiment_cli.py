@@ -49,9 +49,22 @@ def add_parser(sub: Any) -> None:
 
 
 def command_line_overrides(args: argparse.Namespace, experiment: Experiment) -> dict[str, Any]:
-    """The config options given on the command line (those that differ from the defaults), minus the swept one."""
+    """The config options given on the command line that change the experiment's runs, minus the swept one.
+
+    An option changes them when it differs from the config's default or, for a setting the
+    experiment fixes (``moving`` fixes ``dynamics moving``), when it is given and differs from
+    the fixed value: ``experiment report moving --dynamics static`` asks for the static world.
+    """
     defaults = {f.name: f.default for f in dataclasses.fields(ExperimentConfig) if f.name not in ("env", "extra")}
-    overrides = {name: getattr(args, name) for name, default in defaults.items() if getattr(args, name) != default}
+    given = options.given(args)
+    overrides = {}
+    for name, default in defaults.items():
+        value = getattr(args, name)
+        if name in experiment.fixed:
+            if name in given and value != experiment.fixed[name]:
+                overrides[name] = value
+        elif value != default:
+            overrides[name] = value
     if experiment.parameter is not None:
         overrides.pop(experiment.parameter, None)
     return overrides

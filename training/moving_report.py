@@ -1,7 +1,9 @@
 """The ``moving`` experiment's report (issue 24): per moving env, the paper's meta-policy (whole plans),
 the interrupting one, the fixed options and the fixed options that replan on deviation, in one
 planning mode (``--planning blocking``, ``async`` or ``anchored``; one report per mode, and per monitor
-deviation: ``--deviation plan`` writes ``moving/<planning>_devplan.*``).
+deviation: ``--deviation plan`` writes ``moving/<planning>_devplan.*``). ``--dynamics static`` reports
+the same comparison in the static world (``moving/static_<planning>.*``): the paper's meta-policy is then
+Table 1's run, and the issue's check that interrupting does no worse than it reads off one table.
 
 Outputs under ``--out``: ``moving/<planning>.json`` (per env and method: mean return with its 95% CI
 over seeds, success rate, option shares, interruptions and collisions per episode, the seeds),
@@ -31,7 +33,9 @@ def moving_results(report: Report) -> dict[str, Any]:
     """The ``moving/<planning>.json`` content."""
     planning = report.overrides.get("planning", "blocking")
     deviation = report.overrides.get("deviation", "step")
+    dynamics = report.overrides.get("dynamics", "moving")
     data: dict[str, Any] = {
+        **({"dynamics": dynamics} if dynamics != "moving" else {}),  # as deviation: the moving reports unchanged
         "planning": planning,
         **({"deviation": deviation} if deviation != "step" else {}),  # the reports made before it stay as they were
         "episodes_per_seed": report.episodes,
@@ -72,7 +76,7 @@ def moving_table(data: dict[str, Any]) -> str:
         if not rows:
             continue
         lines = [
-            f"## {title(env)} ({data['planning']} planning)",
+            f"## {title(env)} ({_world(data)}{data['planning']} planning)",
             "",
             "| method | return [95% CI] | success | reactive % | interruptions / episode | collisions / episode | seeds |",
             "|---|---|---|---|---|---|---|",
@@ -117,15 +121,23 @@ def moving_figure(data: dict[str, Any], out: Path, footer: str) -> Path:
 
 
 def report_name(data: dict[str, Any]) -> str:
-    """The report's file name: the planning mode, and ``_devplan`` for the plan monitor's deviation from the plan."""
+    """The report's file name: the planning mode, ``_devplan`` for the plan monitor's deviation from the plan,
+    and a ``static_`` prefix for the static world."""
     deviation = data.get("deviation", "step")
-    return data["planning"] if deviation == "step" else f"{data['planning']}_dev{deviation}"
+    name = data["planning"] if deviation == "step" else f"{data['planning']}_dev{deviation}"
+    dynamics = data.get("dynamics", "moving")
+    return name if dynamics == "moving" else f"{dynamics}_{name}"
 
 
 def setting(data: dict[str, Any]) -> str:
     """The report's setting in words."""
     deviation = ", the monitor's deviation from the plan" if data.get("deviation", "step") != "step" else ""
-    return f"{data['planning']} planning{deviation}"
+    return f"{_world(data)}{data['planning']} planning{deviation}"
+
+
+def _world(data: dict[str, Any]) -> str:
+    """``static world, `` for a report of the static world, nothing for the moving one."""
+    return "" if data.get("dynamics", "moving") == "moving" else f"{data['dynamics']} world, "
 
 
 def moving_outputs(report: Report) -> list[Path]:
@@ -143,7 +155,8 @@ def moving_outputs(report: Report) -> list[Path]:
     footer = report.footer(counts)
     folder = report.out / "moving"
     write_json(folder / f"{name}.json", data)
-    heading = f"# Moving worlds, {setting(data)}: whole plans against interruptible ones\n\n"
+    moving = data.get("dynamics", "moving") == "moving"
+    heading = f"# {'Moving worlds, ' if moving else 'The '}{setting(data)}: whole plans against interruptible ones\n\n"
     write_text(folder / f"{name}.md", heading + moving_table(data) + "\n\n" + footer + "\n")
     made = [folder / f"{name}.json", folder / f"{name}.md"]
     if any(data["envs"].values()):

@@ -77,3 +77,37 @@ def test_the_two_planning_modes_are_two_index_entries_both_rebuilt_by_the_record
     assert not [p for p in check_derived(tmp_path) if "moving" in p]
     (tmp_path / "moving" / "async.md").write_text("edited by hand\n")
     assert any("async.md differs" in p for p in check_derived(tmp_path))
+
+
+def test_the_static_world_report_takes_table_1s_run_as_the_papers_row_and_writes_its_own_files(tmp_path):
+    """``experiment report moving --dynamics static``: ``dynamics static`` is the config's default but not
+    the experiment's fixed value, so the command line's flag must survive as an override (it was dropped,
+    and the static report overwrote the moving one); the paper's row is then Table 1's own run."""
+    from training.__main__ import build_parser
+    from training.experiment_cli import command_line_overrides
+
+    experiment = EXPERIMENTS["moving"]
+
+    def overrides(*flags: str) -> dict:
+        return command_line_overrides(build_parser().parse_args(["experiment", "report", "moving", *flags]), experiment)
+
+    assert overrides() == {} and overrides("--dynamics", "moving") == {}
+    assert overrides("--dynamics", "static") == {"dynamics": "static"}
+    assert overrides("--planning", "async", "--alpha", "0.5") == {"planning": "async"}  # at a default: no change
+    worsening = build_parser().parse_args(["experiment", "run", "worsening", "--timesteps", "20000"])
+    assert command_line_overrides(worsening, EXPERIMENTS["worsening"]) == {}  # its own fixed value
+    static = {"dynamics": "static"}
+    assert experiment.config("maze", False, static) == EXPERIMENTS["table1"].config("maze", None)
+    for interrupt in (False, True):
+        methods = {
+            "meta": method(-13.0 - interrupt),
+            **{o: method(-20.0) for o in ("reactive", "short", "medium", "long")},
+        }
+        write_eval(tmp_path, experiment.config("maze", interrupt, static), 0, methods)
+    made = moving_outputs(Report(experiment, tmp_path, ["maze"], 5, static, lambda counts: counts))
+    assert [p.name for p in made] == ["static_blocking.json", "static_blocking.md", "moving_static_blocking.png"]
+    assert not (tmp_path / "moving" / "blocking.json").exists()
+    text = (tmp_path / "moving" / "static_blocking.md").read_text()
+    assert text.startswith("# The static world, blocking planning: whole plans against interruptible ones")
+    assert "## Maze (static world, blocking planning)" in text
+    assert "| meta-policy, whole plans (the paper's) | -13.0 [" in text

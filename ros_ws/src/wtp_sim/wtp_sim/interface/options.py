@@ -134,12 +134,31 @@ def add_arguments(
         help_text = (text + shown).replace("%", "%%")
         if kind is tuple:
             assert element is not None
-            parser.add_argument(flag, type=_parse_tuple(element, flag), default=default, help=help_text)
+            parser.add_argument(flag, type=_parse_tuple(element, flag), default=default, help=help_text, action=_Given)
         elif kind is bool:
-            parser.add_argument(flag, type=_parse_bool, default=default, metavar="{true,false}", help=help_text)
+            parser.add_argument(
+                flag, type=_parse_bool, default=default, metavar="{true,false}", help=help_text, action=_Given
+            )
         else:
-            parser.add_argument(flag, type=kind, default=default, help=help_text)
+            parser.add_argument(flag, type=kind, default=default, help=help_text, action=_Given)
         del optional  # None defaults pass through argparse unchanged
+
+
+_GIVEN = "_options_given"
+"""The namespace attribute holding the options of :func:`add_arguments` given on the command line."""
+
+
+class _Given(argparse.Action):
+    """Stores the option's value, as argparse's ``store``, and notes that it was given."""
+
+    def __call__(self, parser: Any, namespace: argparse.Namespace, values: Any, option_string: Any = None) -> None:
+        setattr(namespace, self.dest, values)
+        setattr(namespace, _GIVEN, getattr(namespace, _GIVEN, frozenset()) | {self.dest})
+
+
+def given(namespace: argparse.Namespace) -> frozenset[str]:
+    """The fields whose options of :func:`add_arguments` were on the command line (even at their default)."""
+    return frozenset(getattr(namespace, _GIVEN, frozenset()))
 
 
 def _show(value: Any) -> str:
