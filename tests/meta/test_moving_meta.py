@@ -261,6 +261,39 @@ def test_the_anchor_is_the_predicted_state_nearest_the_agent_or_nothing_off_the_
     assert exact[1] == world.transition(task, variant, start, plan[0])
 
 
+@pytest.mark.parametrize("model", ["snapshot", "predictive"])
+def test_off_plan_answers_as_the_prefix_prediction_and_predicts_a_plan_once(model, monkeypatch):
+    """The monitor with ``deviation plan`` asks after every step; the answer is the state the plan's first
+    ``index`` actions predict, computed once per plan (it was predicted anew from the start each time)."""
+    from wtp_planner import plan_from
+
+    world = make_env("maze", EnvConfig(dynamics="moving"))
+    world.reset(seed=3)
+    task, variant, start = world.task_index, world.variant_index, world.state
+    plan = tuple(plan_from(world, task, variant, start, 6, model=model).actions)
+    assert len(plan) >= 3
+    predicted = world.predicted_states(task, variant, start, plan, model)
+    calls = []
+    original = type(world).predicted_states
+
+    def counted(self, *args, **kwargs):
+        calls.append(len(args[3]))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(world), "predicted_states", counted)
+    movers = start[1]
+    for index in range(len(plan) + 1):
+        prefix = original(world, task, variant, start, plan[:index], model)[-1]
+        assert prefix == predicted[index]
+        for now in (prefix, (predicted[0][0], movers), (predicted[-1][0], movers)):
+            expected = now[0] != prefix[0]
+            assert world.off_plan(task, variant, start, plan, index, now, model) is expected
+    assert calls == [len(plan)]  # one prediction of the whole plan
+    other = tuple(plan[:-1])  # another plan (another object): predicted afresh
+    assert world.off_plan(task, variant, start, other, 1, predicted[1], model) is False
+    assert calls == [len(plan), len(other)]
+
+
 def test_navigation_anchors_within_half_a_lattice_spacing_of_a_predicted_position():
     world = make_env("navigation")
     world.reset(seed=1)

@@ -315,8 +315,23 @@ class TaskEnv(ActionRules, Generic[S]):
         """Whether an agent in state ``now`` is away (beyond :attr:`anchor_tolerance`) from the state the plan
         ``actions`` made from ``start`` predicted after its first ``index`` actions (interruptible plans' monitor
         with ``deviation="plan"``, wtp_meta.mdp)."""
-        predicted = self.predicted_states(task, variant, start, actions[:index], model)[-1]
+        predicted = self._plan_prediction(task, variant, start, actions, model)[index]
         return self.agent_gap(self.agent_part(predicted), self.agent_part(now)) > self.anchor_tolerance
+
+    def _plan_prediction(self, task: int, variant: int, start: S, actions: Sequence[Action], model: str) -> list[S]:
+        """:meth:`predicted_states` of a whole plan, kept while the monitor asks about the same plan.
+
+        The monitor asks after every executed step, so predicting the prefix anew each time cost
+        O(k^2) transitions per plan. A prediction is causal (the state after ``i`` actions does not
+        depend on later ones), so the whole plan's ``[index]`` is the prefix's last state. Kept only
+        for the very same ``start`` and ``actions`` objects (both immutable), so it cannot go stale.
+        """
+        memo = self.__dict__.get("_prediction_memo")
+        if memo is not None and memo[0] is start and memo[1] is actions and memo[2] == (task, variant, model):
+            return memo[3]
+        states = self.predicted_states(task, variant, start, actions, model)
+        self._prediction_memo = (start, actions, (task, variant, model), states)
+        return states
 
     def deviated(self, action: Any, info: dict[str, Any]) -> bool:
         """Whether the step that gave ``info`` did other than ``action`` asked: action noise changed the
