@@ -105,11 +105,11 @@ def test_ctrl_c_stops_every_child(artefacts, stop, expected):
 
 
 def start_bringup(
-    files, domain: int, episodes: int, env: dict[str, str], extra: tuple[str, ...] = ()
+    files, domain: int, episodes: int, env: dict[str, str], extra: tuple[str, ...] = (), run_timeout_s: float = 110.0
 ) -> tuple[subprocess.Popen, list[str]]:
     command = [sys.executable, "-m", "wtp_meta.bringup", "--env", "maze", "--episodes", str(episodes)]
     command += ["--mode", "processes", "--ensemble", str(files.ensemble), "--meta-policy", str(files.meta_policy)]
-    command += ["--domain-id", str(domain), "--run-timeout", "110", *extra]
+    command += ["--domain-id", str(domain), "--run-timeout", f"{run_timeout_s:g}", *extra]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
@@ -192,11 +192,14 @@ def test_the_respawn_budget_is_per_window(artefacts, spacing_s, ends):
     files = artefacts("maze")
     domain = 100 - DOMAIN_ID % 50 - 5 - int(spacing_s > 0)
     budget = ("--respawn-burst", "3", "--respawn-window", "6")
-    proc, lines = start_bringup(files, domain, 1000 if ends else 300, env, budget)
+    # The spaced run must outlast five respawns: on a loaded machine (two training jobs beside the test
+    # workers) each new planner process took long enough that 300 episodes missed a 110 s run timeout.
+    run_timeout_s = PROCESS_TIMEOUT_S if ends else 3 * PROCESS_TIMEOUT_S
+    proc, lines = start_bringup(files, domain, 1000 if ends else 300, env, budget, run_timeout_s)
     try:
         wait_for_line(proc, lines, "episode 1:")
         kill_planner_repeatedly(domain, proc, 5, spacing_s)
-        status = proc.wait(timeout=PROCESS_TIMEOUT_S)
+        status = proc.wait(timeout=run_timeout_s + 30)
     finally:
         if proc.poll() is None:
             proc.kill()
