@@ -32,11 +32,19 @@ LANE_B=(
   "reproduce --envs doorkey --interrupt true"
   "experiment run moving --envs navigation"
   "reproduce --envs navigation --stall true"
+  "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_stall"
   "experiment run moving --envs navigation --planning async"
   "reproduce --envs fetch --timesteps 120000"
   "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t120000"
   "reproduce --envs maze --prior 3 --prior-unit true"
   "experiment run improvements --envs navigation,boxpush,fetch"
+  # A continuous env's improvement row has a gain share once its run has its own oracle interval.
+  "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_id0.50_n10000_dev0.25_e30_b64_m4_boot"
+  "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_id0.50_n10000_dev0.25_e30_b64_m4_prior3"
+  "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_id0.50_n10000_dev0.25_e30_b64_m4_prior3u"
+  "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t60000_id0.50_n2000_dev0.25_e30_b64_m4_prior3"
+  "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t60000_id0.50_n2000_dev0.25_e30_b64_m4_prior3u"
+  "experiment report improvements"
 )
 
 # An entry is the arguments of `python -m training` (the common ones added), or a whole module
