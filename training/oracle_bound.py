@@ -15,8 +15,9 @@ has its interval: Table 1 then shows the Oracle and the Gain share, with their i
 The interval is a function of the world, the ensemble, the meta-MDP settings and the task starts
 alone, not of the trained meta-policy: a run whose env settings, ensemble and meta-MDP settings
 equal those of another run of the same seed that already holds this budget's interval for the same
-episodes' task starts (a longer training budget, say) takes that record (``reused_from`` names it)
-instead of searching again.
+episodes' task starts (a longer training budget, say, or a richer meta-observation: the settings of
+:data:`OBSERVATION_ONLY` do not count) takes that record (``reused_from`` names it) instead of
+searching again.
 
 Resumable: each finished task start is written at once (atomically) to ``.oracle_bound.json`` in
 the run folder (not a record: its name starts with a dot), which a new call continues from and
@@ -48,6 +49,7 @@ from training.pipeline import ensure_ensemble
 from training.ppo import set_single_thread
 from training.runner import progress_bar
 from wtp_meta.atomic import write_json
+from wtp_meta.mdp import MetaConfig
 from wtp_sim import make_env
 
 DEFAULT_BUDGET = 1000
@@ -113,11 +115,26 @@ def _keep(folder: Path, saved: dict[str, Any], record: dict[str, Any], **after: 
     return record
 
 
+OBSERVATION_ONLY = ("history", "ablation", "stall")
+"""Meta-MDP settings that change only what the meta-policy observes (the decisions it remembers, the
+features an ablation removes, the stall feature), not the options, their costs or the states they
+reach: the optimum over the option tree, and so its interval, is the same (:class:`training.oracle.OracleSearch`
+reads only the horizons, alpha and the planning cost). An improvement that adds an observation
+feature (``--stall true``) or an ablation therefore takes the interval of the paper's run of its seed."""
+
+
+def decision_problem(meta: MetaConfig) -> MetaConfig:
+    """``meta`` with the settings of :data:`OBSERVATION_ONLY` at their defaults: what the optimum depends on."""
+    defaults: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(MetaConfig) if f.name in OBSERVATION_ONLY}
+    return dataclasses.replace(meta, **defaults)
+
+
 def identical_oracle(
     out: Path, folder: Path, cfg: ExperimentConfig, seed: int, tasks: list[tuple[int, ...]], budget: int
 ) -> tuple[Path, dict[str, Any]] | None:
     """Another run folder's ``oracle`` record that is this run's too, with its folder: the same seed, env
-    settings, ensemble and meta-MDP settings, this budget, and the same task start for every episode."""
+    settings, ensemble and meta-MDP settings (up to what only the meta-observation holds:
+    :data:`OBSERVATION_ONLY`), this budget, and the same task start for every episode."""
     for config_path in sorted(out.glob(f"{cfg.env}/runs/*/seed_{seed}/config.json")):
         other = config_path.parent
         if other == folder or not (other / "eval.json").exists():
@@ -127,7 +144,7 @@ def identical_oracle(
             has_oracle_bound(theirs)  # not a run whose acting ensemble was trained on (joint, worsening)
             and theirs.env_config() == cfg.env_config()
             and theirs.ensemble_tag(seed) == cfg.ensemble_tag(seed)
-            and theirs.meta_config() == cfg.meta_config()
+            and decision_problem(theirs.meta_config()) == decision_problem(cfg.meta_config())
         )
         if not same:
             continue

@@ -118,6 +118,15 @@ def test_a_run_that_differs_only_in_its_training_takes_the_interval_another_run_
     assert reused["returns"] == first["returns"] and reused["upper_returns"] == first["upper_returns"]
     # counted against this run's own methods: each of the five has one episode (-33) above -34
     assert reused["above_upper"] == 1 + len(OPTIONS) and first["above_upper"] == 0
+    # what only the meta-observation holds (the stall feature, the history, an ablation) leaves the
+    # option tree and so the optimum as it is: taken too
+    for changed in (
+        ExperimentConfig(env="navigation", episodes=3, stall=True),
+        ExperimentConfig(env="navigation", episodes=3, history=2, ablation="uncertainty"),
+    ):
+        searched.clear()
+        record = oracle_bound.bound_run(twin(changed, [-50.0, -40.0, -50.0]), out, changed, 0, 9)
+        assert searched == [] and record["reused_from"] and record["upper_returns"] == first["upper_returns"]
     # another alpha is another meta-MDP, other task starts other episodes, another budget another
     # search: each is searched
     for changed, tasks, budget in (
