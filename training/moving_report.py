@@ -125,8 +125,7 @@ def report_name(data: dict[str, Any]) -> str:
     and a ``static_`` prefix for the static world."""
     deviation = data.get("deviation", "step")
     name = data["planning"] if deviation == "step" else f"{data['planning']}_dev{deviation}"
-    dynamics = data.get("dynamics", "moving")
-    return name if dynamics == "moving" else f"{dynamics}_{name}"
+    return name if _dynamics(data) == "moving" else f"{_dynamics(data)}_{name}"
 
 
 def setting(data: dict[str, Any]) -> str:
@@ -135,9 +134,14 @@ def setting(data: dict[str, Any]) -> str:
     return f"{_world(data)}{data['planning']} planning{deviation}"
 
 
+def _dynamics(data: dict[str, Any]) -> str:
+    """The report's world: ``moving`` unless it says otherwise (the moving reports carry no ``dynamics``)."""
+    return str(data.get("dynamics", "moving"))
+
+
 def _world(data: dict[str, Any]) -> str:
     """``static world, `` for a report of the static world, nothing for the moving one."""
-    return "" if data.get("dynamics", "moving") == "moving" else f"{data['dynamics']} world, "
+    return "" if _dynamics(data) == "moving" else f"{_dynamics(data)} world, "
 
 
 def moving_outputs(report: Report) -> list[Path]:
@@ -155,8 +159,8 @@ def moving_outputs(report: Report) -> list[Path]:
     footer = report.footer(counts)
     folder = report.out / "moving"
     write_json(folder / f"{name}.json", data)
-    moving = data.get("dynamics", "moving") == "moving"
-    heading = f"# {'Moving worlds, ' if moving else 'The '}{setting(data)}: whole plans against interruptible ones\n\n"
+    world = "Moving worlds, " if _dynamics(data) == "moving" else "The "
+    heading = f"# {world}{setting(data)}: whole plans against interruptible ones\n\n"
     write_text(folder / f"{name}.md", heading + moving_table(data) + "\n\n" + footer + "\n")
     made = [folder / f"{name}.json", folder / f"{name}.md"]
     if any(data["envs"].values()):
