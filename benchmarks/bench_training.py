@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/bench_training.py [--envs boxpush,doorkey,...] [--timesteps 20480] [--repeats 3] [--joint-training]
+        [--modes exact/1,flat/8]
 
 Each repeat trains a meta-policy from scratch with ``training.pipeline.ensure_meta_policy`` (the
 stage ``reproduce`` and ``experiment run`` use: PPO on the meta-env with the plan and reactive
@@ -20,7 +21,10 @@ where the wall time of the repeats went, without a profiler: the meta-env's ``st
 world, memos, reactive ensemble), the policy's sampling step (``RolloutPolicy.forward``), PPO's
 update (``train``), and the rest (SB3's per-step bookkeeping: its vectorised-env wrapper and
 monitor, the buffer, the callbacks). The meta-env's share bounds what any change to PPO's side
-alone can gain: at most 1 / share.
+alone can gain: at most 1 / share. ``--modes UPDATE/N,...`` times each of these training modes
+(``ExperimentConfig.update`` and ``n_envs``; default ``exact/1``, the committed records' mode),
+alternating them repeat by repeat so that a drift of the machine's speed falls on all alike, and
+prints each mode's ratio to the first.
 """
 
 from __future__ import annotations
@@ -48,8 +52,12 @@ from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
 from wtp_sim import env_names, make_env
 
 
-def steps_per_second(env_name: str, timesteps: int, joint_training: bool = False) -> float:
-    cfg = ExperimentConfig(env=env_name, timesteps=timesteps, joint_training=joint_training)
+def steps_per_second(
+    env_name: str, timesteps: int, joint_training: bool = False, update: str = "exact", n_envs: int = 1
+) -> float:
+    cfg = ExperimentConfig(
+        env=env_name, timesteps=timesteps, joint_training=joint_training, update=update, n_envs=n_envs
+    )
     world = make_env(env_name)
     torch.manual_seed(0)
     ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
@@ -93,6 +101,14 @@ def timed_parts(totals: dict[str, float]) -> Iterator[None]:
             setattr(owner, function.__name__, function)
 
 
+def parse_mode(text: str) -> tuple[str, int]:
+    """``UPDATE/N_ENVS`` (``flat/8``) as ``("flat", 8)``."""
+    update, _, n_envs = text.strip().partition("/")
+    if not n_envs.isdigit():
+        raise ValueError(f"a mode is UPDATE/N_ENVS (for example flat/8), got {text!r}")
+    return update, int(n_envs)
+
+
 def originals_names() -> tuple[str, str, str]:
     """The parts :func:`timed_parts` times, in the breakdown table's order."""
     return ("meta-env step", "policy sampling", "PPO update")
@@ -108,7 +124,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--joint-training", action="store_true", help="time joint-training runs")
     parser.add_argument("--profile", type=int, default=0, metavar="N", help="also print a cProfile top N per env")
     parser.add_argument("--breakdown", action="store_true", help="also print where each env's wall time went")
+    parser.add_argument(
+        "--modes",
+        default="exact/1",
+        help="comma-separated training modes UPDATE/N_ENVS to time, alternating (default: exact/1; e.g. exact/1,flat/8)",
+    )
     args = parser.parse_args(argv)
+    try:
+        modes = [parse_mode(text) for text in args.modes.split(",") if text.strip()]
+        for update, n_envs in modes:
+            ExperimentConfig(env="maze", update=update, n_envs=n_envs, joint_training=args.joint_training)
+    except ValueError as exc:
+        parser.error(f"--modes: {exc}")
+    if args.breakdown and len(modes) > 1:
+        parser.error("--breakdown splits one mode's time: give one --modes entry with it")
     envs = [e for e in args.envs.split(",") if e]
     unknown = [e for e in envs if e not in env_names()]
     if unknown or args.timesteps < 2048 or args.repeats < 1:
@@ -120,14 +149,24 @@ def main(argv: list[str] | None = None) -> int:
     set_single_thread()
     kind = "joint training" if args.joint_training else "PPO training"
     print(f"# {kind}, {args.timesteps} steps x {args.repeats} repeats, seed 0, {platform.machine()}\n")
-    print("| env | steps/s, median | min-max |\n|---|---|---|")
+    print("| env | mode | steps/s, median | min-max | median against the first mode |\n|---|---|---|---|---|")
     parts: dict[str, dict[str, float]] = {}
     for env_name in envs:
         totals = parts.setdefault(env_name, {})
+        rates: dict[tuple[str, int], list[float]] = {mode: [] for mode in modes}
         with timed_parts(totals) if args.breakdown else contextlib.nullcontext():
-            rates = [steps_per_second(env_name, args.timesteps, args.joint_training) for _ in range(args.repeats)]
-        totals["all"] = sum(args.timesteps / rate for rate in rates)  # the training runs' own wall time
-        print(f"| {env_name} | {statistics.median(rates):.0f} | {min(rates):.0f}-{max(rates):.0f} |", flush=True)
+            for _ in range(args.repeats):
+                for mode in modes:
+                    rates[mode].append(steps_per_second(env_name, args.timesteps, args.joint_training, *mode))
+        totals["all"] = sum(args.timesteps / rate for mode_rates in rates.values() for rate in mode_rates)
+        first = statistics.median(rates[modes[0]])
+        for (update, n_envs), mode_rates in rates.items():
+            median = statistics.median(mode_rates)
+            print(
+                f"| {env_name} | {update}/{n_envs} | {median:.0f} | {min(mode_rates):.0f}-{max(mode_rates):.0f} "
+                f"| {median / first:.2f}x |",
+                flush=True,
+            )
     if args.breakdown:
         print(
             "\n| env | meta-env step % | policy sampling % | PPO update % | SB3's per-step work % "
@@ -144,9 +183,11 @@ def main(argv: list[str] | None = None) -> int:
         import cProfile
         import pstats
 
-        print(f"\n## cProfile of one {kind} run, {env_name}, {args.timesteps} steps\n")
+        print(
+            f"\n## cProfile of one {kind} run, {env_name}, {args.timesteps} steps, mode {args.modes.split(',')[-1]}\n"
+        )
         profile = cProfile.Profile()
-        profile.runcall(steps_per_second, env_name, args.timesteps, args.joint_training)
+        profile.runcall(steps_per_second, env_name, args.timesteps, args.joint_training, *modes[-1])
         pstats.Stats(profile, stream=sys.stdout).sort_stats("cumulative").print_stats(args.profile)
     return 0
 

@@ -1,4 +1,4 @@
-"""What SB3's wrapping of the one meta-env costs per PPO step: Monitor + DummyVecEnv against SingleMetaVecEnv.
+"""What SB3's wrapping of the one meta-env costs per PPO step: Monitor + DummyVecEnv against MetaVecEnv.
 
 The env is a stand-in that answers every step at once with a real meta-observation and a real step
 info of the env (decision record included), so the figures are the wrappers' own: microseconds per
@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from training.config import ExperimentConfig  # noqa: E402
 from training.pipeline import make_meta_env  # noqa: E402
-from training.vec_env import SingleMetaVecEnv  # noqa: E402
+from training.vec_env import MetaVecEnv  # noqa: E402
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for  # noqa: E402
 from wtp_sim import make_env  # noqa: E402
 
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     makers = {
         "env alone": None,
         "Monitor + DummyVecEnv (SB3's default)": lambda env: DummyVecEnv([lambda: Monitor(env)]),
-        "SingleMetaVecEnv": SingleMetaVecEnv,
+        "MetaVecEnv": lambda env: MetaVecEnv([env]),
     }
     best = dict.fromkeys(makers, float("inf"))
     action = np.array([1])

@@ -31,10 +31,17 @@ WRITTEN_WHEN_SET = (
     "bootstrap",
     "prior",
     "prior_unit",
+    "n_envs",
+    "update",
 )
-"""Settings added after the committed records (issues 22 and 24): ``config.json`` and the summaries
+"""Settings added after the committed records (issues 20, 22 and 24): ``config.json`` and the summaries
 hold them only when they are not the default, so those records, and what is derived from them, stay as they
 are (a missing field reads back as its default)."""
+
+
+UPDATES = ("exact", "flat")
+"""PPO's update steps (``ExperimentConfig.update``): :class:`training.ppo_update.MetaPPO`'s, bit for bit SB3's,
+and :class:`training.flat_update.FlatUpdate`'s."""
 
 
 META_FIELDS = tuple(f.name for f in dataclasses.fields(MetaConfig))
@@ -103,6 +110,10 @@ class ExperimentConfig:
     """PPO discount per meta-step; 0.99 is SB3's default."""
     n_steps: int = 2048
     """PPO rollout length (meta-steps per update); 2048 is SB3's default."""
+    n_envs: int = 1
+    """Meta-envs PPO collects each rollout from, n_steps / n_envs steps each (1: the paper's records; more is faster and trains other weights; docs/benchmarks.md)."""
+    update: str = "exact"
+    """PPO's update step: exact (SB3's arithmetic bit for bit, the committed records) or flat (the same losses and Adam in numpy on one parameter vector: faster, rounded differently; docs/benchmarks.md)."""
     normalize_reward: bool = False
     """Scale PPO's rewards by a running estimate of the return's standard deviation (SB3 VecNormalize, rewards only)."""
     net_width: int = 64
@@ -146,6 +157,20 @@ class ExperimentConfig:
         for name in ("n_steps", "net_width"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 2):
                 raise ConfigError(f"{name} must be an integer >= 2, got {getattr(self, name)!r}")
+        if not (isinstance(self.n_envs, int) and not isinstance(self.n_envs, bool) and self.n_envs >= 1):
+            raise ConfigError(f"n_envs must be a positive integer, got {self.n_envs!r}")
+        if self.n_steps % self.n_envs or self.n_steps // self.n_envs < 2:
+            raise ConfigError(
+                f"n_envs must divide n_steps ({self.n_steps}) into rollouts of at least 2 steps per env, got {self.n_envs}"
+            )
+        if self.n_envs > 1 and self.joint_training:
+            raise ConfigError("joint_training trains on one meta-env: n_envs must be 1 with it")
+        if self.update not in UPDATES:
+            raise ConfigError(f"update must be one of {', '.join(UPDATES)}, got {self.update!r}")
+        if self.update == "flat" and self.ent_coef != 0.0:
+            raise ConfigError(
+                f"update flat computes PPO without an entropy bonus: ent_coef must be 0, got {self.ent_coef}"
+            )
         if not (isinstance(self.episodes, int) and self.episodes > 0):
             raise ConfigError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not (isinstance(self.demo_steps, int) and self.demo_steps >= 0):
@@ -215,6 +240,10 @@ class ExperimentConfig:
             parts.append(f"gamma{self.gamma:g}")
         if self.n_steps != 2048:
             parts.append(f"n{self.n_steps}")
+        if self.n_envs != 1:
+            parts.append(f"envs{self.n_envs}")
+        if self.update != "exact":
+            parts.append(f"upd{self.update}")
         if self.normalize_reward:
             parts.append("normrew")
         if self.net_width != 64:

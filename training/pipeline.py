@@ -159,6 +159,15 @@ def make_meta_env(cfg: ExperimentConfig, ensemble: ReactivePolicy, **kwargs: Any
     return MetaEnv(make_env(cfg.env, cfg.env_config()), ensemble, cfg.meta_config(), **kwargs)
 
 
+def training_meta_envs(cfg: ExperimentConfig, ensemble: ReactivePolicy) -> list[MetaEnv]:
+    """The ``cfg.n_envs`` meta-envs PPO trains on (:func:`memo_caches`), sharing the first one's memos:
+    the planner and the ensemble are the same functions in every env, so a state memoised by one is
+    exact for all."""
+    first = make_meta_env(cfg, ensemble, **memo_caches(cfg))
+    shared = {"plan_cache": first.plans, "reactive_cache": first.reactive}
+    return [first] + [make_meta_env(cfg, ensemble, **shared) for _ in range(cfg.n_envs - 1)]
+
+
 def ensure_meta_policy(
     out: Path, cfg: ExperimentConfig, seed: int, ensemble: ReactiveEnsemble, progress: Progress | None = None
 ) -> MetaPolicyModel:
@@ -180,33 +189,40 @@ def ensure_meta_policy(
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.logger import Logger
 
+    from training.flat_update import FlatUpdate
     from training.joint import JointTrainer
     from training.ppo_update import MetaPPO  # SB3's PPO, a cheaper update step
     from training.rollout_policy import RolloutPolicy  # SB3's MlpPolicy, a cheaper sampling step
+    from training.vec_env import SEED_STRIDE
 
     warm_start = None
     if cfg.worsen > 0.0:  # the converged default policy (trained first if missing) meets a degraded ensemble
         base = base_config(cfg)
         warm_start = ensure_meta_policy(out, base, seed, ensemble)
         ensemble = run_ensemble(out, cfg, seed, ensemble)
-    env = make_meta_env(cfg, ensemble, **memo_caches(cfg))
+    envs = training_meta_envs(cfg, ensemble)
+    env = envs[0]  # its memos are every env's
     # Joint training: the ensemble changes at every update, and the trainer then empties the reactive memo.
     trainer = JointTrainer(ensemble, env, seed) if cfg.joint_training else None
-    env.reset(seed=seed)
+    for i, each in enumerate(envs):
+        each.reset(seed=seed + SEED_STRIDE * i)
     curve = EpisodeLog(progress)
     model = MetaPPO(
         RolloutPolicy,
-        training_env(env, cfg),
+        training_env(envs, cfg),
         seed=seed,
         device="cpu",
         verbose=0,
         ent_coef=cfg.ent_coef,
         gamma=cfg.gamma,
-        n_steps=cfg.n_steps,
+        n_steps=cfg.n_steps // cfg.n_envs,
         policy_kwargs=ppo_policy_kwargs(cfg),
     )
     if warm_start is not None:
         model.policy.load_state_dict(warm_start.policy.state_dict())
+    flat = FlatUpdate(model) if cfg.update == "flat" else None
+    if flat is not None:
+        model.flat = flat
     # SB3's default logger, at verbose 0, writes nothing but makes an empty tempdir/SB3-<time>
     # folder per run: a grid left hundreds of them. A logger with no outputs makes none.
     model.set_logger(Logger(folder=None, output_formats=[]))
@@ -215,6 +231,8 @@ def ensure_meta_policy(
     with fast_ppo_update():
         model.learn(total_timesteps=cfg.timesteps, callback=CallbackList(callbacks))
     wall = time.perf_counter() - t0
+    if flat is not None:
+        flat.detach()
     if trainer is not None:  # the ensemble as joint training left it: what the policy is evaluated with
         save_ensemble(ensemble.net, folder / RUN_ENSEMBLE, metadata={"env": cfg.env, "seed": seed, "joint": True})
     model_path = folder / POLICY_FILE

@@ -83,13 +83,13 @@ def ppo_policy_kwargs(cfg: ExperimentConfig) -> dict[str, Any]:
     return {**widths, "optimizer_kwargs": dict(PPO_OPTIMIZER)}
 
 
-def training_env(env: MetaEnv, cfg: ExperimentConfig) -> Any:
-    """What PPO trains on: the meta-env as SB3's VecEnv without its per-step copies
-    (:class:`training.vec_env.SingleMetaVecEnv`, SB3's ``Monitor`` + ``DummyVecEnv`` bit for bit), or
+def training_env(envs: list[MetaEnv], cfg: ExperimentConfig) -> Any:
+    """What PPO trains on: the meta-envs (``cfg.n_envs`` of them) as SB3's VecEnv without its per-step copies
+    (:class:`training.vec_env.MetaVecEnv`, SB3's ``Monitor`` + ``DummyVecEnv`` bit for bit), or
     (normalize_reward) that in SB3's VecNormalize scaling its rewards only."""
-    from training.vec_env import SingleMetaVecEnv
+    from training.vec_env import MetaVecEnv
 
-    vec = SingleMetaVecEnv(env)
+    vec = MetaVecEnv(envs)
     if not cfg.normalize_reward:
         return vec
     from stable_baselines3.common.vec_env import VecNormalize
@@ -105,7 +105,9 @@ class EpisodeLog:
     def __init__(self, progress: Progress | None = None) -> None:
         self.records: list[list[float]] = []
         self.progress = progress
-        self._uncertainty: list[float] = []
+        self._uncertainty: dict[int, list[float]] = {}
+        """Per env of the VecEnv, the uncertainties of its episode so far."""
+        self._reported = 0
 
     def callback(self):
         from stable_baselines3.common.callbacks import BaseCallback
@@ -114,10 +116,11 @@ class EpisodeLog:
 
         class _Callback(BaseCallback):
             def _on_step(self) -> bool:
-                for info in self.locals["infos"]:
+                for index, info in enumerate(self.locals["infos"]):
+                    uncertainty = log_ref._uncertainty.setdefault(index, [])
                     decision = info.get("decision")
                     if decision is not None:
-                        log_ref._uncertainty.append(decision.uncertainty)
+                        uncertainty.append(decision.uncertainty)
                     summary = info.get("episode_summary")
                     if summary is not None:
                         decisions = max(summary.meta_steps, 1)
@@ -127,12 +130,15 @@ class EpisodeLog:
                                 round(summary.episode_return, 3),
                                 int(summary.success),
                                 round(100.0 * summary.option_counts[0] / decisions, 2),
-                                float(np.mean(log_ref._uncertainty)) if log_ref._uncertainty else 0.0,
+                                float(np.mean(uncertainty)) if uncertainty else 0.0,
                             ]
                         )
-                        log_ref._uncertainty = []
-                if log_ref.progress is not None and self.num_timesteps % log_ref.REPORT_EVERY == 0:
-                    log_ref.progress(log_ref.REPORT_EVERY)
+                        log_ref._uncertainty[index] = []
+                if log_ref.progress is not None:  # in whole REPORT_EVERY steps (a VecEnv step is n_envs)
+                    due = self.num_timesteps // log_ref.REPORT_EVERY * log_ref.REPORT_EVERY
+                    if due > log_ref._reported:
+                        log_ref.progress(due - log_ref._reported)
+                        log_ref._reported = due
                 return True
 
         return _Callback()

@@ -107,7 +107,13 @@ def _zero(like: torch.Tensor) -> torch.Tensor:
 
 
 class MetaPPO(PPO):
-    """SB3's ``PPO`` whose update computes the loss's gradients directly (:func:`surrogate_gradients`)."""
+    """SB3's ``PPO`` whose update computes the loss's gradients directly (:func:`surrogate_gradients`).
+
+    ``flat``, when set (``ExperimentConfig.update == "flat"``), runs the update instead:
+    :class:`training.flat_update.FlatUpdate`, the same losses in numpy, rounded differently.
+    """
+
+    flat: Any = None
 
     def direct_update(self) -> bool:
         """Whether :meth:`train` takes the direct path (else it is SB3's own)."""
@@ -121,6 +127,8 @@ class MetaPPO(PPO):
         )
 
     def train(self) -> None:
+        if self.flat is not None:
+            return self.flat.train(self)
         if not self.direct_update():
             return super().train()
         policy: Any = self.policy

@@ -1,14 +1,19 @@
-"""The one meta-env PPO trains on, as SB3's VecEnv, without SB3's per-step wrapping (bit for bit).
+"""The meta-envs PPO trains on, as SB3's VecEnv, without SB3's per-step wrapping (bit for bit).
 
 SB3 wraps a single gymnasium env in a ``Monitor`` and a ``DummyVecEnv``. Per step these copy the
 observation into a buffer and out again, copy the reward into a float32 buffer, and deep-copy the
 step's info dicts; the Monitor adds the episode's return and length to the info for SB3's console
 log (``ep_info_buffer``), which the meta-policy's training does not log (its learning curve is
-:class:`training.ppo.EpisodeLog`'s). :class:`SingleMetaVecEnv` does what ``DummyVecEnv`` does for
-one env (the same reset seeds and options, the same float32 rewards, ``TimeLimit.truncated`` and
+:class:`training.ppo.EpisodeLog`'s). :class:`MetaVecEnv` does what ``DummyVecEnv`` does for
+its envs (the same reset seeds and options, the same float32 rewards, ``TimeLimit.truncated`` and
 ``terminal_observation`` in the infos, the automatic reset), handing out fresh arrays instead of
 copies of its buffers and the step's info dict itself (each step makes a new one). The trained
 weights and learning curves are SB3's own (``tests/training/test_pipeline.py``).
+
+With N envs (stepped in turn; ``ExperimentConfig.n_envs``), PPO collects ``n_steps / N`` steps from
+each per rollout, with one batched policy call per step of all N. Env ``i`` of a run seeded ``s`` is first reset with seed ``s + SEED_STRIDE * i`` (SB3 uses ``s + i``,
+which would give seed 0's second env the task stream of seed 1's first), so env 0 starts as the
+single env does.
 """
 
 from __future__ import annotations
@@ -21,68 +26,84 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+SEED_STRIDE = 1_000_003
+"""Env ``i`` of :class:`MetaVecEnv` is seeded ``seed + SEED_STRIDE * i`` (a prime far beyond any run's seed)."""
 
-class SingleMetaVecEnv(VecEnv):
-    """``DummyVecEnv([lambda: env])`` for one env with a Box observation space (module docstring)."""
 
-    def __init__(self, env: gym.Env) -> None:
-        space = env.observation_space
+class MetaVecEnv(VecEnv):
+    """``DummyVecEnv`` over meta-envs with one Box observation space, without its copies (module docstring)."""
+
+    def __init__(self, envs: Sequence[gym.Env]) -> None:
+        if not envs:
+            raise ValueError("MetaVecEnv needs at least one env")
+        space = envs[0].observation_space
         if not isinstance(space, gym.spaces.Box):
-            raise TypeError(f"SingleMetaVecEnv needs a Box observation space, got {space!r}")
-        self.env = env
-        self._dtype, self._shape = space.dtype, (1, *space.shape)
-        super().__init__(1, space, env.action_space)
-        self.metadata = env.metadata
+            raise TypeError(f"MetaVecEnv needs a Box observation space, got {space!r}")
+        if any(e.observation_space != space or e.action_space != envs[0].action_space for e in envs):
+            raise ValueError("MetaVecEnv's envs must share their observation and action spaces")
+        self.envs = list(envs)
+        self._dtype, self._shape = space.dtype, space.shape
+        super().__init__(len(self.envs), space, envs[0].action_space)
+        self.metadata = envs[0].metadata
         self._actions: np.ndarray | None = None
 
-    def _batch(self, obs: Any) -> np.ndarray:
-        """The observation as a new ``(1, ...)`` array of the space's dtype (DummyVecEnv's buffer cast)."""
-        return np.array(obs, dtype=self._dtype).reshape(self._shape)
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        seeds = super().seed(seed)  # SB3's seed + i, and its draw of a seed for None
+        base = seeds[0]
+        assert base is not None
+        self._seeds = [base + SEED_STRIDE * i for i in range(self.num_envs)]
+        return self._seeds
+
+    def _batch(self, observations: Sequence[Any]) -> np.ndarray:
+        """The observations as a new ``(N, ...)`` array of the space's dtype (DummyVecEnv's buffer cast)."""
+        return np.array(observations, dtype=self._dtype).reshape((self.num_envs, *self._shape))
 
     def reset(self) -> VecEnvObs:
-        options = {"options": self._options[0]} if self._options[0] else {}
-        obs, self.reset_infos[0] = self.env.reset(seed=self._seeds[0], **options)
+        observations = []
+        for i, env in enumerate(self.envs):
+            options = {"options": self._options[i]} if self._options[i] else {}
+            obs, self.reset_infos[i] = env.reset(seed=self._seeds[i], **options)
+            observations.append(obs)
         self._reset_seeds()  # seeds and options are used once, as DummyVecEnv does
         self._reset_options()
-        return self._batch(obs)
+        return self._batch(observations)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
 
     def step_wait(self) -> VecEnvStepReturn:
         assert self._actions is not None, "step_wait() without step_async()"
-        obs, reward, terminated, truncated, info = self.env.step(self._actions[0])
-        done = bool(terminated or truncated)
-        info["TimeLimit.truncated"] = bool(truncated and not terminated)
-        if done:
-            info["terminal_observation"] = np.array(obs)  # a copy: the env may reuse its array
-            obs, self.reset_infos[0] = self.env.reset()
-        rewards = np.array([reward], dtype=np.float32)
-        return self._batch(obs), rewards, np.array([done]), [info]
+        observations, rewards, dones, infos = [], [], [], []
+        for i, env in enumerate(self.envs):
+            obs, reward, terminated, truncated, info = env.step(self._actions[i])
+            done = bool(terminated or truncated)
+            info["TimeLimit.truncated"] = bool(truncated and not terminated)
+            if done:
+                info["terminal_observation"] = np.array(obs)  # a copy: the env may reuse its array
+                obs, self.reset_infos[i] = env.reset()
+            observations.append(obs)
+            rewards.append(reward)
+            dones.append(done)
+            infos.append(info)
+        return self._batch(observations), np.array(rewards, dtype=np.float32), np.array(dones), infos
 
     def close(self) -> None:
-        self.env.close()
+        for env in self.envs:
+            env.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self.env, attr_name) for _ in self._indices(indices)]
+        return [getattr(self.envs[i], attr_name) for i in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for _ in self._indices(indices):
-            setattr(self.env, attr_name, value)
+        for i in self._get_indices(indices):
+            setattr(self.envs[i], attr_name, value)
 
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **kwargs: Any
     ) -> list[Any]:
-        return [getattr(self.env, method_name)(*method_args, **kwargs) for _ in self._indices(indices)]
+        return [getattr(self.envs[i], method_name)(*method_args, **kwargs) for i in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         from stable_baselines3.common import env_util
 
-        return [env_util.is_wrapped(self.env, wrapper_class) for _ in self._indices(indices)]
-
-    def _indices(self, indices: VecEnvIndices) -> Sequence[int]:
-        found = self._get_indices(indices)
-        chosen = list(found)
-        if any(i != 0 for i in chosen):
-            raise IndexError(f"SingleMetaVecEnv has one env (index 0), got indices {indices!r}")
-        return chosen
+        return [env_util.is_wrapped(self.envs[i], wrapper_class) for i in self._get_indices(indices)]

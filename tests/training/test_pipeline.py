@@ -371,7 +371,7 @@ def test_training_speed_ups_leave_the_trained_weights_and_the_infos_unchanged(tm
     cfg = ExperimentConfig(env="maze", timesteps=2048)
     fast = pipeline.ensure_meta_policy(tmp_path / "fast", cfg, 0, ensemble).policy.state_dict()
     clip = torch.nn.utils.clip_grad_norm_
-    monkeypatch.setattr(pipeline, "training_env", lambda env, cfg: env)  # SB3's Monitor and DummyVecEnv
+    monkeypatch.setattr(pipeline, "training_env", lambda envs, cfg: envs[0])  # SB3's Monitor and DummyVecEnv
     monkeypatch.setattr(pipeline, "fast_ppo_update", contextlib.nullcontext)
     monkeypatch.setattr(pipeline, "ppo_policy_kwargs", lambda cfg: None)  # SB3's default MLP and Adam
     monkeypatch.setattr(rollout_policy, "RolloutPolicy", ActorCriticPolicy)  # SB3's "MlpPolicy"

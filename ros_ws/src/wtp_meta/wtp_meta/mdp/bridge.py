@@ -90,6 +90,8 @@ class MetaEnv(gym.Env):
             on for an env with integer states, off for a continuous one). A continuous env without
             noise repeats states whenever the same options are taken, so training and evaluation
             turn both memos on there (``training.evaluation.memo_caches``).
+        reactive_cache: the reactive memo to use (pass one to share it between envs of the same policy;
+            None: a ReactiveCache as ``cache_reactive`` says).
 
     ``on_world_step``, if set, is called after every world step (recording, visualisation);
     ``before_planned_step`` before each step of a plan (joint training collects the planner's
@@ -105,11 +107,16 @@ class MetaEnv(gym.Env):
         config: MetaConfig | None = None,
         plan_cache: PlanCache | None = None,
         cache_reactive: bool | None = None,
+        reactive_cache: ReactiveCache | None = None,
     ) -> None:
         self.world = world
         self.config = (config or MetaConfig()).resolved(world.name)
         exact = world.integer_state  # in training, continuous states repeat only at task starts
-        self.reactive = ReactiveCache(reactive, enabled=exact if cache_reactive is None else cache_reactive)
+        if reactive_cache is not None and reactive_cache.policy is not reactive:
+            raise ValueError("reactive_cache memoises another reactive policy than the one given")
+        self.reactive = reactive_cache or ReactiveCache(
+            reactive, enabled=exact if cache_reactive is None else cache_reactive
+        )
         self.plans = plan_cache if plan_cache is not None else (PlanCache() if exact else NoPlanCache())
         self.builder = MetaObservationBuilder(self.config, self.reactive.uncertainty_scale, world.distance_scale)
         self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)
