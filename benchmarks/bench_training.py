@@ -17,7 +17,7 @@ The task set is generated before the timing. Prints a Markdown table (median and
 pairs after every rollout, ``training.joint``). ``--profile N`` then trains once more per env under
 cProfile and prints its N functions of largest cumulative time (the shares docs/benchmarks.md
 quotes; the profiler slows Python code more than torch's kernels). ``--breakdown`` adds, per env,
-where the wall time of the repeats went, without a profiler: the meta-env's ``step`` (options,
+where the wall time of the repeats went, without a profiler: the meta-envs' step (``MetaVecEnv.step_wait``: options,
 world, memos, reactive ensemble), the policy's sampling step (``RolloutPolicy.forward``), PPO's
 update (``train``), and the rest (SB3's per-step bookkeeping: its vectorised-env wrapper and
 monitor, the buffer, the callbacks). The meta-env's share bounds what any change to PPO's side
@@ -70,14 +70,14 @@ def steps_per_second(
 
 @contextlib.contextmanager
 def timed_parts(totals: dict[str, float]) -> Iterator[None]:
-    """Within the block, add the wall seconds spent in ``MetaEnv.step``, the policy's sampling step and
+    """Within the block, add the wall seconds spent in the meta-envs' step (``MetaVecEnv.step_wait``), the policy's sampling step and
     ``MetaPPO.train`` to ``totals``."""
     from training.ppo_update import MetaPPO
     from training.rollout_policy import RolloutPolicy
-    from wtp_meta.mdp import MetaEnv
+    from training.vec_env import MetaVecEnv
 
     originals = {
-        "meta-env step": (MetaEnv, MetaEnv.step),
+        "meta-env step": (MetaVecEnv, MetaVecEnv.step_wait),
         "policy sampling": (RolloutPolicy, RolloutPolicy.forward),
         "PPO update": (MetaPPO, MetaPPO.train),
     }

@@ -20,7 +20,7 @@ The policy's parameters are views of that vector (:meth:`FlatUpdate.attach`), so
 torch sampling step reads the updated weights without a copy. Numpy's float32 kernels round
 differently from torch's (the order of a matmul's sums, ``tanh``), so the weights drift from the
 exact path's by rounding and then follow their own trajectory: the same algorithm, other
-weights. ``tests/training/test_flat_update.py`` holds one minibatch's gradients and one update's
+weights. ``tests/training/test_fast_training.py`` holds one minibatch's gradients and one update's
 weights to the exact path's within float32 rounding.
 """
 

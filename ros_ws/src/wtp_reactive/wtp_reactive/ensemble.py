@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wtp_sim.interface.records import Action, ReactiveOutput
+from wtp_sim.interface.records import ReactiveOutput
 
 ARCHITECTURES = ("vector", "image", "image_cont")
 HEADS = ("categorical", "regression")
@@ -351,13 +351,22 @@ class ReactiveEnsemble:
             batch = {k: np.asarray(v)[None] for k, v in observation.items()}
         else:
             batch = np.asarray(observation)[None]
-        actions, uncertainty = self.predict(batch)
-        action: Action
-        if self.spec.head == "categorical":
-            action = int(actions[0])
+        return self._outputs(*self.predict(batch))[0]
+
+    def act_many(self, observations: list[Observation]) -> list[ReactiveOutput]:
+        """:meth:`act` for several observations in one forward pass (the network's weights read once, not once
+        each; equal to one call each up to the rounding of the batched matrix products)."""
+        batch: Observation
+        if observations and isinstance(observations[0], Mapping):
+            batch = {k: np.stack([np.asarray(o[k]) for o in observations]) for k in observations[0]}
         else:
-            action = tuple(float(v) for v in actions[0])
-        return ReactiveOutput(action, float(uncertainty[0]))
+            batch = np.stack([np.asarray(o) for o in observations])
+        return self._outputs(*self.predict(batch))
+
+    def _outputs(self, actions: np.ndarray, uncertainty: np.ndarray) -> list[ReactiveOutput]:
+        if self.spec.head == "categorical":
+            return [ReactiveOutput(int(a), float(u)) for a, u in zip(actions, uncertainty, strict=True)]
+        return [ReactiveOutput(tuple(float(v) for v in a), float(u)) for a, u in zip(actions, uncertainty, strict=True)]
 
 
 def spec_for(

@@ -49,7 +49,7 @@ from wtp_meta.mdp.option import (
 )
 from wtp_reactive import ReactivePolicy
 from wtp_sim import TaskEnv
-from wtp_sim.interface.records import Action, Immutable, PlanOutcome, ReactiveOutput
+from wtp_sim.interface.records import Action, DecisionRecord, Immutable, PlanOutcome, ReactiveOutput
 
 WorldStepHook = Callable[[TaskEnv, Action, Action, dict[str, Any]], None]
 """``hook(world, action, executed_action, world_info)`` after every world step."""
@@ -139,11 +139,13 @@ class MetaEnv(gym.Env):
         """The outcome of the search a StartPlan started (asynchronous planning), until AwaitPlan takes it."""
         self._planned_from: Any = None
         """The world state the last plan was made from (``MetaConfig.places_agent_on_plan`` only)."""
+        self._stepped: tuple[DecisionRecord, Execution] | None = None
+        """The record and execution of a :meth:`begin_step` whose :meth:`end_step` is due."""
 
     # -- meta-observation ------------------------------------------------------------------
 
-    def _observation(self) -> np.ndarray:
-        self.reactive_output = self.reactive.act_in(self.world)
+    def _observation(self, reactive_output: ReactiveOutput | None = None) -> np.ndarray:
+        self.reactive_output = self.reactive.act_in(self.world) if reactive_output is None else reactive_output
         self.distance = self.world.distance_to_goal()
         return self.builder.push(
             self.reactive_output.uncertainty,
@@ -157,6 +159,12 @@ class MetaEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start an episode; ``options`` go to the world env, except ``episode`` (the number in the records)."""
+        self.begin_reset(seed=seed, options=options)
+        return self.end_reset()
+
+    def begin_reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
+        """:meth:`reset` up to its observation, which :meth:`end_reset` makes (a vectorised caller computes the
+        reactive outputs of several envs' new states in one batch between the two: ``training.vec_env``)."""
         super().reset(seed=seed)
         world_options = dict(options or {})
         self.episode = int(world_options.pop("episode", 0))
@@ -167,16 +175,32 @@ class MetaEnv(gym.Env):
         self._previous_option = None
         self._account = EpisodeAccount()
         self._collisions = 0
-        obs = self._observation()
+
+    def end_reset(self, reactive_output: ReactiveOutput | None = None):
+        """:meth:`reset`'s ``(observation, info)``; ``reactive_output``: the reactive output at the start state,
+        if the caller computed it (None: computed here)."""
+        obs = self._observation(reactive_output)
         return obs, self._info()
 
     def step(self, option: Any):
+        self.begin_step(option)
+        return self.end_step()
+
+    def begin_step(self, option: Any) -> None:
+        """:meth:`step` up to its observation, which :meth:`end_step` makes (as :meth:`begin_reset`)."""
         option = check_option(option, self.config.interrupt)
         episode = self.runner.step(option, self.reactive_output, self.distance, self.episode, self._account.meta_steps)
         record, execution = drive(episode, self._perform)
         self._account.add(record)
         self._previous_option = record.option
-        obs = self._observation()
+        self._stepped = record, execution
+
+    def end_step(self, reactive_output: ReactiveOutput | None = None):
+        """:meth:`step`'s ``(observation, cost, terminated, truncated, info)``; ``reactive_output``: the reactive
+        output at the state the option left, if the caller computed it (None: computed here)."""
+        assert self._stepped is not None, "end_step() without begin_step()"
+        (record, execution), self._stepped = self._stepped, None
+        obs = self._observation(reactive_output)
         info = self._info()
         info["decision"] = record
         if execution.done:

@@ -119,6 +119,32 @@ class ReactiveCache:
             self._outputs[key] = out
         return out
 
+    def act_in_many(self, envs: list[TaskEnv]) -> list[ReactiveOutput]:
+        """:meth:`act_in` for several envs, the outputs not memoised computed in one batch when the policy
+        can (``act_many``; a state that occurs twice is computed once). Counted as that many :meth:`act_in` calls."""
+        act_many = getattr(self.policy, "act_many", None)
+        if act_many is None:
+            return [self.act_in(env) for env in envs]
+        keys = [(env.task_index, env.variant_index, env.state) for env in envs]
+        outputs: list[ReactiveOutput | None] = [self._outputs.get(key) if self.enabled else None for key in keys]
+        missing: dict[Any, list[int]] = {}
+        for i, (key, out) in enumerate(zip(keys, outputs, strict=True)):
+            if out is None:
+                missing.setdefault(key if self.enabled else i, []).append(i)
+        if self.enabled:
+            self.hits += len(envs) - len(missing)
+            self.misses += len(missing)
+        if missing:
+            computed = act_many([envs[indices[0]].observation() for indices in missing.values()])
+            for (key, indices), out in zip(missing.items(), computed, strict=True):
+                for i in indices:
+                    outputs[i] = out
+                if self.enabled:
+                    if len(self._outputs) >= self.max_entries:
+                        self._outputs.clear()
+                    self._outputs[key] = out
+        return [out for out in outputs if out is not None]
+
     def clear(self) -> None:
         """Forget every memoised output (the policy changed; the counts go on)."""
         self._outputs.clear()

@@ -160,3 +160,36 @@ def test_a_vectorised_flat_run_trains_reproducibly_under_its_own_tag(tmp_path):
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     train = json.loads((run_dir(tmp_path / "a", cfg, 0) / "train.json").read_text())
     assert train["timesteps"] == 2048 and train["curve"]["rows"]  # episodes of all four envs on the curve
+
+
+def test_envs_sharing_a_memo_get_their_reactive_outputs_in_one_batch_as_one_call_each_would():
+    from training import pipeline
+    from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
+    from wtp_sim import make_env
+
+    world = make_env("navigation")  # an image and a state part: the batch stacks each
+    torch.manual_seed(0)
+    ensemble = ReactiveEnsemble(EnsembleNet(spec_for(world.observation_shapes(), world.action_space)))
+    cfg = ExperimentConfig(env="navigation", n_envs=4)
+    batched = MetaVecEnv(pipeline.training_meta_envs(cfg, ensemble))
+    assert batched._shared is batched.envs[0].reactive
+    from training.evaluation import memo_caches
+
+    single = [pipeline.make_meta_env(cfg, ensemble, **memo_caches(cfg)) for _ in range(4)]  # own memos: each on its own
+    alone = MetaVecEnv(single)
+    assert alone._shared is None
+    batched.seed(7)
+    alone.seed(7)
+    obs_a, obs_b = batched.reset(), alone.reset()
+    assert np.allclose(obs_a, obs_b, atol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(60):  # through episode ends (automatic resets) at the 250-step limit or the goal
+        actions = rng.integers(0, 4, size=4)
+        obs_a, rew_a, done_a, info_a = batched.step(actions)
+        obs_b, rew_b, done_b, info_b = alone.step(actions)
+        assert np.allclose(obs_a, obs_b, atol=1e-5) and np.array_equal(rew_a, rew_b)
+        assert np.array_equal(done_a, done_b)
+        assert [i["decision"].option for i in info_a] == [i["decision"].option for i in info_b]
+    cache = batched.envs[0].reactive
+    assert cache.hits + cache.misses == sum(e.reactive.hits + e.reactive.misses for e in single)
+    assert cache.misses < sum(e.reactive.misses for e in single)  # the four start alike: computed once
