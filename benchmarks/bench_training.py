@@ -45,7 +45,7 @@ import torch
 sys.path.append(
     str(Path(__file__).resolve().parents[1])
 )  # the repository root, for `training` (last: an A/B puts another first)
-from training.config import ExperimentConfig
+from training.config import ExperimentConfig, parse_training_mode
 from training.pipeline import ensure_meta_policy, make_meta_env
 from training.ppo import set_single_thread
 from wtp_reactive import EnsembleNet, ReactiveEnsemble, spec_for
@@ -101,14 +101,6 @@ def timed_parts(totals: dict[str, float]) -> Iterator[None]:
             setattr(owner, function.__name__, function)
 
 
-def parse_mode(text: str) -> tuple[str, int]:
-    """``UPDATE/N_ENVS`` (``flat/8``) as ``("flat", 8)``."""
-    update, _, n_envs = text.strip().partition("/")
-    if not n_envs.isdigit():
-        raise ValueError(f"a mode is UPDATE/N_ENVS (for example flat/8), got {text!r}")
-    return update, int(n_envs)
-
-
 def originals_names() -> tuple[str, str, str]:
     """The parts :func:`timed_parts` times, in the breakdown table's order."""
     return ("meta-env step", "policy sampling", "PPO update")
@@ -131,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        modes = [parse_mode(text) for text in args.modes.split(",") if text.strip()]
+        modes = [parse_training_mode(text) for text in args.modes.split(",") if text.strip()]
         for update, n_envs in modes:
             ExperimentConfig(env="maze", update=update, n_envs=n_envs, joint_training=args.joint_training)
     except ValueError as exc:

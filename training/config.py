@@ -44,6 +44,14 @@ UPDATES = ("exact", "flat")
 and :class:`training.flat_update.FlatUpdate`'s."""
 
 
+def parse_training_mode(text: str) -> tuple[str, int]:
+    """A training mode ``UPDATE/N_ENVS`` (``flat/8``: ``update`` and ``n_envs``, the benchmarks' notation) as a pair."""
+    update, _, n_envs = text.strip().partition("/")
+    if not n_envs.isdigit():
+        raise ConfigError(f"a training mode is UPDATE/N_ENVS (for example flat/8), got {text!r}")
+    return update, int(n_envs)
+
+
 META_FIELDS = tuple(f.name for f in dataclasses.fields(MetaConfig))
 """The meta-MDP's settings, declared in ``MetaConfig`` (defaults, validation) and repeated here as flat fields
 of the same names and defaults (the record schema of ``config.json`` and the command line; a test holds them
