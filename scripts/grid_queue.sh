@@ -34,6 +34,10 @@ LANE_B=(
   "reproduce --envs navigation --stall true"
   "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_stall"
   "experiment run moving --envs navigation --planning async"
+  # Issue 20: Table 1 in the fast training mode (docs/benchmarks.md), the check before it may be a default.
+  "reproduce --n-envs 8 --update flat"
+  "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_envs8_updflat"
+  "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t60000_envs8_updflat"
   "reproduce --envs fetch --timesteps 120000"
   "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t120000"
   "reproduce --envs maze --prior 3 --prior-unit true"
