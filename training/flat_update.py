@@ -169,14 +169,16 @@ class FlatUpdate:
         buffer = model.rollout_buffer
         size = buffer.buffer_size * buffer.n_envs
 
-        def flat(array: np.ndarray) -> np.ndarray:  # SB3's swap_and_flatten: env-major
-            return array.swapaxes(0, 1).reshape(size, *array.shape[2:])
+        def flat(array: np.ndarray) -> np.ndarray:
+            """Env-major rows, as SB3's ``swap_and_flatten`` (which ``RolloutBuffer.get`` applies in place once)."""
+            rows = array if buffer.generator_ready else array.swapaxes(0, 1)
+            return rows.reshape(size, -1).astype(np.float32, copy=False)
 
-        observations = flat(buffer.observations).reshape(size, -1).astype(np.float32, copy=False)
+        observations = flat(buffer.observations)
         actions = flat(buffer.actions).reshape(size).astype(np.int64)
-        old_log_prob = flat(buffer.log_probs).astype(np.float32, copy=False)
-        advantages = flat(buffer.advantages).astype(np.float32, copy=False)
-        returns = flat(buffer.returns).astype(np.float32, copy=False)
+        old_log_prob, advantages, returns = (
+            flat(array).reshape(size) for array in (buffer.log_probs, buffer.advantages, buffer.returns)
+        )
         clip_range = float(model.clip_range(model._current_progress_remaining))
         lr = float(model.lr_schedule(model._current_progress_remaining))
         beta1, beta2 = (float(b) for b in model.policy.optimizer.defaults["betas"])

@@ -15,9 +15,10 @@ with one batched policy call per step of all N. Meta-envs that share one reactiv
 (``training.pipeline.training_meta_envs``) run their options in turn and then get the reactive
 outputs at the states they reached in one batch (``ReactiveCache.act_in_many``): the ensemble's
 weights are read once per step of all N, not once per env (equal up to the rounding of the batched
-matrix products, so other weights than N single calls would give; deterministic all the same). Env ``i`` of a run seeded ``s`` is first reset with seed ``s + SEED_STRIDE * i`` (SB3 uses ``s + i``,
-which would give seed 0's second env the task stream of seed 1's first), so env 0 starts as the
-single env does.
+matrix products, so other weights than N single calls would give; deterministic all the same).
+Env ``i`` of a run seeded ``s`` is first reset with seed ``s + SEED_STRIDE * i`` (SB3 uses
+``s + i``, which would give seed 0's second env the task stream of seed 1's first), so env 0
+starts as the single env does.
 """
 
 from __future__ import annotations

@@ -114,9 +114,9 @@ class MetaEnv(gym.Env):
         exact = world.integer_state  # in training, continuous states repeat only at task starts
         if reactive_cache is not None and reactive_cache.policy is not reactive:
             raise ValueError("reactive_cache memoises another reactive policy than the one given")
-        self.reactive = reactive_cache or ReactiveCache(
-            reactive, enabled=exact if cache_reactive is None else cache_reactive
-        )
+        if reactive_cache is None:
+            reactive_cache = ReactiveCache(reactive, enabled=exact if cache_reactive is None else cache_reactive)
+        self.reactive = reactive_cache
         self.plans = plan_cache if plan_cache is not None else (PlanCache() if exact else NoPlanCache())
         self.builder = MetaObservationBuilder(self.config, self.reactive.uncertainty_scale, world.distance_scale)
         self.observation_space = gym.spaces.Box(0.0, DISTANCE_CLIP, shape=(self.builder.size,), dtype=np.float32)

@@ -114,10 +114,14 @@ class ReactiveCache:
         else:
             self.misses += 1
             out = self.policy.act(env.observation())
-            if len(self._outputs) >= self.max_entries:
-                self._outputs.clear()
-            self._outputs[key] = out
+            self._remember(key, out)
         return out
+
+    def _remember(self, key: tuple[Any, ...], out: ReactiveOutput) -> None:
+        """Memoise ``out`` for ``key``, starting afresh when ``max_entries`` is reached."""
+        if len(self._outputs) >= self.max_entries:
+            self._outputs.clear()
+        self._outputs[key] = out
 
     def act_in_many(self, envs: list[TaskEnv]) -> list[ReactiveOutput]:
         """:meth:`act_in` for several envs, the outputs not memoised computed in one batch when the policy
@@ -140,9 +144,7 @@ class ReactiveCache:
                 for i in indices:
                     outputs[i] = out
                 if self.enabled:
-                    if len(self._outputs) >= self.max_entries:
-                        self._outputs.clear()
-                    self._outputs[key] = out
+                    self._remember(key, out)
         return [out for out in outputs if out is not None]
 
     def clear(self) -> None:
