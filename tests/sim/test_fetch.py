@@ -351,6 +351,32 @@ def test_a_step_whose_ends_are_free_but_whose_middle_crosses_a_thin_box_is_rejec
         env._loaded_task = -1  # the next use reloads a task's own boxes
 
 
+def test_remembered_step_answers_are_the_rule_s_and_belong_to_the_boxes_they_were_found_with(env):
+    """``FetchArm.step`` memoises its answers (a plan executes the steps its conversion checked): a
+    remembered answer equals a fresh one, and a step found free without a box is rejected once the box
+    is there (the memo is keyed on the loaded boxes)."""
+    arm = env.arm
+    q0 = np.asarray(START_Q)
+    grip = arm.grip(q0)
+    q1, _, ok = arm.ik(q0, grip + np.array([0.0, 0.05, 0.0]))
+    assert ok
+    delta = q1 - q0
+    middle = arm.grip(0.5 * (q0 + q1))
+    wall = Box(float(middle[0]), float(middle[1]), (0.10, 0.002, 0.5 * (float(grip[2]) + 0.02 - 0.40)))
+    try:
+        arm.set_task([], (1.3, 0.75, 0.5))
+        free = arm.step(q0, delta)
+        assert free == arm.step(q0, delta) and not free[1]
+        arm._answers.clear()
+        assert arm.step(q0, delta) == free  # computed again: the same answer
+        arm.set_task([wall], (1.3, 0.75, 0.5))
+        assert arm.step(q0, delta) == (tuple(float(v) for v in q0), True)
+        arm.set_task([], (1.3, 0.75, 0.5))
+        assert arm.step(q0, delta) == free
+    finally:
+        env._loaded_task = -1
+
+
 def test_arm_links_that_touch_each_other_count_as_a_collision(env):
     """Found by MuJoCo's pairwise distance (not the collision bitmasks the env sets)."""
     arm, model = env.arm, env.arm.model

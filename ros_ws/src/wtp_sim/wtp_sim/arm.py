@@ -15,7 +15,8 @@ from __future__ import annotations
 import atexit
 import math
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
+from typing import TypeVar
 
 from wtp_sim import arm_model  # noqa: F401  (first: it sets MUJOCO_GL before mujoco loads)
 
@@ -51,6 +52,10 @@ IK_AVOID_STEP = 1.0
 """Largest joint change per IK iteration of :meth:`FetchArm.avoidance`'s push away from obstacles (rad)."""
 SWEEP_FLOOR = 0.001
 """Smallest advance of the swept check (m of motion of any arm point), where the clearance is below it."""
+ANSWERS_KEPT = 100_000
+"""Answers :meth:`FetchArm.remembered` keeps per arm (all dropped when full: a bound on memory, not an LRU)."""
+
+T = TypeVar("T")
 
 
 _OPEN_ARMS: weakref.WeakSet[FetchArm] = weakref.WeakSet()
@@ -110,6 +115,8 @@ class FetchArm:
         self._jacobian = np.zeros((3, model.nv))
         self._point_jacobian = np.zeros((3, model.nv))
         self._renderer: mujoco.Renderer | None = None
+        self._boxes: tuple[Box, ...] = ()
+        self._answers: dict[Hashable, object] = {}
         self.set_q(self.rest_q)
 
     # -- task -----------------------------------------------------------------------------
@@ -129,6 +136,27 @@ class FetchArm:
             model.geom_aabb[geom] = model.bvh_aabb[model.body_bvhadr[body]] = np.concatenate([np.zeros(3), half])
             model.geom_group[geom] = 0 if active else 3
         model.site_pos[self.goal_id] = goal
+        self._boxes = tuple(boxes)
+
+    def remembered(self, key: Hashable, compute: Callable[[], T]) -> T:
+        """``compute()``, memoised on ``key`` and the loaded boxes: for pure functions of the arm's configuration.
+
+        A Fetch meta-step repeats the same arm computations many times: a memoised plan is
+        executed again through the step rule each time the option is chosen from its state, a
+        reactive action from a state the memo knows is the same action, and the plans of the three
+        horizons from one state convert the same first moves. Each is a pure function of the
+        boxes, the configuration and its arguments, so an answer given once is the answer (the
+        records are unchanged: ``tests/sim/test_fetch.py``). The answer must be immutable (tuples,
+        read-only arrays): it is shared by every later caller.
+        """
+        full_key = (self._boxes, key)
+        if full_key in self._answers:
+            return self._answers[full_key]  # type: ignore[return-value]
+        answer = compute()
+        if len(self._answers) >= ANSWERS_KEPT:
+            self._answers.clear()
+        self._answers[full_key] = answer
+        return answer
 
     # -- kinematics -----------------------------------------------------------------------
 
@@ -318,13 +346,19 @@ class FetchArm:
 
         ``capped`` first; a step that would put an arm link into anything along the way is
         rejected and the arm stays where it is (the step still costs its time). Returns the new
-        configuration and whether the step was rejected.
+        configuration and whether the step was rejected. An answer given before is given again
+        (:meth:`remembered`) without touching ``MjData``.
         """
         start = np.asarray(q, dtype=np.float64)
-        q_new = self.capped(start, np.asarray(delta, dtype=np.float64))
-        if self.sweep_collides(start, q_new):
-            return tuple(float(v) for v in start), True
-        return tuple(float(v) for v in q_new), False
+        change = np.asarray(delta, dtype=np.float64)
+
+        def rule() -> tuple[tuple[float, ...], bool]:
+            q_new = self.capped(start, change)
+            if self.sweep_collides(start, q_new):
+                return tuple(float(v) for v in start), True
+            return tuple(float(v) for v in q_new), False
+
+        return self.remembered(("step", start.tobytes(), change.tobytes()), rule)
 
     def contacts(self, q: Vector) -> list[tuple[str, str, float]]:
         """Penetrating contacts at ``q`` as ``(geom, geom, distance)``: an arm geom and what it hits (diagnostics, tests)."""

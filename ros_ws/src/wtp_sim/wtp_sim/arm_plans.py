@@ -59,7 +59,20 @@ def joint_actions(
 def _joint_step(
     arm: FetchArm, q: np.ndarray, target: Vector, modes: Sequence[tuple[bool, bool]] = IK_MODES
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`joint_actions`)."""
+    """The action and configuration of one step that puts the grip site at ``target``, or None (:func:`joint_actions`).
+
+    Remembered by the arm (:meth:`FetchArm.remembered`): the plans of every horizon from one state,
+    and every later plan through the same configuration, convert a shared step once.
+    """
+    start = np.asarray(q, dtype=np.float64)
+    point = np.asarray(target, dtype=np.float64)
+    key = ("joint step", start.tobytes(), point.tobytes(), tuple(modes))
+    return arm.remembered(key, lambda: _solve_joint_step(arm, start, point, modes))
+
+
+def _solve_joint_step(
+    arm: FetchArm, q: np.ndarray, target: np.ndarray, modes: Sequence[tuple[bool, bool]]
+) -> tuple[np.ndarray, np.ndarray] | None:
     for pull, avoid in modes:
         q_target, _, ok = arm.ik(q, target, pull=pull, avoid=avoid)
         if not ok:
@@ -67,5 +80,8 @@ def _joint_step(
         delta = np.clip(q_target - q, -arm.action_bound, arm.action_bound)
         q_next, rejected = arm.step(q, delta)
         if not rejected:
-            return delta, np.asarray(q_next)
+            q_after = np.asarray(q_next)
+            delta.setflags(write=False)
+            q_after.setflags(write=False)
+            return delta, q_after
     return None
