@@ -145,9 +145,10 @@ class FetchArm:
         executed again through the step rule each time the option is chosen from its state, a
         reactive action from a state the memo knows is the same action, and the plans of the three
         horizons from one state convert the same first moves. Each is a pure function of the
-        boxes, the configuration and its arguments, so an answer given once is the answer (the
-        records are unchanged: ``tests/sim/test_fetch.py``). The answer must be immutable (tuples,
-        read-only arrays): it is shared by every later caller.
+        boxes, the configuration and its arguments, so an answer given once is the answer
+        (``tests/sim/test_fetch.py`` holds a remembered step to a fresh one, and to the boxes it was
+        found with). The answer must be immutable (tuples, read-only arrays): it is shared by every
+        later caller.
         """
         full_key = (self._boxes, key)
         if full_key in self._answers:

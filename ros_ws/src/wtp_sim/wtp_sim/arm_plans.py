@@ -27,7 +27,6 @@ def joint_actions(
     lattice: LatticeProblem,
     state: Vector,
     moves: tuple[Any, ...],
-    memo: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray] | None] | None = None,
     modes: Sequence[tuple[bool, bool]] = IK_MODES,
 ) -> tuple[tuple[float, ...], ...]:
     """Cartesian lattice moves as joint actions: chained bounded IK through the env's step rule (:mod:`wtp_sim.fetch`).
@@ -35,20 +34,16 @@ def joint_actions(
     Each point is tried with the IK solutions of ``modes`` in order (:data:`IK_MODES`: pulled,
     smallest motion, pushed away from obstacles; off the rest manifold the pulled one may not fit
     in one action, or may swing a link into something). Stops before the first lattice point none
-    reaches within one action without an arm link hitting something (the planner then forbids that move and searches again). ``memo`` keeps
-    each converted prefix (its last action and configuration), so that the searches of one
-    repaired plan convert a shared prefix once.
+    reaches within one action without an arm link hitting something (the planner then forbids that move and searches again).
+    Each step's conversion is remembered by the arm (:func:`_joint_step`), so the searches of one
+    repaired plan, and the plans of every horizon from one state, convert a shared prefix once.
     """
-    memo = {} if memo is None else memo
     q = np.asarray(state, dtype=np.float64)
     node = np.zeros(3, dtype=np.int64)
     actions: list[tuple[float, ...]] = []
-    for i, move in enumerate(moves):
+    for move in moves:
         node = node + np.rint(np.asarray(move) / lattice.spacing).astype(np.int64)
-        key = tuple(moves[: i + 1])
-        if key not in memo:
-            memo[key] = _joint_step(arm, q, lattice.position(tuple(int(v) for v in node)), modes)
-        step = memo[key]
+        step = _joint_step(arm, q, lattice.position(tuple(int(v) for v in node)), modes)
         if step is None:
             break
         actions.append(tuple(float(v) for v in step[0]))

@@ -253,10 +253,8 @@ class FetchEnv(TaskEnv[Joints]):
         goal = self.tasks[task].goal
         lattice = LatticeProblem(lattice_world(self.tasks[task].boxes, anchor), anchor, STEP, goal, GOAL_RADIUS, True)
 
-        memo: dict[tuple[Any, ...], Any] = {}
-
         def to_env_actions(moves: tuple[Any, ...]) -> tuple[tuple[float, ...], ...]:
-            return joint_actions(self._use(task), lattice, state, moves, memo)
+            return joint_actions(self._use(task), lattice, state, moves)
 
         # Next to a box, many first moves fail their conversion (a link would hit the box), and
         # each failure found by the search costs one of its repairs: check the 26 first moves here
