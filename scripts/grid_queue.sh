@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The runs still to make for the records, in the order they are wanted, on two lanes (one core each).
 #
-#   bash scripts/grid_queue.sh a     # lane a: the paper's grids (issue 20)
-#   bash scripts/grid_queue.sh b     # lane b: moving worlds (issue 24) and improvements (issue 22)
+#   bash scripts/grid_queue.sh a     # lane a: the paper's grids (issue 20), Navigation's
+#   bash scripts/grid_queue.sh b     # lane b: moving worlds (issue 24), Fetch's grids (issue 20), improvements (issue 22)
 #   bash scripts/grid_queue.sh list  # print both lanes' commands
 #
 # Every command resumes: a run whose record is committed is not trained or evaluated again, so a
@@ -19,10 +19,10 @@ LANE_A=(
   "experiment run ablations --envs boxpush"
   "experiment run joint_training --envs boxpush"
   "experiment run ablations --envs navigation,fetch"
-  "experiment run id_fraction --envs navigation,fetch"
-  "experiment run alpha --envs navigation,fetch"
-  "experiment run noise --envs navigation,fetch"
-  "experiment run planning_cost --envs navigation,fetch"
+  "experiment run id_fraction --envs navigation"
+  "experiment run alpha --envs navigation"
+  "experiment run noise --envs navigation"
+  "experiment run planning_cost --envs navigation"
 )
 LANE_B=(
   "experiment run moving --envs maze --planning anchored"
@@ -34,6 +34,11 @@ LANE_B=(
   "reproduce --envs navigation --stall true"
   "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_stall"
   "experiment run moving --envs navigation --planning async"
+  # Issue 20: Fetch's grids, on this lane so that they run beside Navigation's on lane a.
+  "experiment run id_fraction --envs fetch"
+  "experiment run alpha --envs fetch"
+  "experiment run noise --envs fetch"
+  "experiment run planning_cost --envs fetch"
   # Issue 20: Table 1 in the fast training mode (docs/benchmarks.md), the check before it may be a default.
   "reproduce --n-envs 8 --update flat"
   "training.oracle_bound results --env navigation --run alpha0.5_noise0_id0.5_h4_none_t240000_envs8_updflat"

@@ -87,6 +87,9 @@ def main(args: argparse.Namespace, env_list: Any) -> str:
     experiment = EXPERIMENTS[args.name]
     overrides = command_line_overrides(args, experiment)
     if args.action == "report":
+        if envs is None:  # the envs the experiment has run on, as its `run` reports them
+            names, seeds = experiment.report_scope(args.out, None, args.seeds, overrides)
+            return report(experiment, args.out, names, seeds, overrides)
         return report(experiment, args.out, envs, args.seeds, overrides)
     if args.action == "spent":
         return spent(experiment, args.out, envs, args.seeds or experiment.seeds, overrides)

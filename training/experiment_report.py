@@ -45,7 +45,13 @@ def report(
     seeds: int | None = None,
     overrides: dict[str, Any] | None = None,
 ) -> str:
-    """Aggregate the finished runs of ``experiment`` into its JSON, tables and figures; returns a one-line summary."""
+    """Aggregate the finished runs of ``experiment`` into its JSON, tables and figures; returns a one-line summary.
+
+    ``envs``: None for every env of the experiment; an empty list (a scope in which nothing has run yet)
+    reports nothing.
+    """
+    if envs is not None and len(envs) == 0:
+        return f"{experiment.name}: wrote nothing (no env has a finished run of it yet)"
     names = experiment.env_list(envs)
     seeds = seeds or experiment.seeds
     overrides = overrides or {}

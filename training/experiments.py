@@ -106,18 +106,19 @@ class Experiment:
     def report_scope(
         self, out: Path, envs: Sequence[str] | None, seeds: int | None, overrides: dict[str, Any] | None
     ) -> tuple[list[str], int]:
-        """The envs and seeds the report after a ``run`` covers.
+        """The envs and seeds the report after a ``run`` covers, and a plain ``experiment report NAME``.
 
-        Not cumulative (Table 1: a summary rests on exactly the seeds run): the requested ones.
-        Cumulative: the requested envs and every env run before, at the experiment's seeds or more,
-        so that a sweep run in parts (``--envs doorkey,maze`` today, ``--envs navigation --seeds 3``
-        tomorrow) keeps all of it. An env counts as run when a value other than the default
-        finished there (every env has Table 1's default run, which alone is not a sweep; for an
-        entry of variants, a variant other than the default configuration).
+        Not cumulative (Table 1: a summary rests on exactly the seeds run): the requested ones
+        (None: every env of the experiment). Cumulative: every env where the experiment has run, at
+        the experiment's seeds or more, so that a sweep run in parts (``--envs doorkey,maze`` today,
+        ``--envs navigation --seeds 3`` tomorrow) keeps all of it, and ``experiment report NAME`` on
+        any clone (``envs`` None) rebuilds the committed report and not one with more columns. An
+        env counts as run when a value other than the default finished there (every env has Table
+        1's default run, which alone is not a sweep; for an entry of variants, a variant other than
+        the default configuration); a requested env that has not run yet is left out.
         """
-        requested = self.env_list(envs)
         if not self.cumulative:
-            return requested, seeds or self.seeds
+            return self.env_list(envs), seeds or self.seeds
         seeds = max(seeds or self.seeds, self.seeds)
         defaults = {f.name: f.default for f in dataclasses.fields(ExperimentConfig)}
 
@@ -132,7 +133,7 @@ class Experiment:
                 for cfg, seed in self.grid([env], seeds, overrides)
             )
 
-        return [env for env in dict.fromkeys([*self.env_list(), *requested]) if env in requested or ran(env)], seeds
+        return [env for env in dict.fromkeys([*self.env_list(), *(envs or [])]) if ran(env)], seeds
 
     def grid_text(self) -> str:
         """What the grid sweeps, in words (``experiment list``)."""

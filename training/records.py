@@ -126,7 +126,12 @@ def check_derived(out: Path) -> list[str]:
 
 
 def _check_reports(out: Path) -> list[str]:
-    """Each experiment report of ``index.json`` is rebuilt in a copy of the records and compared (figures aside)."""
+    """Each experiment report of ``index.json`` is rebuilt in a copy of the records and compared (figures aside).
+
+    An entry must also cover what the plain ``experiment report NAME`` (its flags, no ``--envs``)
+    covers on these records, so that the command a reader of a fresh clone types rebuilds the
+    committed files and not a report with more or fewer envs.
+    """
     from training.experiment_report import report
     from training.experiments import EXPERIMENTS
 
@@ -149,7 +154,16 @@ def _check_reports(out: Path) -> list[str]:
             if args is None:
                 problems.append(f"{index_path}: entry {key} has no report arguments (rerun its report)")
                 continue
-            report(EXPERIMENTS[name], copy, args["envs"], args["seeds"], args["overrides"])
+            experiment = EXPERIMENTS[name]
+            scope = experiment.report_scope(out, None, None, args["overrides"])
+            if experiment.cumulative and scope != (args["envs"], args["seeds"]):
+                flags = "".join(f" --{k.replace('_', '-')} {v}" for k, v in sorted(args["overrides"].items()))
+                problems.append(
+                    f"{index_path}: entry {key} covers envs {args['envs']} at {args['seeds']} seeds, but "
+                    f"'experiment report {name}{flags}' on these records covers {scope[0]} at {scope[1]}: "
+                    "rerun that report"
+                )
+            report(experiment, copy, args["envs"], args["seeds"], args["overrides"])
             for file in entry["files"]:
                 if file.endswith(".png"):
                     continue

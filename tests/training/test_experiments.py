@@ -104,6 +104,29 @@ def test_an_env_run_in_part_stays_out_of_the_sweeps_average_until_its_sweep_is_w
     assert "too few finished points" not in (tmp_path / "README.md").read_text()
 
 
+def test_the_plain_report_covers_the_envs_the_sweep_ran_on_and_the_records_check_holds_the_index_to_it(tmp_path):
+    """A fresh clone's ``experiment report alpha`` (no ``--envs``) must rebuild the committed sweep. An env
+    with only Table 1's default point has no sweep and stays out: it was let in (Fetch and Navigation,
+    one point each), so every sweep file and figure a reader rebuilt differed from the committed one."""
+    from training.records import _check_reports
+
+    experiment = EXPERIMENTS["alpha"]
+    write_evals(tmp_path, experiment, "maze", {0.1: [(-20, 10)], 0.5: [(-15, 50)]})
+    write_evals(tmp_path, experiment, "navigation", {0.5: [(-40, 80)]})  # Table 1's default run only
+    assert experiment.report_scope(tmp_path, None, None, TINY) == (["maze"], 5)
+    assert experiment.report_scope(tmp_path, ["navigation"], 2, TINY) == (["maze"], 5)  # asked for, not run yet
+    report(experiment, tmp_path, ["maze"], 5, TINY)
+    assert _check_reports(tmp_path) == []
+    report(experiment, tmp_path, ["maze", "navigation"], 5, TINY)  # wider than the plain command's report
+    assert any(
+        "covers envs ['maze', 'navigation'] at 5 seeds, but 'experiment report alpha" in p
+        for p in _check_reports(tmp_path)
+    )
+    write_evals(tmp_path, experiment, "navigation", {0.1: [(-38, 70)]})
+    assert experiment.report_scope(tmp_path, None, None, TINY) == (["maze", "navigation"], 5)
+    assert report(experiment, tmp_path, [], 5, TINY) == "alpha: wrote nothing (no env has a finished run of it yet)"
+
+
 def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):
     experiment = EXPERIMENTS["ablations"]
     rows = {"none": [(-20, 50), (-21, 50)], "history": [(-40, 50), (-42, 50)], "distance": [(-20.5, 50), (-21, 50)]}
