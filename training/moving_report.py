@@ -78,14 +78,16 @@ def moving_table(data: dict[str, Any]) -> str:
         lines = [
             f"## {title(env)} ({_world(data)}{data['planning']} planning)",
             "",
-            "| method | return [95% CI] | success | reactive % | interruptions / episode | collisions / episode | seeds |",
+            "| method | return [95% CI] | success | options %: reactive / short / medium / long "
+            "| interruptions / episode | collisions / episode | seeds |",
             "|---|---|---|---|---|---|---|",
         ]
         for label, row in rows.items():
             lo, hi = row["ci95"]
+            shares = " / ".join(f"{row['option_pct'][option]:.1f}" for option in OPTIONS)
             lines.append(
                 f"| {label} | {row['mean']:.1f} [{lo:.1f}, {hi:.1f}] | {100 * row['success_rate']:.0f}% "
-                f"| {row['option_pct']['reactive']:.1f} | {row['interruptions_per_episode']:.2f} "
+                f"| {shares} | {row['interruptions_per_episode']:.2f} "
                 f"| {row['collisions_per_episode']:.2f} | {len(row['seeds'])} |"
             )
         parts.append("\n".join(lines))

@@ -44,6 +44,7 @@ def test_the_report_puts_whole_and_interruptible_plans_side_by_side(tmp_path):
     assert rows["long, replanning on deviation"]["seeds"] == [0, 1] and data["envs"]["navigation"] == {}
     text = (tmp_path / "moving" / "blocking.md").read_text()
     assert "| meta-policy, interruptible plans | -18.5 [" in text and "footer: maze: 2 seeds" in text
+    assert "| 50.0 / 50.0 / 0.0 / 0.0 | 2.50 | 0.50 | 2 |" in text  # every option's share, then the monitor's counts
     assert moving_table({"planning": "async", "envs": {"maze": {}}}) == "No finished run yet."
 
 
