@@ -54,6 +54,8 @@ LANE_B=(
   "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t60000_id0.50_n2000_dev0.25_e30_b64_m4_prior3"
   "training.oracle_bound results --env fetch --run alpha0.5_noise0_id0.5_h4_none_t60000_id0.50_n2000_dev0.25_e30_b64_m4_prior3u"
   "experiment report improvements"
+  # Issue 24, beyond what it asks: Navigation's re-anchored plans (docs/moving.md "What is left").
+  "experiment run moving --envs navigation --planning anchored"
 )
 
 # An entry is the arguments of `python -m training` (the common ones added), or a whole module
