@@ -7,7 +7,7 @@
 #
 # Every command resumes: a run whose record is committed is not trained or evaluated again, so a
 # lane started on a fresh clone skips what is done and goes on with the first unfinished run. Each
-# finished run's record lands in results/ as it comes in; commit them (docs/records.md). Runs are at
+# finished run's record lands in results/ as it comes in; commit them with scripts/commit_records.sh. Runs are at
 # nice 5 so that interactive work keeps the machine. `python -m training experiment estimate NAME
 # --envs ... --seeds 5` says how long each one is.
 set -euo pipefail

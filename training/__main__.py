@@ -117,7 +117,11 @@ def build_parser() -> argparse.ArgumentParser:
     tab.add_argument("--write", action="store_true", help="with --check: rewrite the quoted tables from the records")
 
     rec = sub.add_parser("records", help="check the committed records: whole, in place, derived files up to date")
-    rec.add_argument("action", choices=("check",), help="check: list every problem (exit 1 if any)")
+    rec.add_argument(
+        "action",
+        choices=("check", "refresh"),
+        help="check: list every problem (exit 1 if any); refresh: rebuild every experiment report from the records",
+    )
     rec.add_argument("--out", type=Path, default=Path("results"), help="results folder")
 
     runs = sub.add_parser("runs", help="one row per run folder of an env (every setting tried): meta vs best fixed")
@@ -203,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             return _check_documents(args.out, args.check, args.write)
         elif args.command == "tables":
             print(write_tables(args.out, args.envs))
+        elif args.command == "records" and args.action == "refresh":
+            print("\n".join(records.refresh(args.out)) or f"no experiment report in {args.out / 'index.json'}")
         elif args.command == "records":
             problems = records.check(args.out)
             print("\n".join(problems) or f"the records in {args.out} are whole and consistent")

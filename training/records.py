@@ -176,6 +176,29 @@ def _check_reports(out: Path) -> list[str]:
     return problems
 
 
+def refresh(out: Path) -> list[str]:
+    """Rebuild every experiment report of ``index.json`` from the records, each at the scope of its plain
+    command (``experiment report NAME`` with the entry's flags); returns a line per report.
+
+    What a long grid needs before its finished records are committed: a new seed changes its
+    experiment's JSON, tables and figures, and the records check fails until they are rebuilt.
+    """
+    from training.experiment_report import report
+    from training.experiments import EXPERIMENTS
+
+    index_path = out / "index.json"
+    index = json.loads(index_path.read_text()) if index_path.exists() else {}
+    lines = []
+    for key, entry in index.items():
+        name = entry.get("experiment", key)
+        if name not in EXPERIMENTS or entry.get("args") is None:
+            continue
+        experiment, overrides = EXPERIMENTS[name], entry["args"]["overrides"]
+        names, seeds = experiment.report_scope(out, None, None, overrides)
+        lines.append(f"{key}: " + report(experiment, out, names, seeds, overrides).split(": ", 1)[1])
+    return lines
+
+
 def check_sizes(out: Path) -> list[str]:
     """No record over :data:`MAX_FILE_BYTES`, all of them within :data:`MAX_TOTAL_BYTES`."""
     files = record_files(out)

@@ -108,7 +108,7 @@ def test_the_plain_report_covers_the_envs_the_sweep_ran_on_and_the_records_check
     """A fresh clone's ``experiment report alpha`` (no ``--envs``) must rebuild the committed sweep. An env
     with only Table 1's default point has no sweep and stays out: it was let in (Fetch and Navigation,
     one point each), so every sweep file and figure a reader rebuilt differed from the committed one."""
-    from training.records import _check_reports
+    from training.records import _check_reports, refresh
 
     experiment = EXPERIMENTS["alpha"]
     write_evals(tmp_path, experiment, "maze", {0.1: [(-20, 10)], 0.5: [(-15, 50)]})
@@ -124,6 +124,12 @@ def test_the_plain_report_covers_the_envs_the_sweep_ran_on_and_the_records_check
     )
     write_evals(tmp_path, experiment, "navigation", {0.1: [(-38, 70)]})
     assert experiment.report_scope(tmp_path, None, None, TINY) == (["maze", "navigation"], 5)
+    assert _check_reports(tmp_path)  # a finished seed the report does not hold yet
+    (line,) = refresh(tmp_path)
+    assert line.startswith("alpha (bc_epochs 1") and line.endswith(
+        f"wrote {tmp_path}/sweeps/alpha.json, {tmp_path}/figures/sweep_alpha.png"
+    )
+    assert _check_reports(tmp_path) == []
     assert report(experiment, tmp_path, [], 5, TINY) == "alpha: wrote nothing (no env has a finished run of it yet)"
 
 
