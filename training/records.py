@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from training.artefacts import ensemble_path, run_dir
+from training.artefacts import ArtefactError, ensemble_path, run_dir
 from training.config import ExperimentConfig
 from training.policy_report import check_reports as check_policy_reports
 from training.runner import RECORD_SUFFIXES
@@ -187,7 +187,10 @@ def refresh(out: Path) -> list[str]:
     from training.experiments import EXPERIMENTS
 
     index_path = out / "index.json"
-    index = json.loads(index_path.read_text()) if index_path.exists() else {}
+    try:
+        index = json.loads(index_path.read_text()) if index_path.exists() else {}
+    except ValueError as exc:
+        raise ArtefactError(f"{index_path} is not JSON ({exc}); restore the committed one (git checkout)") from exc
     lines = []
     for key, entry in index.items():
         name = entry.get("experiment", key)

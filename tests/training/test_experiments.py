@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from training.aggregate import table3
-from training.artefacts import ensemble_path, policy_path, run_dir
+from training.artefacts import ArtefactError, ensemble_path, policy_path, run_dir
 from training.config import ConfigError, ExperimentConfig
 from training.experiment_report import report
 from training.experiment_run import run_experiment
@@ -131,6 +131,9 @@ def test_the_plain_report_covers_the_envs_the_sweep_ran_on_and_the_records_check
     )
     assert _check_reports(tmp_path) == []
     assert report(experiment, tmp_path, [], 5, TINY) == "alpha: wrote nothing (no env has a finished run of it yet)"
+    (tmp_path / "index.json").write_text("{not json")
+    with pytest.raises(ArtefactError, match="index.json is not JSON"):
+        refresh(tmp_path)
 
 
 def test_table3_has_an_average_row_and_bolds_the_overlapping_best(tmp_path):

@@ -171,6 +171,7 @@ def test_bad_input_gives_one_line_error_and_nonzero_exit(args, message, tmp_path
         ["train", "--env", "maze"],
         ["tables"],
         ["records", "check"],
+        ["records", "refresh"],
     ],
 )
 def test_an_out_that_is_a_file_is_refused_in_one_line_before_any_work(command, tmp_path, capsys):
