@@ -21,9 +21,11 @@ The stages that write them are :mod:`training.pipeline`.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,33 @@ def machine_description() -> str:
     return (
         f"{platform.node() or 'host'}: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     )
+
+
+CODE_VERSION_VARIABLE = "WTP_CODE_VERSION"
+"""Set by the driver for Ray workers, whose uploaded copy of the code has no git history."""
+CODE_PATHS = ("training", "ros_ws/src", "requirements.txt", "requirements-ros.txt")
+"""What decides a record's numbers; a change elsewhere (docs, results, benchmarks) does not."""
+
+
+@functools.lru_cache(maxsize=1)
+def code_version() -> str:
+    """The code a record was made by (kept in every record beside the machine): the repository's commit,
+    with ``+changes`` when the code differed from it (:data:`CODE_PATHS`), or ``not recorded`` without
+    git. Taken once per process, near the time it imported the code it runs."""
+    if os.environ.get(CODE_VERSION_VARIABLE):
+        return os.environ[CODE_VERSION_VARIABLE]
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=30, check=True)
+        return done.stdout.strip()
+
+    try:
+        commit = git("rev-parse", "--short=12", "HEAD")
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS)
+    except (OSError, subprocess.SubprocessError):
+        return "not recorded"
+    return commit + ("+changes" if changed else "")
 
 
 # -- paths ------------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from training.artefacts import (
     bags_dir,
     base_config,
     check_saved_config,
+    code_version,
     demos_path,
     ensemble_path,
     finished_run,
@@ -119,6 +120,7 @@ def ensure_ensemble(out: Path, cfg: ExperimentConfig, seed: int) -> tuple[Reacti
         bc_wall_time_s=time.perf_counter() - t0,
         ensemble_tag=cfg.ensemble_tag(seed),
         machine=machine_description(),
+        code=code_version(),
     )
     save_ensemble(net, path, metadata={"env": cfg.env, "seed": seed, "tag": cfg.ensemble_tag(seed)})
     if record is not None:  # re-derived bulk: the committed report stays the record
@@ -255,6 +257,7 @@ def ensure_meta_policy(
                 "reactive_cache": {"hits": env.reactive.hits, "misses": env.reactive.misses},
                 "joint_updates": trainer.updates if trainer is not None else 0,
                 "machine": machine_description(),
+                "code": code_version(),
                 "curve": learned,
             },
         )
@@ -318,6 +321,7 @@ def ensure_evaluation(out: Path, cfg: ExperimentConfig, seed: int, ensemble: Rea
         "episodes": cfg.episodes,
         "wall_time_s": time.perf_counter() - t0,
         "machine": machine_description(),
+        "code": code_version(),
         "methods": methods,
     }
     write_json(path, result)

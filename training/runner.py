@@ -244,8 +244,15 @@ SHIPPED_EXCLUDES = [".git", ".venv", "results", "ros_ws", "**/__pycache__", "*.p
 def ray_runtime_env() -> dict[str, Any]:
     """What every Ray worker imports: the repository's ``training/`` (``working_dir``) and the
     ``wtp_*`` Python packages (``py_modules``), uploaded by the driver; nothing read from a shared path."""
+    from training.artefacts import CODE_VERSION_VARIABLE, code_version
+
     packages = sorted(p for p in (ROOT / "ros_ws" / "src").glob("wtp_*/wtp_*") if (p / "__init__.py").is_file())
-    return {"working_dir": str(ROOT), "excludes": SHIPPED_EXCLUDES, "py_modules": [str(p) for p in packages]}
+    return {
+        "working_dir": str(ROOT),
+        "excludes": SHIPPED_EXCLUDES,
+        "py_modules": [str(p) for p in packages],
+        "env_vars": {CODE_VERSION_VARIABLE: code_version()},  # the upload has no git history to ask
+    }
 
 
 def _run_ray(

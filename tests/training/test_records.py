@@ -4,13 +4,14 @@ as finished, re-derived bulk reproduces them, and the checks catch what they exi
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
 import pytest
 
 from training import records
-from training.artefacts import ensemble_path, run_dir
+from training.artefacts import CODE_VERSION_VARIABLE, code_version, ensemble_path, run_dir
 from training.config import ExperimentConfig
 from training.experiment_run import reproduce
 from training.recheck import recheck
@@ -67,6 +68,26 @@ def test_a_fresh_clone_reads_records_back_and_rederives_bulk_that_reproduces_the
     assert rows and all(same for *_, same in rows)
     assert (run_dir(clone, cfg, 0) / "meta_policy.pt").exists() and ensemble_path(clone, cfg, 1).exists()
     assert {p: p.read_bytes() for p in records.record_files(clone)} == before  # the records stay as committed
+
+
+def test_every_record_names_the_code_and_the_machine_that_made_it(tiny, monkeypatch):
+    """A record says which commit made it (``+changes``: with uncommitted code), so a reader can tell
+    the runs of a grid apart by code; a Ray worker, whose upload has no git history, is told by the driver."""
+    out, cfg = tiny
+    for path in (
+        run_dir(out, cfg, 0) / "train.json",
+        run_dir(out, cfg, 1) / "eval.json",
+        ensemble_path(out, cfg, 0).with_suffix(".json"),
+    ):
+        record = json.loads(path.read_text())
+        assert record["code"] == code_version() and record["machine"], path
+    assert re.fullmatch(r"[0-9a-f]{12}(\+changes)?|not recorded", code_version())
+    code_version.cache_clear()
+    monkeypatch.setenv(CODE_VERSION_VARIABLE, "0123456789ab")
+    try:
+        assert code_version() == "0123456789ab"
+    finally:
+        code_version.cache_clear()
 
 
 def test_the_check_finds_a_hand_edit_a_misplaced_record_and_an_oversized_file(tiny, tmp_path):
