@@ -60,10 +60,10 @@ LANE_B=(
 
 # An entry is the arguments of `python -m training` (the common ones added), or a whole module
 # command of its own (`training.oracle_bound ...`, its own arguments).
-command_of() {
+arguments_of() {
   case "$1" in
-    training.*) echo "python -m $1" ;;
-    *) echo "python -m training $1 ${COMMON[*]}" ;;
+    training.*) echo "$1" ;;
+    *) echo "training $1 ${COMMON[*]}" ;;
   esac
 }
 
@@ -71,8 +71,8 @@ case "${1:-}" in
   a) lane=("${LANE_A[@]}") ;;
   b) lane=("${LANE_B[@]}") ;;
   list)
-    for c in "${LANE_A[@]}"; do echo "a: $(command_of "$c")"; done
-    for c in "${LANE_B[@]}"; do echo "b: $(command_of "$c")"; done
+    for c in "${LANE_A[@]}"; do echo "a: python -m $(arguments_of "$c")"; done
+    for c in "${LANE_B[@]}"; do echo "b: python -m $(arguments_of "$c")"; done
     exit 0
     ;;
   *)
@@ -81,11 +81,8 @@ case "${1:-}" in
     ;;
 esac
 for c in "${lane[@]}"; do
-  echo "== $(date -u +%FT%TZ) $(command_of "$c")"
-  # shellcheck disable=SC2086  # the command's words are meant to split
-  case "$c" in
-    training.*) nice -n 5 "$PY" -m $c ;;
-    *) nice -n 5 "$PY" -m training $c "${COMMON[@]}" ;;
-  esac
+  echo "== $(date -u +%FT%TZ) python -m $(arguments_of "$c")"
+  # shellcheck disable=SC2046  # the command's words are meant to split
+  nice -n 5 "$PY" -m $(arguments_of "$c")
 done
 echo "== $(date -u +%FT%TZ) lane ${1} done"
