@@ -54,7 +54,7 @@ CODE_PATHS = ("training", "ros_ws/src", "requirements.txt", "requirements-ros.tx
 def code_version() -> str:
     """The code a record was made by (kept in every record beside the machine): the repository's commit,
     with ``+changes`` when the code differed from it (:data:`CODE_PATHS`), or ``not recorded`` without
-    git. Taken once per process, near the time it imported the code it runs."""
+    git. Taken once per process, when it imports this module (with the code it runs)."""
     if os.environ.get(CODE_VERSION_VARIABLE):
         return os.environ[CODE_VERSION_VARIABLE]
     root = Path(__file__).resolve().parents[1]
@@ -69,6 +69,9 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         return "not recorded"
     return commit + ("+changes" if changed else "")
+
+
+code_version()  # taken at import, so a commit made while this process runs does not relabel its code
 
 
 # -- paths ------------------------------------------------------------------------------------
