@@ -19,7 +19,7 @@ from typing import Any
 from training.artefacts import machine_description
 from training.config import ConfigError, ExperimentConfig
 from training.cost import estimate, spent
-from training.experiment_report import report, update_index
+from training.experiment_report import plain_report, report, update_index
 from training.experiment_run import run_experiment
 from training.experiments import EXPERIMENTS, Experiment
 from training.figures import environments_figure
@@ -87,9 +87,8 @@ def main(args: argparse.Namespace, env_list: Any) -> str:
     experiment = EXPERIMENTS[args.name]
     overrides = command_line_overrides(args, experiment)
     if args.action == "report":
-        if envs is None:  # the envs the experiment has run on, as its `run` reports them
-            names, seeds = experiment.report_scope(args.out, None, args.seeds, overrides)
-            return report(experiment, args.out, names, seeds, overrides)
+        if envs is None:
+            return plain_report(experiment, args.out, args.seeds, overrides)
         return report(experiment, args.out, envs, args.seeds, overrides)
     if args.action == "spent":
         return spent(experiment, args.out, envs, args.seeds or experiment.seeds, overrides)

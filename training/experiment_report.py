@@ -73,6 +73,13 @@ def report(
     return f"{experiment.name}: wrote {', '.join(str(p) for p in made) or 'nothing (no finished run yet)'}"
 
 
+def plain_report(experiment: Experiment, out: Path, seeds: int | None, overrides: dict[str, Any]) -> str:
+    """``experiment report NAME`` with no ``--envs``: the envs the experiment has run on, as its ``run``
+    reports them (:meth:`Experiment.report_scope`), so a fresh clone rebuilds the committed report."""
+    names, scope_seeds = experiment.report_scope(out, None, seeds, overrides)
+    return report(experiment, out, names, scope_seeds, overrides)
+
+
 def update_index(
     out: Path,
     name: str,

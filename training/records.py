@@ -138,7 +138,6 @@ def _check_reports(out: Path) -> list[str]:
     index_path = out / "index.json"
     if not index_path.exists():
         return []
-    index = json.loads(index_path.read_text())
     problems = []
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / "results"
@@ -146,10 +145,7 @@ def _check_reports(out: Path) -> list[str]:
             target = copy / path.relative_to(out)
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
-        for key, entry in index.items():
-            name = entry.get("experiment", key)
-            if name not in EXPERIMENTS:
-                continue
+        for key, name, entry in _index_entries(out):
             args = entry.get("args")
             if args is None:
                 problems.append(f"{index_path}: entry {key} has no report arguments (rerun its report)")
@@ -183,7 +179,19 @@ def refresh(out: Path) -> list[str]:
     What a long grid needs before its finished records are committed: a new seed changes its
     experiment's JSON, tables and figures, and the records check fails until they are rebuilt.
     """
-    from training.experiment_report import report
+    from training.experiment_report import plain_report
+    from training.experiments import EXPERIMENTS
+
+    lines = []
+    for key, name, entry in _index_entries(out):
+        if entry.get("args") is not None:
+            line = plain_report(EXPERIMENTS[name], out, None, entry["args"]["overrides"])
+            lines.append(f"{key}: " + line.split(": ", 1)[1])
+    return lines
+
+
+def _index_entries(out: Path) -> list[tuple[str, str, dict[str, Any]]]:
+    """``(key, experiment name, entry)`` of each experiment report in ``index.json``."""
     from training.experiments import EXPERIMENTS
 
     index_path = out / "index.json"
@@ -191,15 +199,8 @@ def refresh(out: Path) -> list[str]:
         index = json.loads(index_path.read_text()) if index_path.exists() else {}
     except ValueError as exc:
         raise ArtefactError(f"{index_path} is not JSON ({exc}); restore the committed one (git checkout)") from exc
-    lines = []
-    for key, entry in index.items():
-        name = entry.get("experiment", key)
-        if name not in EXPERIMENTS or entry.get("args") is None:
-            continue
-        experiment, overrides = EXPERIMENTS[name], entry["args"]["overrides"]
-        names, seeds = experiment.report_scope(out, None, None, overrides)
-        lines.append(f"{key}: " + report(experiment, out, names, seeds, overrides).split(": ", 1)[1])
-    return lines
+    named = [(key, entry.get("experiment", key), entry) for key, entry in index.items()]
+    return [(key, name, entry) for key, name, entry in named if name in EXPERIMENTS]
 
 
 def check_sizes(out: Path) -> list[str]:
